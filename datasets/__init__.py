@@ -1,0 +1,1 @@
+"""Affordance library, episode buffers, MCAP writer/reader, exporters."""

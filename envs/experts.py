@@ -1,0 +1,259 @@
+"""Scripted experts: privileged waypoint programs for every skill, and their time tracking.
+
+A `Program` is a short list of TCP waypoints (position, gripper yaw, gripper command,
+segment duration) computed from the privileged object poses at the start of a program
+phase. The gripper always points down (hand z = -world z); `yaw` turns the finger-closing
+axis (hand y) in the table plane. Motion between waypoints uses a minimum-jerk time law, so
+a program looks like a person's demonstration: few waypoints, smooth, slow near contact.
+Grasps are physical (friction between the finger pads and the object; no welding).
+
+Skills and their phases (each phase is re-planned from the state it starts in, which makes
+pushing closed-loop):
+  pick_place(o, dest) / stack(o, bottom): 1 phase  approach, grasp, lift, carry, place, release
+  push(o, dest):                           2 phases push most of the way, re-aim, finish
+  open_lid(box) / close_lid(box):          1 phase  pinch the knob, follow the hinge arc, release
+All arrays carry a leading world axis W; yaw angles are unwrapped next to the current yaw.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from radar_mjx.envs import objects as objs
+from radar_mjx.envs.predicates import Readout, quat_yaw
+from radar_mjx.envs.scene import SceneInfo
+from radar_mjx.envs.tasks import INITIAL, Subtask
+
+OPEN, CLOSED = 1.0, 0.0
+HOOK = 0.2                 # grip command for the hook: 1.6 cm finger gap, traps the 2.4 cm knob
+HOOK_BELOW = 0.026         # pad centre this far below the knob centre, along the knob stalk (m)
+HOOK_SIDE = 0.07           # side offset along the hinge axis for sliding the hook in and out (m)
+SAFE_Z = 0.20              # carry height of the TCP (m)
+APPROACH_DZ = 0.10         # pre-grasp height above the grasp point (m)
+SPEED = 0.35               # free-space TCP speed (m/s)
+PUSH_SPEED = 0.08          # m/s while in contact
+PUSH_Z = 0.02              # TCP height while pushing (pads 1 cm above the table)
+PAD_HALF_X = 0.0095        # pad half-thickness along the push direction (hand x)
+ARC_STEPS = 14
+SETTLE_S = 0.9             # time after a program for the scene to settle and the hold window
+
+
+@dataclasses.dataclass(frozen=True)
+class Program:
+    """Waypoints [W, K]: pos [W,K,3] m, yaw [W,K] rad, grip [W,K] (1 open, 0 closed),
+    dur [W,K] s (time to reach waypoint k from k-1; dur[:,0] = 0, waypoint 0 = start)."""
+
+    pos: jax.Array
+    yaw: jax.Array
+    grip: jax.Array
+    dur: jax.Array
+
+    @property
+    def duration(self) -> float:
+        return float(np.max(np.sum(np.asarray(self.dur), -1)))
+
+
+jax.tree_util.register_dataclass(Program, data_fields=["pos", "yaw", "grip", "dur"], meta_fields=[])
+
+
+def n_phases(sub: Subtask) -> int:
+    return 2 if sub.skill == "push" else 1
+
+
+def _near_yaw(yaw, ref, period):
+    """yaw + n*period closest to ref (the gripper is symmetric under `period`)."""
+    return yaw - period * jnp.round((yaw - ref) / period)
+
+
+def _travel(a, b, speed=SPEED, min_s=0.5):
+    return jnp.maximum(jnp.linalg.norm(b - a, axis=-1) / speed, min_s)
+
+
+def _stack(wps):
+    pos = jnp.stack([w[0] for w in wps], 1)
+    yaw = jnp.stack([jnp.broadcast_to(w[1], pos.shape[:1]) for w in wps], 1)
+    grip = jnp.stack([jnp.broadcast_to(jnp.asarray(w[2], pos.dtype), pos.shape[:1]) for w in wps], 1)
+    dur = jnp.stack([jnp.broadcast_to(jnp.asarray(w[3], pos.dtype), pos.shape[:1]) for w in wps], 1)
+    return Program(pos=pos, yaw=yaw, grip=grip, dur=dur)
+
+
+def _grasp_params(o: objs.ObjectSpec, obj_yaw, ref_yaw):
+    """Grasp TCP height above the object origin (m) and gripper yaw (rad)."""
+    if o.kind == "cube":
+        return 0.022, _near_yaw(obj_yaw, ref_yaw, math.pi / 2)
+    if o.kind == "laptop":  # close across the short (local y) side
+        return 0.018, _near_yaw(obj_yaw + math.pi / 2, ref_yaw, math.pi)
+    if o.kind == "cup":
+        return 0.05, ref_yaw
+    raise ValueError(f"cannot grasp a {o.kind}")
+
+
+def _z(xy, z):
+    return jnp.concatenate([xy, jnp.broadcast_to(jnp.asarray(z, xy.dtype), xy.shape[:-1] + (1,))], -1)
+
+
+def _place_xy(info: SceneInfo, sub: Subtask, ro: Readout, init: Readout, k: int):
+    """Where (xy) and at what height (m, of the object origin) the object is put down."""
+    if sub.dest == INITIAL:
+        return init.obj_pos[:, k, :2], init.obj_pos[:, k, 2]
+    j = info.object_index(sub.dest)
+    d = info.objects[j]
+    c = ro.obj_pos[:, j]
+    if d.kind == "container":
+        return c[:, :2], c[:, 2] + objs.CONTAINER_T
+    if d.kind == "tray":
+        # Two slots along the tray's x axis: laptops left, everything else right.
+        off = -0.075 if info.objects[k].kind == "laptop" else 0.095
+        yaw = quat_yaw(ro.obj_quat[:, j])
+        xy = c[:, :2] + off * jnp.stack([jnp.cos(yaw), jnp.sin(yaw)], -1)
+        return xy, c[:, 2] + objs.TRAY_T
+    if d.kind == "cube":  # stack on top
+        return c[:, :2], c[:, 2] + 2 * objs.CUBE_HALF
+    raise ValueError(f"cannot place onto a {d.kind}")
+
+
+def pick_place(info: SceneInfo, sub: Subtask, ro: Readout, init: Readout, start_pos, start_yaw) -> Program:
+    k = info.object_index(sub.obj)
+    o = info.objects[k]
+    p = ro.obj_pos[:, k]
+    zg, yaw = _grasp_params(o, quat_yaw(ro.obj_quat[:, k]), start_yaw)
+    dest_xy, dest_z = _place_xy(info, sub, ro, init, k)
+    grasp = _z(p[:, :2], 0).at[:, 2].set(p[:, 2] + zg)
+    pre = grasp.at[:, 2].add(APPROACH_DZ)
+    lift = grasp.at[:, 2].set(SAFE_Z)
+    place = _z(dest_xy, 0).at[:, 2].set(dest_z + zg + 0.004)
+    above = place.at[:, 2].set(SAFE_Z)
+    up = place.at[:, 2].add(0.12)
+    return _stack([
+        (start_pos, start_yaw, OPEN, 0.0),
+        (pre, yaw, OPEN, _travel(start_pos, pre)),
+        (grasp, yaw, OPEN, 0.7),
+        (grasp, yaw, CLOSED, 0.5),
+        (lift, yaw, CLOSED, 0.7),
+        (above, yaw, CLOSED, _travel(lift, above, SPEED * 0.8)),
+        (place, yaw, CLOSED, 0.8),
+        (place, yaw, OPEN, 0.4),
+        (up, yaw, OPEN, 0.6),
+    ])
+
+
+def push(info: SceneInfo, sub: Subtask, ro: Readout, init: Readout, start_pos, start_yaw, phase: int) -> Program:
+    k = info.object_index(sub.obj)
+    p = ro.obj_pos[:, k, :2]
+    if sub.dest == INITIAL:
+        goal = init.obj_pos[:, k, :2]
+    else:
+        goal = ro.obj_pos[:, info.object_index(sub.dest), :2]
+    d = goal - p
+    dist = jnp.linalg.norm(d, axis=-1, keepdims=True)
+    n = d / jnp.maximum(dist, 1e-6)
+    # Pushing face is the pads' x face: hand x = (-sin yaw, cos yaw) = n.
+    yaw = _near_yaw(jnp.arctan2(-n[:, 0], n[:, 1]), start_yaw, math.pi)
+    contact = objs.CUBE_HALF + PAD_HALF_X
+    frac = 0.65 if phase == 0 else 1.0
+    behind = _z(p - (contact + 0.035) * n, PUSH_Z)
+    end = _z(p + frac * d - contact * n, PUSH_Z)
+    back = _z(p + frac * d - (contact + 0.04) * n, PUSH_Z)
+    pre = behind.at[:, 2].set(0.12)
+    lift = back.at[:, 2].set(0.12)
+    return _stack([
+        (start_pos, start_yaw, CLOSED, 0.0),
+        (pre, yaw, CLOSED, _travel(start_pos, pre)),
+        (behind, yaw, CLOSED, 0.7),
+        (end, yaw, CLOSED, jnp.maximum(jnp.linalg.norm(end - behind, axis=-1) / PUSH_SPEED, 0.5)),
+        (back, yaw, CLOSED, 0.4),
+        (lift, yaw, CLOSED, 0.5),
+    ])
+
+
+def knob_position(box_pos, box_quat, theta):
+    """World knob centre [...,3] of a box at lid angle theta [...] (rad)."""
+    hy, hz = objs.BOX_OUTER_HALF[1], objs.BOX_H
+    ky, kz = objs.KNOB_AT, 2 * objs.LID_HALF[2] + objs.KNOB_STALK
+    ly = -hy + ky * jnp.cos(theta) - kz * jnp.sin(theta)
+    lz = hz + ky * jnp.sin(theta) + kz * jnp.cos(theta)
+    yaw = quat_yaw(box_quat)
+    return box_pos + jnp.stack([-jnp.sin(yaw) * ly, jnp.cos(yaw) * ly, lz], -1)
+
+
+def _stalk_dir(box_quat, theta):
+    """World unit vector [...,3] along the knob stalk (out of the lid) at lid angle theta."""
+    yaw = quat_yaw(box_quat)
+    ly, lz = -jnp.sin(theta), jnp.cos(theta)
+    return jnp.stack([-jnp.sin(yaw) * ly, jnp.cos(yaw) * ly, lz], -1)
+
+
+def _hinge_dir(box_quat):
+    yaw = quat_yaw(box_quat)
+    return jnp.stack([jnp.cos(yaw), jnp.sin(yaw), 0 * yaw], -1)
+
+
+def lid(info: SceneInfo, sub: Subtask, ro: Readout, init: Readout, start_pos, start_yaw) -> Program:
+    """open_lid: hook the knob from the lid side (fingers straddle the stalk, the 2.4 cm knob
+    cannot pass the 1.6 cm gap) and pull it along the hinge arc past vertical; the lid then
+    falls onto its open stop. close_lid: pinch the knob and carry it along the arc to flat."""
+    k = info.object_index(sub.obj)
+    theta0 = ro.lid[:, k]
+    bp, bq = ro.obj_pos[:, k], ro.obj_quat[:, k]
+    yaw = _near_yaw(quat_yaw(bq), start_yaw, math.pi)  # hand y along the hinge axis
+    if sub.skill == "open_lid":
+        theta1 = jnp.full_like(theta0, 1.85)
+        grip = HOOK
+        at = lambda th: knob_position(bp, bq, th) - HOOK_BELOW * _stalk_dir(bq, th)  # noqa: E731
+        side = HOOK_SIDE * _hinge_dir(bq)
+        first = at(theta0)
+        wps = [(start_pos, start_yaw, HOOK, 0.0),
+               ((first + side).at[:, 2].add(APPROACH_DZ), yaw, HOOK, _travel(start_pos, first + side)),
+               (first + side, yaw, HOOK, 0.7), (first, yaw, HOOK, 0.7)]
+    else:
+        theta1 = jnp.full_like(theta0, 0.0)
+        grip = CLOSED
+        at = lambda th: knob_position(bp, bq, th)  # noqa: E731
+        first = at(theta0)
+        pre = first.at[:, 2].add(APPROACH_DZ)
+        wps = [(start_pos, start_yaw, OPEN, 0.0), (pre, yaw, OPEN, _travel(start_pos, pre)),
+               (first, yaw, OPEN, 0.8), (first, yaw, CLOSED, 0.5)]
+    for i in range(1, ARC_STEPS + 1):
+        wps.append((at(theta0 + (theta1 - theta0) * i / ARC_STEPS), yaw, grip, 0.25))
+    last = wps[-1][0]
+    if sub.skill == "open_lid":
+        out = last + HOOK_SIDE * _hinge_dir(bq)
+        wps += [(out, yaw, HOOK, 0.7), (out.at[:, 2].add(0.10), yaw, OPEN, 0.6)]
+    else:
+        wps += [(last, yaw, OPEN, 0.4), (last.at[:, 2].add(0.10), yaw, OPEN, 0.6)]
+    return _stack(wps)
+
+
+def program(info: SceneInfo, sub: Subtask, ro: Readout, init: Readout, start_pos, start_yaw, phase: int = 0):
+    """The waypoint program of one subtask phase for all worlds."""
+    if sub.skill in ("pick_place", "stack"):
+        return pick_place(info, sub, ro, init, start_pos, start_yaw)
+    if sub.skill == "push":
+        return push(info, sub, ro, init, start_pos, start_yaw, phase)
+    return lid(info, sub, ro, init, start_pos, start_yaw)
+
+
+def track(prog: Program, t) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """TCP target at time t (s, scalar or [W]) along a program: pos [W,3], yaw [W], grip [W]."""
+    ends = jnp.cumsum(prog.dur, -1)                                   # [W,K]
+    t = jnp.broadcast_to(jnp.asarray(t, ends.dtype), ends.shape[:1])
+    kk = prog.dur.shape[1]
+    i = jnp.clip(jnp.sum(ends <= t[:, None], -1), 1, kk - 1)          # segment i: (i-1 -> i)
+    t0 = jnp.take_along_axis(ends, (i - 1)[:, None], 1)[:, 0]
+    dur = jnp.take_along_axis(prog.dur, i[:, None], 1)[:, 0]
+    s = jnp.clip((t - t0) / jnp.maximum(dur, 1e-6), 0.0, 1.0)
+    s = s * s * s * (10 - 15 * s + 6 * s * s)                         # minimum-jerk
+    done = t >= ends[:, -1]
+    s = jnp.where(done, 1.0, s)
+    take = lambda a, j: jnp.take_along_axis(a, j.reshape(j.shape + (1,) * (a.ndim - 1)), 1)[:, 0]  # noqa: E731
+    pa, pb = take(prog.pos, i - 1), take(prog.pos, i)
+    ya, yb = take(prog.yaw, i - 1), take(prog.yaw, i)
+    pos = pa + s[:, None] * (pb - pa)
+    yaw = ya + s * (yb - ya)
+    grip = take(prog.grip, i)
+    return pos, yaw, grip

@@ -1,0 +1,250 @@
+"""Object catalog: the movable objects and fixtures that task scenes are built from.
+
+Every object is described by an `ObjectSpec` (static, hashable) and turned into MJCF by
+`body_xml`. Sizes are this project's design (see `CATALOG_SIZES` and envs/README.md); they
+are chosen for the Panda's 8 cm gripper and for MJX's collision table:
+
+* only boxes, spheres and one small convex mesh (the cup, 24 vertices) collide; no cylinders;
+* collision bits: 1 = static fixtures and the table, 2 = movable objects, 4 = robot.
+  Movable objects collide with everything (conaffinity 7), fixtures with objects and the
+  robot (contype 1, conaffinity 6), the robot with fixtures and objects (contype 4,
+  conaffinity 3) and never with itself; fixtures never collide with each other or the table.
+* fixtures (container, tray, target pad, box base) are mocap bodies, so their pose is part of
+  the per-world state and can be randomised without a batched model; the box lid is a hinged
+  child of the box base.
+
+Frames: every object's body origin is on its bottom face centre (z = 0 on the table), except
+the box lid whose frame is on its hinge axis.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import xml.etree.ElementTree as ET
+
+import numpy as np
+
+# Collision classes (contype, conaffinity).
+COL_FIXTURE = (1, 6)
+COL_OBJECT = (2, 7)
+COL_NONE = (0, 0)
+
+COLORS: dict[str, tuple[float, float, float, float]] = {
+    "red": (0.85, 0.15, 0.12, 1.0),
+    "green": (0.15, 0.7, 0.25, 1.0),
+    "blue": (0.15, 0.3, 0.85, 1.0),
+    "yellow": (0.95, 0.85, 0.15, 1.0),
+    "purple": (0.55, 0.25, 0.75, 1.0),
+    "orange": (0.95, 0.55, 0.1, 1.0),
+    "grey": (0.35, 0.35, 0.38, 1.0),
+    "white": (0.9, 0.9, 0.88, 1.0),
+    "brown": (0.55, 0.38, 0.22, 1.0),
+}
+
+# Sizes in metres (half-sizes where MuJoCo uses them). Documented in envs/README.md.
+CUBE_HALF = 0.025                       # 5 cm cube
+CUBE_MASS = 0.1
+CUP_R_BOTTOM, CUP_R_TOP, CUP_HEIGHT, CUP_SIDES = 0.024, 0.032, 0.085, 12
+CUP_MASS = 0.08
+LAPTOP_HALF = (0.075, 0.0325, 0.015)    # closed toy laptop: 15 x 6.5 x 3 cm
+LAPTOP_MASS = 0.25
+CONTAINER_INNER_HALF, CONTAINER_WALL_H, CONTAINER_T = 0.11, 0.06, 0.01
+TRAY_INNER_HALF, TRAY_RIM_H, TRAY_T = (0.17, 0.12), 0.025, 0.008
+PAD_HALF = 0.05                         # 10 x 10 cm push target
+BOX_OUTER_HALF, BOX_H, BOX_T = (0.10, 0.08), 0.08, 0.01
+LID_HALF = (0.10, 0.085, 0.005)         # lid 20 x 17 x 1 cm, hinge on the box's -y top edge
+LID_RANGE = (0.0, 2.0)                  # closed .. 115 deg (rests on the limit when open)
+KNOB_RADIUS, KNOB_STALK, KNOB_AT = 0.012, 0.06, 0.15   # sphere knob 6 cm above the lid, 15 cm from hinge
+
+CATALOG_SIZES = {
+    "cube": {"edge_m": 2 * CUBE_HALF, "mass_kg": CUBE_MASS},
+    "cup": {"bottom_radius_m": CUP_R_BOTTOM, "top_radius_m": CUP_R_TOP, "height_m": CUP_HEIGHT,
+            "vertices": 2 * CUP_SIDES, "mass_kg": CUP_MASS},
+    "laptop": {"size_m": [2 * h for h in LAPTOP_HALF], "mass_kg": LAPTOP_MASS},
+    "container": {"inner_m": [2 * CONTAINER_INNER_HALF] * 2, "wall_height_m": CONTAINER_WALL_H},
+    "tray": {"inner_m": [2 * h for h in TRAY_INNER_HALF], "rim_height_m": TRAY_RIM_H},
+    "target_pad": {"size_m": [2 * PAD_HALF] * 2},
+    "box": {"outer_m": [2 * BOX_OUTER_HALF[0], 2 * BOX_OUTER_HALF[1], BOX_H],
+            "lid_m": [2 * h for h in LID_HALF], "lid_range_rad": list(LID_RANGE),
+            "knob_radius_m": KNOB_RADIUS, "knob_height_m": KNOB_STALK},
+}
+
+KINDS = ("cube", "cup", "laptop", "container", "tray", "target_pad", "box")
+MOVABLE_KINDS = ("cube", "cup", "laptop")
+SHAPES = {  # grounding vocabulary: the shape attribute a VLM would name
+    "cube": "cuboid", "cup": "cylinder", "laptop": "slab", "container": "container",
+    "tray": "tray", "target_pad": "flat square", "box": "box",
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class ObjectSpec:
+    """One object instance in a scene.
+
+    name: unique MJCF body name, also the object's id string (e.g. "red_cube").
+    kind: one of KINDS.  color: key of COLORS.  distractor: not part of the task.
+    """
+
+    name: str
+    kind: str
+    color: str = "red"
+    distractor: bool = False
+
+    def __post_init__(self):
+        if self.kind not in KINDS:
+            raise ValueError(f"unknown object kind {self.kind!r}; known: {', '.join(KINDS)}")
+        if self.color not in COLORS:
+            raise ValueError(f"unknown colour {self.color!r}; known: {', '.join(COLORS)}")
+
+    @property
+    def movable(self) -> bool:
+        return self.kind in MOVABLE_KINDS
+
+    @property
+    def shape(self) -> str:
+        return SHAPES[self.kind]
+
+    @property
+    def label(self) -> str:
+        """Human name for prompts, e.g. 'red cube'."""
+        noun = {"target_pad": "target", "cube": "block"}.get(self.kind, self.kind)
+        if self.kind in ("container", "tray", "box"):
+            return {"container": "large container", "tray": "tray", "box": "box"}[self.kind]
+        return f"{self.color} {noun}"
+
+    @property
+    def footprint_radius(self) -> float:
+        """Radius (m) of a disc covering the object's footprint, for spawn spacing."""
+        return {
+            "cube": CUBE_HALF * math.sqrt(2),
+            "cup": CUP_R_TOP,
+            "laptop": math.hypot(*LAPTOP_HALF[:2]),
+            "container": (CONTAINER_INNER_HALF + CONTAINER_T) * math.sqrt(2),
+            "tray": math.hypot(TRAY_INNER_HALF[0] + TRAY_T, TRAY_INNER_HALF[1] + TRAY_T),
+            "target_pad": PAD_HALF * math.sqrt(2),
+            "box": math.hypot(*BOX_OUTER_HALF),
+        }[self.kind]
+
+    @property
+    def rest_height(self) -> float:
+        """z (m) of the body origin when the object rests on the table (origin at bottom)."""
+        return 0.0
+
+    @property
+    def height(self) -> float:
+        """Object height (m) above its origin."""
+        return {"cube": 2 * CUBE_HALF, "cup": CUP_HEIGHT, "laptop": 2 * LAPTOP_HALF[2],
+                "container": CONTAINER_WALL_H, "tray": TRAY_RIM_H, "target_pad": 0.001,
+                "box": BOX_H}[self.kind]
+
+    @property
+    def grasp_width(self) -> float:
+        """Finger opening (m) across the grasp axis."""
+        return {"cube": 2 * CUBE_HALF, "cup": 2 * CUP_R_BOTTOM + (CUP_R_TOP - CUP_R_BOTTOM),
+                "laptop": 2 * LAPTOP_HALF[1]}.get(self.kind, 0.0)
+
+
+def cup_mesh() -> tuple[np.ndarray, np.ndarray]:
+    """Convex truncated cone: vertices [24, 3] (m, origin at bottom centre), faces [44, 3]."""
+    ang = 2 * np.pi * np.arange(CUP_SIDES) / CUP_SIDES
+    bottom = np.stack([CUP_R_BOTTOM * np.cos(ang), CUP_R_BOTTOM * np.sin(ang), np.zeros_like(ang)], 1)
+    top = np.stack([CUP_R_TOP * np.cos(ang), CUP_R_TOP * np.sin(ang), np.full_like(ang, CUP_HEIGHT)], 1)
+    verts = np.concatenate([bottom, top]).astype(np.float64)
+    n = CUP_SIDES
+    faces = []
+    for i in range(n):
+        j = (i + 1) % n
+        faces += [[i, j, n + j], [i, n + j, n + i]]
+    for i in range(1, n - 1):
+        faces += [[0, i + 1, i], [n, n + i, n + i + 1]]
+    return verts, np.asarray(faces, np.int32)
+
+
+def _fmt(v) -> str:
+    return " ".join(f"{float(x):.6g}" for x in np.ravel(v))
+
+
+def _geom(parent: ET.Element, name: str, gtype: str, size, pos=(0, 0, 0), rgba=None,
+          col=COL_OBJECT, mass=None, **extra) -> ET.Element:
+    attrs = {"name": name, "type": gtype, "size": _fmt(size), "pos": _fmt(pos),
+             "contype": str(col[0]), "conaffinity": str(col[1]), "condim": "3"}
+    if rgba is not None:
+        attrs["rgba"] = _fmt(rgba)
+    if mass is not None:
+        attrs["mass"] = f"{mass:.6g}"
+    attrs.update({k: str(v) for k, v in extra.items()})
+    return ET.SubElement(parent, "geom", attrs)
+
+
+def assets_xml(objects: tuple[ObjectSpec, ...]) -> list[ET.Element]:
+    """Asset elements the objects need (the cup mesh, once)."""
+    out = []
+    if any(o.kind == "cup" for o in objects):
+        v, f = cup_mesh()
+        out.append(ET.Element("mesh", {"name": "cup_mesh", "vertex": _fmt(v), "face": " ".join(map(str, f.ravel()))}))
+    return out
+
+
+def body_xml(obj: ObjectSpec) -> ET.Element:
+    """MJCF body for one object (a free body, or a mocap body for fixtures)."""
+    rgba = COLORS[obj.color]
+    if obj.movable:
+        body = ET.Element("body", {"name": obj.name, "pos": "0 0 0"})
+        ET.SubElement(body, "freejoint", {"name": f"{obj.name}_joint"})
+        if obj.kind == "cube":
+            _geom(body, f"{obj.name}_geom", "box", [CUBE_HALF] * 3, (0, 0, CUBE_HALF), rgba, mass=CUBE_MASS,
+                  friction="1 0.005 0.0001")
+        elif obj.kind == "cup":
+            _geom(body, f"{obj.name}_geom", "mesh", [0, 0, 0], rgba=rgba, mass=CUP_MASS, mesh="cup_mesh",
+                  friction="1 0.005 0.0001")
+        elif obj.kind == "laptop":
+            _geom(body, f"{obj.name}_geom", "box", LAPTOP_HALF, (0, 0, LAPTOP_HALF[2]), rgba, mass=LAPTOP_MASS,
+                  friction="1 0.005 0.0001")
+            # Visual hinge line and screen seam (no collision).
+            _geom(body, f"{obj.name}_seam", "box", [LAPTOP_HALF[0] * 0.98, 0.002, 0.0005],
+                  (0, -LAPTOP_HALF[1] + 0.004, 2 * LAPTOP_HALF[2]), (0.1, 0.1, 0.1, 1), COL_NONE, mass=1e-4)
+        ET.SubElement(body, "site", {"name": f"{obj.name}_site", "pos": _fmt((0, 0, obj.height / 2)),
+                                     "size": "0.005", "group": "4"})
+        return body
+
+    body = ET.Element("body", {"name": obj.name, "mocap": "true", "pos": "0 0 0"})
+    wood = COLORS["brown"]
+    if obj.kind == "container":
+        h, t, w = CONTAINER_INNER_HALF, CONTAINER_T, CONTAINER_WALL_H
+        c = COLORS["grey"] if obj.color == "red" else rgba
+        _geom(body, f"{obj.name}_floor", "box", [h + t, h + t, t / 2], (0, 0, t / 2), c, COL_FIXTURE)
+        for i, (sx, sy, px, py) in enumerate([(t / 2, h + t, h + t / 2, 0), (t / 2, h + t, -h - t / 2, 0),
+                                              (h, t / 2, 0, h + t / 2), (h, t / 2, 0, -h - t / 2)]):
+            _geom(body, f"{obj.name}_wall{i}", "box", [sx, sy, w / 2], (px, py, w / 2), c, COL_FIXTURE)
+    elif obj.kind == "tray":
+        (hx, hy), t, w = TRAY_INNER_HALF, TRAY_T, TRAY_RIM_H
+        c = COLORS["white"]
+        _geom(body, f"{obj.name}_floor", "box", [hx + t, hy + t, t / 2], (0, 0, t / 2), c, COL_FIXTURE)
+        for i, (sx, sy, px, py) in enumerate([(t / 2, hy + t, hx + t / 2, 0), (t / 2, hy + t, -hx - t / 2, 0),
+                                              (hx, t / 2, 0, hy + t / 2), (hx, t / 2, 0, -hy - t / 2)]):
+            _geom(body, f"{obj.name}_rim{i}", "box", [sx, sy, w / 2], (px, py, w / 2), c, COL_FIXTURE)
+    elif obj.kind == "target_pad":
+        _geom(body, f"{obj.name}_geom", "box", [PAD_HALF, PAD_HALF, 0.0005], (0, 0, 0.0005), COLORS["green"],
+              COL_NONE)
+    elif obj.kind == "box":
+        (hx, hy), t, hz = BOX_OUTER_HALF, BOX_T, BOX_H
+        _geom(body, f"{obj.name}_floor", "box", [hx, hy, t / 2], (0, 0, t / 2), wood, COL_FIXTURE)
+        for i, (sx, sy, px, py) in enumerate([(t / 2, hy, hx - t / 2, 0), (t / 2, hy, -hx + t / 2, 0),
+                                              (hx - t, t / 2, 0, hy - t / 2), (hx - t, t / 2, 0, -hy + t / 2)]):
+            _geom(body, f"{obj.name}_wall{i}", "box", [sx, sy, hz / 2], (px, py, hz / 2), wood, COL_FIXTURE)
+        lid = ET.SubElement(body, "body", {"name": f"{obj.name}_lid", "pos": _fmt((0, -hy, hz))})
+        ET.SubElement(lid, "joint", {"name": f"{obj.name}_hinge", "type": "hinge", "axis": "1 0 0",
+                                     "range": _fmt(LID_RANGE), "damping": "0.2", "armature": "0.005",
+                                     "limited": "true"})
+        lx, ly, lz = LID_HALF
+        _geom(lid, f"{obj.name}_lid_geom", "box", LID_HALF, (0, ly, lz), (0.65, 0.45, 0.28, 1), COL_FIXTURE,
+              mass=0.25)
+        _geom(lid, f"{obj.name}_knob_stalk", "box", [0.005, 0.005, KNOB_STALK / 2],
+              (0, KNOB_AT, 2 * lz + KNOB_STALK / 2), (0.2, 0.2, 0.2, 1), COL_FIXTURE, mass=0.005)
+        _geom(lid, f"{obj.name}_knob", "sphere", [KNOB_RADIUS], (0, KNOB_AT, 2 * lz + KNOB_STALK),
+              (0.2, 0.2, 0.2, 1), COL_FIXTURE, mass=0.01, friction="1.2 0.005 0.0001")
+        ET.SubElement(lid, "site", {"name": f"{obj.name}_knob_site", "pos": _fmt((0, KNOB_AT, 2 * lz + KNOB_STALK)),
+                                    "size": "0.005", "group": "4"})
+    ET.SubElement(body, "site", {"name": f"{obj.name}_site", "pos": "0 0 0", "size": "0.005", "group": "4"})
+    return body

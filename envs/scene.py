@@ -1,0 +1,172 @@
+"""Scene assembly: robot + table + a task's objects -> one MJCF model, and its index maps.
+
+`build_scene(objects)` returns the MJCF text and a `SceneInfo` of static index arrays (names
+become indices once, here, as in MuJoCo Playground), so that engines, predicates and
+observations only index. All read-outs go through MuJoCo sensors declared here, which both
+engines fill for every world: `tcp_pos/tcp_quat`, `q_<joint>` for the arm and fingers, and for
+every object `<name>_pos`, `<name>_quat`, `<name>_linvel` (world frame), plus `<box>_hinge_q`,
+`<box>_hinge_qd` for lids.
+
+Physics settings (the same for every scene): dt = 5 ms, implicitfast, Newton with 5
+iterations / 8 line-search iterations, Euler damping off, pyramidal cone; a control step is
+4 substeps (20 ms, 50 Hz). The contact cap `max_contact_points` is sized per scene so that all
+resting objects (4 contacts each) plus the gripper (8) always fit.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import os
+import xml.etree.ElementTree as ET
+
+import mujoco
+import numpy as np
+
+from radar_mjx.envs import objects as objs
+
+ASSETS = os.path.join(os.path.dirname(__file__), "assets")
+PANDA_XML = os.path.join(ASSETS, "panda.xml")
+
+SIM_DT_S = 0.005
+CTRL_DT_S = 0.02
+N_SUBSTEPS = round(CTRL_DT_S / SIM_DT_S)
+
+ARM_JOINTS = tuple(f"joint{i}" for i in range(1, 8))
+FINGER_JOINTS = ("finger_joint1", "finger_joint2")
+Q_HOME = np.array([0.0, 0.3, 0.0, -1.57079, 0.0, 2.0, -0.7853])
+GRIPPER_OPEN = 0.04    # actuator target per finger (m): 8 cm opening
+GRIPPER_CLOSED = 0.0
+
+
+@dataclasses.dataclass(frozen=True)
+class SceneInfo:
+    """Static index maps of one compiled scene.
+
+    objects: the scene's ObjectSpecs; object id k+1 is objects[k] (0 = none / robot).
+    arm_qadr [7], finger_qadr [2]: qpos addresses. free_qadr [K]: qpos address of each
+    movable object's free joint (-1 for fixtures). mocap_id [K]: mocap index of fixtures
+    (-1 for movable). hinge_qadr: {box name: qpos address of its lid hinge}.
+    sensors: {sensor name: (adr, dim)} into sensordata.
+    """
+
+    objects: tuple[objs.ObjectSpec, ...]
+    nq: int
+    nv: int
+    nu: int
+    nmocap: int
+    arm_qadr: np.ndarray
+    finger_qadr: np.ndarray
+    free_qadr: np.ndarray
+    mocap_id: np.ndarray
+    hinge_qadr: dict
+    sensors: dict
+    nsensordata: int
+    max_contact_points: int
+
+    def object_index(self, name: str) -> int:
+        for i, o in enumerate(self.objects):
+            if o.name == name:
+                return i
+        raise KeyError(f"no object {name!r} in scene; objects: {[o.name for o in self.objects]}")
+
+    def sensor(self, sensordata: np.ndarray, name: str) -> np.ndarray:
+        """Slice sensor `name` out of sensordata [..., nsensordata] -> [..., dim]."""
+        adr, dim = self.sensors[name]
+        return sensordata[..., adr:adr + dim]
+
+    def boxes(self) -> tuple[str, ...]:
+        return tuple(o.name for o in self.objects if o.kind == "box")
+
+
+def _contact_cap(objects: tuple[objs.ObjectSpec, ...]) -> int:
+    movable = sum(o.movable for o in objects)
+    return 4 * movable + 8 + 4 * sum(o.kind in ("container", "tray") for o in objects)
+
+
+def build_mjcf(objects: tuple[objs.ObjectSpec, ...], model_name: str = "radar_scene") -> str:
+    """MJCF text of the robot on a table with the given objects."""
+    names = [o.name for o in objects]
+    if len(set(names)) != len(names):
+        raise ValueError(f"object names must be unique: {names}")
+    panda = ET.parse(PANDA_XML).getroot()
+    root = ET.Element("mujoco", {"model": model_name})
+    ET.SubElement(root, "compiler", {"angle": "radian", "autolimits": "true"})
+    opt = ET.SubElement(root, "option", {"timestep": f"{SIM_DT_S}", "integrator": "implicitfast",
+                                         "iterations": "5", "ls_iterations": "8", "cone": "pyramidal",
+                                         "solver": "Newton"})
+    ET.SubElement(opt, "flag", {"eulerdamp": "disable"})
+    custom = ET.SubElement(root, "custom")
+    ET.SubElement(custom, "numeric", {"name": "max_contact_points", "data": str(_contact_cap(objects))})
+    vis = ET.SubElement(root, "visual")
+    ET.SubElement(vis, "headlight", {"diffuse": "0.6 0.6 0.6", "ambient": "0.3 0.3 0.3", "specular": "0 0 0"})
+    ET.SubElement(vis, "global", {"azimuth": "150", "elevation": "-30", "offwidth": "640", "offheight": "480"})
+    ET.SubElement(vis, "quality", {"shadowsize": "2048"})
+    for child in panda:
+        if child.tag in ("default",):
+            root.append(child)
+    asset = ET.SubElement(root, "asset")
+    ET.SubElement(asset, "texture", {"name": "grid", "type": "2d", "builtin": "checker", "rgb1": "0.82 0.8 0.76",
+                                     "rgb2": "0.76 0.74 0.7", "width": "512", "height": "512"})
+    ET.SubElement(asset, "material", {"name": "table", "texture": "grid", "texrepeat": "8 8", "reflectance": "0.05"})
+    for a in objs.assets_xml(objects):
+        asset.append(a)
+    world = ET.SubElement(root, "worldbody")
+    ET.SubElement(world, "light", {"name": "key", "pos": "0.4 -0.6 1.6", "dir": "0 0.3 -1", "directional": "true"})
+    ET.SubElement(world, "geom", {"name": "table", "type": "plane", "size": "1.2 1.2 0.05", "material": "table",
+                                  "contype": "1", "conaffinity": "6", "condim": "3", "friction": "0.8 0.005 0.0001"})
+    ET.SubElement(world, "camera", {"name": "scene", "pos": "1.25 0.0 0.85", "xyaxes": "0 1 0 -0.55 0 0.84",
+                                    "fovy": "50"})
+    ET.SubElement(world, "camera", {"name": "front_left", "pos": "0.9 0.75 0.7", "mode": "targetbody",
+                                    "target": "link0"})
+    for child in panda.find("worldbody"):
+        world.append(child)
+    for o in objects:
+        world.append(objs.body_xml(o))
+    for tag in ("equality", "actuator"):
+        el = panda.find(tag)
+        if el is not None:
+            root.append(el)
+    sensor = ET.SubElement(root, "sensor")
+    ET.SubElement(sensor, "framepos", {"name": "tcp_pos", "objtype": "site", "objname": "tcp"})
+    ET.SubElement(sensor, "framequat", {"name": "tcp_quat", "objtype": "site", "objname": "tcp"})
+    for j in ARM_JOINTS + FINGER_JOINTS:
+        ET.SubElement(sensor, "jointpos", {"name": f"q_{j}", "joint": j})
+    for o in objects:
+        ET.SubElement(sensor, "framepos", {"name": f"{o.name}_pos", "objtype": "xbody", "objname": o.name})
+        ET.SubElement(sensor, "framequat", {"name": f"{o.name}_quat", "objtype": "xbody", "objname": o.name})
+        if o.movable:
+            ET.SubElement(sensor, "framelinvel", {"name": f"{o.name}_linvel", "objtype": "xbody", "objname": o.name})
+        if o.kind == "box":
+            ET.SubElement(sensor, "jointpos", {"name": f"{o.name}_hinge_q", "joint": f"{o.name}_hinge"})
+            ET.SubElement(sensor, "jointvel", {"name": f"{o.name}_hinge_qd", "joint": f"{o.name}_hinge"})
+            ET.SubElement(sensor, "framepos", {"name": f"{o.name}_knob_pos", "objtype": "site",
+                                               "objname": f"{o.name}_knob_site"})
+    ET.indent(root)
+    return ET.tostring(root, encoding="unicode")
+
+
+def scene_info(m: mujoco.MjModel, objects: tuple[objs.ObjectSpec, ...]) -> SceneInfo:
+    """Index maps of a compiled scene (names -> addresses, once)."""
+    def qadr(joint: str) -> int:
+        return int(m.jnt_qposadr[m.joint(joint).id])
+
+    free = np.array([qadr(f"{o.name}_joint") if o.movable else -1 for o in objects], np.int32)
+    mocap = np.array([-1 if o.movable else int(m.body_mocapid[m.body(o.name).id]) for o in objects], np.int32)
+    hinges = {o.name: qadr(f"{o.name}_hinge") for o in objects if o.kind == "box"}
+    sensors = {m.sensor(i).name: (int(m.sensor_adr[i]), int(m.sensor_dim[i])) for i in range(m.nsensor)}
+    return SceneInfo(
+        objects=tuple(objects), nq=m.nq, nv=m.nv, nu=m.nu, nmocap=m.nmocap,
+        arm_qadr=np.array([qadr(j) for j in ARM_JOINTS], np.int32),
+        finger_qadr=np.array([qadr(j) for j in FINGER_JOINTS], np.int32),
+        free_qadr=free, mocap_id=mocap, hinge_qadr=hinges, sensors=sensors, nsensordata=m.nsensordata,
+        max_contact_points=_contact_cap(objects),
+    )
+
+
+@functools.lru_cache(maxsize=32)
+def build_scene(objects: tuple[objs.ObjectSpec, ...], model_name: str = "radar_scene"):
+    """Compile a scene: returns (MjModel, SceneInfo, mjcf_text). Cached per object tuple."""
+    xml = build_mjcf(objects, model_name)
+    m = mujoco.MjModel.from_xml_string(xml)
+    return m, scene_info(m, objects), xml

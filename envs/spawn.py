@@ -1,0 +1,144 @@
+"""Seeded, batched spawn randomisation of a task's objects (pure JAX).
+
+`sample_layout(task, key)` draws `N_TRY` candidate layouts for one world, keeps the first
+that satisfies every constraint (footprints apart by their radii plus a gap, relative
+placements inside the workspace, push corridors clear) and returns object positions and
+yaws; vmap it over world keys. `initial_state` turns a layout into qpos and mocap poses.
+Same key -> same layout; every world has its own key, so layouts do not depend on the world
+count.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from radar_mjx.envs import scene as scene_lib
+from radar_mjx.envs.tasks import TaskSpec
+
+N_TRY = 128
+REL_BOUNDS_X = (0.38, 0.62)   # relative placements (push targets) must land here (m)
+REL_BOUNDS_Y = (-0.26, 0.26)
+CORRIDOR_BEHIND = 0.12        # a push corridor starts this far behind the pushed object (m)
+CORRIDOR_CLEAR = 0.05         # extra clearance of other objects from a push corridor (m)
+
+
+@dataclasses.dataclass(frozen=True)
+class Layout:
+    """Object poses on the table: pos [K, 2] (m, world xy), yaw [K] (rad), ok [] bool."""
+
+    pos: jax.Array
+    yaw: jax.Array
+    ok: jax.Array
+
+
+jax.tree_util.register_dataclass(Layout, data_fields=["pos", "yaw", "ok"], meta_fields=[])
+
+
+@functools.lru_cache(maxsize=None)
+def _tables(task: TaskSpec):
+    names = [o.name for o in task.objects]
+    k = len(names)
+    order = [names.index(p.obj) for p in task.placements]
+    if sorted(order) != list(range(k)):
+        raise ValueError(f"task {task.id}: every object needs exactly one placement")
+    lo = np.zeros((k, 5), np.float32)
+    hi = np.zeros((k, 5), np.float32)
+    rel = -np.ones(k, np.int32)
+    dist = np.zeros(k, np.float32)
+    for p in task.placements:
+        i = names.index(p.obj)
+        lo[i] = [p.x[0], p.y[0], p.yaw[0], p.direction[0], 0]
+        hi[i] = [p.x[1], p.y[1], p.yaw[1], p.direction[1], 0]
+        if p.relative_to:
+            j = names.index(p.relative_to)
+            if order.index(j) > order.index(i):
+                raise ValueError(f"task {task.id}: {p.obj} is placed relative to {p.relative_to}, listed later")
+            rel[i], dist[i] = j, p.distance
+    radius = np.array([o.footprint_radius for o in task.objects], np.float32)
+    paths = np.array([(names.index(a), names.index(b)) for a, b in task.clear_paths], np.int32).reshape(-1, 2)
+    return tuple(order), lo, hi, rel, dist, radius, paths
+
+
+def _candidate(task: TaskSpec, key: jax.Array):
+    order, lo, hi, rel, dist, radius, paths = _tables(task)
+    u = jax.random.uniform(key, lo.shape, minval=lo, maxval=hi)
+    pos = jnp.zeros((len(order), 2))
+    for i in order:  # static loop over a handful of objects, in dependency order
+        if rel[i] >= 0:
+            d = jnp.stack([jnp.cos(u[i, 3]), jnp.sin(u[i, 3])])
+            pos = pos.at[i].set(pos[rel[i]] + dist[i] * d)
+        else:
+            pos = pos.at[i].set(u[i, :2])
+    yaw = u[:, 2]
+    diff = pos[:, None, :] - pos[None, :, :]
+    dmat = jnp.sqrt(jnp.sum(diff**2, -1) + 1e-12)
+    need = radius[:, None] + radius[None, :] + task.spawn_gap
+    off_diag = ~np.eye(len(order), dtype=bool)
+    ok = jnp.all(jnp.where(off_diag, dmat >= need, True))
+    is_rel = rel >= 0
+    in_x = (pos[:, 0] >= REL_BOUNDS_X[0]) & (pos[:, 0] <= REL_BOUNDS_X[1])
+    in_y = (pos[:, 1] >= REL_BOUNDS_Y[0]) & (pos[:, 1] <= REL_BOUNDS_Y[1])
+    ok &= jnp.all(jnp.where(is_rel, in_x & in_y, True))
+    for a, b in paths:
+        d = pos[b] - pos[a]
+        n = d / (jnp.linalg.norm(d) + 1e-9)
+        start = pos[a] - CORRIDOR_BEHIND * n
+        seg = pos[b] - start
+        t = jnp.clip(jnp.sum((pos - start) * seg, -1) / jnp.sum(seg * seg), 0.0, 1.0)
+        gap = jnp.linalg.norm(pos - (start + t[:, None] * seg), axis=-1)
+        others = np.ones(len(order), bool)
+        others[[a, b]] = False
+        ok &= jnp.all(jnp.where(others, gap >= radius + CORRIDOR_CLEAR, True))
+    return pos, yaw, ok
+
+
+def sample_layout(task: TaskSpec, key: jax.Array) -> Layout:
+    """One world's layout: first valid of N_TRY candidates (ok=False if none was valid)."""
+    pos, yaw, ok = jax.vmap(lambda k: _candidate(task, k))(jax.random.split(key, N_TRY))
+    first = jnp.argmax(ok)
+    return Layout(pos=pos[first], yaw=yaw[first], ok=ok[first])
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def sample_layouts(task: TaskSpec, keys: jax.Array) -> Layout:
+    """Batched layouts for keys [W, 2] -> Layout with a leading world axis."""
+    return jax.vmap(lambda k: sample_layout(task, k))(keys)
+
+
+def world_keys(seed: int, worlds: np.ndarray | int, episode: int = 0) -> jax.Array:
+    """Per-world PRNG keys from (seed, world index, episode): independent of world count."""
+    worlds = np.arange(worlds) if np.isscalar(worlds) else np.asarray(worlds)
+    # fold_in keeps keys stable when the world count changes.
+    root = jax.random.fold_in(jax.random.PRNGKey(seed), episode)
+    return jax.vmap(lambda w: jax.random.fold_in(root, w))(jnp.asarray(worlds, jnp.uint32))
+
+
+def initial_state(task: TaskSpec, info: scene_lib.SceneInfo, layout: Layout):
+    """qpos [W, nq], mocap_pos [W, nmocap, 3], mocap_quat [W, nmocap, 4] (numpy) of a layout batch."""
+    pos = np.asarray(layout.pos, np.float64)
+    yaw = np.asarray(layout.yaw, np.float64)
+    w = pos.shape[0]
+    qpos = np.zeros((w, info.nq))
+    qpos[:, info.arm_qadr] = scene_lib.Q_HOME
+    qpos[:, info.finger_qadr] = scene_lib.GRIPPER_OPEN
+    mpos = np.zeros((w, max(info.nmocap, 0), 3))
+    mquat = np.zeros((w, max(info.nmocap, 0), 4))
+    mquat[..., 0] = 1.0
+    for k, o in enumerate(info.objects):
+        quat = np.stack([np.cos(yaw[:, k] / 2), 0 * yaw[:, k], 0 * yaw[:, k], np.sin(yaw[:, k] / 2)], -1)
+        xyz = np.concatenate([pos[:, k], np.full((w, 1), o.rest_height)], -1)
+        if o.movable:
+            a = info.free_qadr[k]
+            qpos[:, a:a + 3] = xyz
+            qpos[:, a + 3:a + 7] = quat
+        else:
+            mpos[:, info.mocap_id[k]] = xyz
+            mquat[:, info.mocap_id[k]] = quat
+    for name, adr in info.hinge_qadr.items():
+        qpos[:, adr] = task.lid_init
+    return qpos, mpos, mquat

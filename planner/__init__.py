@@ -1,0 +1,1 @@
+"""VLM client, backends, prompts, plan validation, VQA."""

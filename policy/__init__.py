@@ -1,0 +1,1 @@
+"""Graph-diffusion in-context policy (pure JAX) and executors."""

@@ -3,6 +3,8 @@
 `solve` runs a fixed number of DLS iterations for one world (one compile, no data-dependent loop);
 `solve_batch` is its jit(vmap) over worlds and is meant to be called once per control step,
 warm-started from the previous solution. Targets are tcp poses [4, 4] in the world frame (m).
+The small linear algebra (6x6 SPD solves, 3x3 products) is written elementwise so XLA fuses it:
+on CPU this is several times faster than LAPACK calls batched over worlds.
 """
 
 from __future__ import annotations
@@ -17,16 +19,34 @@ from radar_mjx.envs.kinematics import ArmChain, fk, jacobian
 
 
 def pose_error(T: jax.Array, target: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """World-frame tcp error of pose T [4, 4] to target [4, 4]: position [3] m, so3_log(R_t R^T) [3] rad."""
-    e_p = target[:3, 3] - T[:3, 3]
-    e_r = rm.so3_log(target[:3, :3] @ T[:3, :3].T)
+    """World-frame error of pose T [4, 4] to target [4, 4]: position [3] m, so3_log(R_t R^T) [3] rad."""
+    e_p = target[..., :3, 3] - T[..., :3, 3]
+    e_r = rm.so3_log(rm.matmul(target[..., :3, :3], jnp.swapaxes(T[..., :3, :3], -1, -2)))
     return e_p, e_r
+
+
+def _chol_solve(A: jax.Array, b: jax.Array) -> jax.Array:
+    """x [n] with A x = b for symmetric positive definite A [n, n] (unrolled Cholesky, small n)."""
+    n = A.shape[-1]
+    L = [[None] * n for _ in range(n)]
+    for j in range(n):
+        d = jnp.sqrt(A[..., j, j] - sum(L[j][k] * L[j][k] for k in range(j)))
+        L[j][j] = d
+        for i in range(j + 1, n):
+            L[i][j] = (A[..., i, j] - sum(L[i][k] * L[j][k] for k in range(j))) / d
+    y = [None] * n
+    for i in range(n):  # L y = b
+        y[i] = (b[..., i] - sum(L[i][k] * y[k] for k in range(i))) / L[i][i]
+    x = [None] * n
+    for i in reversed(range(n)):  # L^T x = y
+        x[i] = (y[i] - sum(L[k][i] * x[k] for k in range(i + 1, n))) / L[i][i]
+    return jnp.stack(x, -1)
 
 
 def _dls(J: jax.Array, e: jax.Array, lam2: float) -> jax.Array:
     """Damped least-squares step [n] = J^T (J J^T + lam2 I)^-1 e for J [6, n], e [6]."""
-    A = J @ J.T + lam2 * jnp.eye(J.shape[0], dtype=J.dtype)
-    return J.T @ jnp.linalg.solve(A, e)
+    A = jnp.sum(J[:, None, :] * J[None, :, :], -1) + lam2 * jnp.eye(J.shape[0], dtype=J.dtype)
+    return jnp.sum(J * _chol_solve(A, e)[:, None], 0)
 
 
 def _cap(dq: jax.Array, step_limit: float) -> jax.Array:
@@ -48,12 +68,13 @@ def solve(
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
     """DLS IK for one world: q_init [7] rad, target tcp pose [4, 4] world -> (q [7], pos_err [] m, rot_err [] rad).
 
-    Each iteration takes the weighted 6-D error e = (e_p, rot_weight * e_r) (see `pose_error`) and the
-    geometric Jacobian, solves dq = J^T (J J^T + damping^2 I)^-1 e, and adds a null-space pull
-    nullspace_gain * (q_home - q) projected so it barely moves the tcp. Joints that the step would
-    push past a limit are frozen and the step re-solved with the others, the largest |dq| is capped
-    at step_limit (rad), and q is clipped limit_margin (rad) inside the joint limits. Errors are
-    norms at the returned q.
+    Each iteration weighs the 6-D error e = (e_p, rot_weight * e_r) (see `pose_error`) and the
+    geometric Jacobian J alike and steps dq = J^T (J J^T + damping^2 I)^-1 (e - J g) + g, i.e. the
+    DLS step plus the pull g = nullspace_gain * (q_home - q) through the (damped) null-space
+    projector, so the redundant arm settles near q_home without moving the tcp. Joints that the
+    capped step would push past a limit are frozen (their column zeroed) and the step re-solved
+    with the others; the largest |dq| is capped at step_limit (rad) and q is clipped limit_margin
+    (rad) inside the joint limits. Errors are norms at the returned q.
     """
     q_init = jnp.asarray(q_init)
     dt = q_init.dtype
@@ -68,16 +89,14 @@ def solve(
         T, J = jacobian(chain, q)
         e = w * jnp.concatenate(pose_error(T, target))
         Jw = w[:, None] * J  # [6, 7]
-        # Null-space projector of the (lightly regularized) weighted Jacobian: N = I - J^+ J.
-        N = jnp.eye(7, dtype=dt) - Jw.T @ jnp.linalg.solve(Jw @ Jw.T + 1e-6 * jnp.eye(6, dtype=dt), Jw)
-        pull = nullspace_gain * (q_home - q)
-        dq = _cap(_dls(Jw, e, lam2) + N @ pull, step_limit)
+        g = nullspace_gain * (q_home - q)
+        dq = _cap(_dls(Jw, e, lam2), step_limit)
         # Freeze joints the capped step pushes past a limit; re-solve with the rest (no stall on a clip).
         blocked = ((q + dq > hi) & (dq > 0)) | ((q + dq < lo) & (dq < 0))
-        free = (~blocked).astype(dt)
+        free = jnp.where(blocked, 0.0, 1.0).astype(dt)
         Jf = Jw * free[None, :]
-        Nf = jnp.eye(7, dtype=dt) - Jf.T @ jnp.linalg.solve(Jf @ Jf.T + 1e-6 * jnp.eye(6, dtype=dt), Jf)
-        dq = _cap(_dls(Jf, e, lam2) + free * (Nf @ (free * pull)), step_limit)
+        g = free * g
+        dq = _cap(_dls(Jf, e - jnp.sum(Jf * g[None, :], -1), lam2) + g, step_limit)
         return jnp.clip(q + dq, lo, hi)
 
     q = jax.lax.fori_loop(0, iters, step, jnp.clip(q_init, lo, hi))

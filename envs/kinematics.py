@@ -144,15 +144,16 @@ def _frames(chain: ArmChain, q: jax.Array) -> tuple[jax.Array, jax.Array]:
     p = jnp.asarray(chain.base_pos, dt)
     Rs, ps = [], []
     for i in range(8):
-        p = p + R @ body_p[i]
-        R = R @ body_R[i]
+        p = p + rm.matvec(R, body_p[i])
+        R = rm.matmul(R, body_R[i])
         if i < 7:  # hinge about jnt_axis through jnt_pos (body frame)
-            p = p + R @ (jpos[i] - jR[i] @ jpos[i])
-            R = R @ jR[i]
+            if np.any(chain.jnt_pos[i]):
+                p = p + rm.matvec(R, jpos[i] - rm.matvec(jR[i], jpos[i]))
+            R = rm.matmul(R, jR[i])
         Rs.append(R)
         ps.append(p)
-    ps.append(p + R @ jnp.asarray(chain.tcp_pos, dt))
-    Rs.append(R @ rm.quat_to_mat(jnp.asarray(chain.tcp_quat, dt)))
+    ps.append(p + rm.matvec(R, jnp.asarray(chain.tcp_pos, dt)))
+    Rs.append(rm.matmul(R, rm.quat_to_mat(jnp.asarray(chain.tcp_quat, dt))))
     return jnp.stack(Rs), jnp.stack(ps)
 
 
@@ -176,8 +177,8 @@ def jacobian(chain: ArmChain, q: jax.Array) -> tuple[jax.Array, jax.Array]:
     """tcp world pose [4, 4] and geometric Jacobian [6, 7] (rows: tcp linear m/rad, angular rad/rad, world)."""
     R, p = _frames(chain, jnp.asarray(q))
     dt = R.dtype
-    axes = jnp.einsum("jab,jb->ja", R[:7], jnp.asarray(chain.jnt_axis, dt))  # [7, 3] world
-    anchors = p[:7] + jnp.einsum("jab,jb->ja", R[:7], jnp.asarray(chain.jnt_pos, dt))
+    axes = rm.matvec(R[:7], jnp.asarray(chain.jnt_axis, dt))  # [7, 3] world
+    anchors = p[:7] + rm.matvec(R[:7], jnp.asarray(chain.jnt_pos, dt))
     jp = jnp.cross(axes, p[8] - anchors)  # [7, 3]
     J = jnp.concatenate([jp.T, axes.T], 0)  # [6, 7]
     return rm.make_pose(R[8], p[8]), J

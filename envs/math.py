@@ -28,6 +28,16 @@ def skew(v: jax.Array) -> jax.Array:
     )
 
 
+def matmul(A: jax.Array, B: jax.Array) -> jax.Array:
+    """A @ B over the last two dims, written as a broadcast multiply-sum (fuses well for 3x3/4x4)."""
+    return jnp.sum(A[..., :, :, None] * B[..., None, :, :], axis=-2)
+
+
+def matvec(A: jax.Array, v: jax.Array) -> jax.Array:
+    """A @ v [..., n] for A [..., n, m], v [..., m], as a broadcast multiply-sum."""
+    return jnp.sum(A * v[..., None, :], axis=-1)
+
+
 def quat_to_mat(q: jax.Array) -> jax.Array:
     """Rotation matrix [..., 3, 3] of quaternion q [..., 4] (w, x, y, z); q is normalized first."""
     q = q / jnp.maximum(_safe_norm(q), _EPS)[..., None]
@@ -58,8 +68,8 @@ def mat_to_quat(R: jax.Array) -> jax.Array:
     c2 = jnp.stack([r02 - r20, r10 + r01, t[..., 2], r21 + r12], -1)
     c3 = jnp.stack([r10 - r01, r02 + r20, r21 + r12, t[..., 3]], -1)
     cands = jnp.stack([c0, c1, c2, c3], -2)  # [..., 4 candidates, 4]
-    k = jnp.argmax(t, axis=-1)
-    q = jnp.take_along_axis(cands, k[..., None, None], axis=-2)[..., 0, :]
+    onehot = jax.nn.one_hot(jnp.argmax(t, axis=-1), 4, dtype=R.dtype)  # select without a gather
+    q = jnp.sum(onehot[..., :, None] * cands, axis=-2)
     q = q / jnp.maximum(_safe_norm(q), _EPS)[..., None]
     return jnp.where(q[..., :1] < 0, -q, q)
 
@@ -89,7 +99,8 @@ def axis_angle_to_mat(axis: jax.Array, angle: jax.Array) -> jax.Array:
     n = axis / jnp.maximum(_safe_norm(axis), _EPS)[..., None]
     K = skew(n)
     s, c = jnp.sin(angle)[..., None, None], jnp.cos(angle)[..., None, None]
-    return jnp.eye(3, dtype=K.dtype) + s * K + (1 - c) * (K @ K)
+    eye = jnp.eye(3, dtype=K.dtype)
+    return eye + s * K + (1 - c) * (n[..., :, None] * n[..., None, :] - eye)  # K^2 = n n^T - I
 
 
 def so3_exp(w: jax.Array) -> jax.Array:
@@ -101,7 +112,7 @@ def so3_exp(w: jax.Array) -> jax.Array:
     a = jnp.where(small, 1.0 - th2 / 6.0, jnp.sin(th) / th)  # sin(t)/t
     b = jnp.where(small, 0.5 - th2 / 24.0, (1.0 - jnp.cos(th)) / th2s)  # (1-cos t)/t^2
     K = skew(w)
-    return jnp.eye(3, dtype=K.dtype) + a[..., None, None] * K + b[..., None, None] * (K @ K)
+    return jnp.eye(3, dtype=K.dtype) + a[..., None, None] * K + b[..., None, None] * matmul(K, K)
 
 
 def so3_log(R: jax.Array) -> jax.Array:
@@ -129,7 +140,7 @@ def pose_inv(T: jax.Array) -> jax.Array:
     """Inverse [..., 4, 4] of rigid transform T [..., 4, 4]: (R^T, -R^T p)."""
     R, p = T[..., :3, :3], T[..., :3, 3]
     Rt = jnp.swapaxes(R, -1, -2)
-    return make_pose(Rt, -jnp.einsum("...ij,...j->...i", Rt, p))
+    return make_pose(Rt, -matvec(Rt, p))
 
 
 def yaw_to_mat(yaw: jax.Array) -> jax.Array:

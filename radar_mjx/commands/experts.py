@@ -1,0 +1,52 @@
+"""`radar-mjx experts`: run the scripted experts (forward plan, then its LIFO reverse) and print success rates.
+
+    radar-mjx experts --task stack_block --rollouts 100 --engine cpu --seed 0
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Literal
+
+from radar_mjx.errors import UsageError
+
+
+@dataclasses.dataclass(frozen=True)
+class ExpertsConfig:
+    task: str = "stack_block"
+    """Task id (see `radar-mjx tasks`), or `all`."""
+    rollouts: int = 10
+    """Seeded rollouts per task, run as one batch of worlds."""
+    engine: Literal["auto", "cpu", "mjx"] = "auto"
+    """Physics engine: `cpu` (MuJoCo C threads), `mjx` (MJX-JAX), `auto` = mjx on a GPU/TPU else cpu."""
+    seed: int = 0
+    """Spawn seed (world w of seed s always gets the same layout)."""
+
+    def validate(self) -> None:
+        from radar_mjx.envs import tasks
+
+        if self.task != "all" and self.task not in tasks.TASKS:
+            raise UsageError(f"--task: unknown task {self.task!r}; known tasks: {', '.join(tasks.TASK_IDS)}, all")
+        if self.rollouts <= 0:
+            raise UsageError(f"--rollouts must be a positive integer, got {self.rollouts}")
+
+
+def run(cfg: ExpertsConfig) -> dict:
+    from radar_mjx.envs import engines, runner, tasks
+
+    engine = engines.default_engine_name() if cfg.engine == "auto" else cfg.engine
+    ids = tasks.TASK_IDS if cfg.task == "all" else (cfg.task,)
+    rows = []
+    for tid in ids:
+        res = runner.run_experts(tasks.get_task(tid), worlds=cfg.rollouts, seed=cfg.seed, engine=engine)
+        s = res.summary()
+        rows.append(s)
+        print(f"{tid:<18} forward {s['forward_success']:6.1%}  reverse {s['reverse_success']:6.1%} "
+              f"({s['reverse_attempts']} attempts)  {s['wall_s']:.1f} s")
+    if len(rows) == 1:
+        r = rows[0]
+        return {"task": r["task"], "rollouts": r["rollouts"], "engine": engine, "seed": cfg.seed,
+                "forward_success": r["forward_success"], "reverse_success": r["reverse_success"]}
+    return {"task": "all", "rollouts": cfg.rollouts, "engine": engine, "seed": cfg.seed,
+            "per_task": {r["task"]: {"forward_success": r["forward_success"],
+                                     "reverse_success": r["reverse_success"]} for r in rows}}

@@ -1,0 +1,67 @@
+"""`radar-mjx render TASK --out FILE.png`: render a task's seeded initial scene headless.
+
+    MUJOCO_GL=egl radar-mjx render container_cup --out scene.png --seed 3
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from typing import Annotated
+
+import tyro
+
+from radar_mjx.errors import UsageError
+
+
+@dataclasses.dataclass(frozen=True)
+class RenderConfig:
+    task: Annotated[str, tyro.conf.Positional]
+    """Task id (see `radar-mjx tasks`)."""
+    out: str = "scene.png"
+    """Output PNG path; written atomically (temp file, then rename)."""
+    seed: int = 0
+    """Spawn seed."""
+    width: int = 640
+    height: int = 480
+    camera: str = "scene"
+    """MJCF camera name."""
+
+    def validate(self) -> None:
+        from radar_mjx.envs import tasks
+
+        if self.task not in tasks.TASKS:
+            raise UsageError(f"--task: unknown task {self.task!r}; known tasks: {', '.join(tasks.TASK_IDS)}")
+        if self.width <= 0 or self.height <= 0:
+            raise UsageError(f"--width/--height must be positive, got {self.width}x{self.height}")
+        if not self.out.lower().endswith(".png"):
+            raise UsageError(f"--out must be a .png file, got {self.out!r}")
+
+
+def run(cfg: RenderConfig) -> dict:
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    import mujoco
+    from PIL import Image
+
+    from radar_mjx.envs import scene, spawn, tasks
+
+    t = tasks.get_task(cfg.task)
+    m, info, _ = scene.build_scene(t.objects)
+    m.vis.global_.offwidth = max(m.vis.global_.offwidth, cfg.width)
+    m.vis.global_.offheight = max(m.vis.global_.offheight, cfg.height)
+    qpos, mpos, mquat = spawn.initial_state(t, info, spawn.sample_layouts(t, spawn.world_keys(cfg.seed, 1)))
+    d = mujoco.MjData(m)
+    d.qpos[:], d.mocap_pos[:], d.mocap_quat[:] = qpos[0], mpos[0], mquat[0]
+    mujoco.mj_forward(m, d)
+    r = mujoco.Renderer(m, cfg.height, cfg.width)
+    try:
+        r.update_scene(d, camera=cfg.camera)
+        rgb = r.render()
+    finally:
+        r.close()
+    out = os.path.abspath(cfg.out)
+    os.makedirs(os.path.dirname(out), exist_ok=True)
+    tmp = out + ".tmp.png"
+    Image.fromarray(rgb).save(tmp)
+    os.replace(tmp, out)
+    return {"task": cfg.task, "seed": cfg.seed, "out": out, "width": cfg.width, "height": cfg.height}

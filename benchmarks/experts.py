@@ -17,6 +17,14 @@ import sys
 import time
 
 
+def _write(path: str, obj: dict) -> None:
+    """Atomic JSON write (rewritten after every row, so a killed run keeps what it measured)."""
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    with open(path + ".tmp", "w") as f:
+        json.dump(obj, f, indent=1)
+    os.replace(path + ".tmp", path)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--rollouts", type=int, default=100)
@@ -35,6 +43,12 @@ def main() -> int:
 
     ids = tasks.TASK_IDS if args.tasks == "all" else tuple(args.tasks.split(","))
     rows = []
+    out = {
+        "benchmark": "experts", "rollouts": args.rollouts, "engine": args.engine, "seed": args.seed,
+        "machine": platform.node(), "cpu_count": os.cpu_count(), "jax": jax.__version__,
+        "jax_backend": jax.default_backend(), "devices": [str(d) for d in jax.devices()],
+        "mujoco": mujoco.__version__, "python": sys.version.split()[0], "tasks": rows,
+    }
     print(f"| task | forward | reverse (of fwd successes) | wall s |", flush=True)
     print("|---|---|---|---|", flush=True)
     t0 = time.perf_counter()
@@ -45,17 +59,8 @@ def main() -> int:
         rows.append(s)
         print(f"| {tid} | {s['forward_success']:.2f} | {s['reverse_success']:.2f} ({s['reverse_attempts']}) "
               f"| {s['wall_s']:.1f} |", flush=True)
-    out = {
-        "benchmark": "experts", "rollouts": args.rollouts, "engine": args.engine, "seed": args.seed,
-        "machine": platform.node(), "cpu_count": os.cpu_count(), "jax": jax.__version__,
-        "jax_backend": jax.default_backend(), "devices": [str(d) for d in jax.devices()],
-        "mujoco": mujoco.__version__, "python": sys.version.split()[0],
-        "total_wall_s": round(time.perf_counter() - t0, 1), "tasks": rows,
-    }
-    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-    with open(args.out + ".tmp", "w") as f:
-        json.dump(out, f, indent=1)
-    os.replace(args.out + ".tmp", args.out)
+        out["total_wall_s"] = round(time.perf_counter() - t0, 1)
+        _write(args.out, out)
     print(json.dumps({"out": args.out, "total_wall_s": out["total_wall_s"]}))
     return 0
 

@@ -202,9 +202,9 @@ def _check_nworld(nworld: int) -> int:
 
 
 def _check_nsub(nsub) -> None:
-    if isinstance(nsub, (bool, np.bool_)) or (
-        isinstance(nsub, (int, np.integer)) and nsub < 1
-    ) or isinstance(nsub, float):
+    """nsub must be an int >= 1 (a traced int inside a caller's jit passes unchecked)."""
+    bad_type = isinstance(nsub, (bool, np.bool_, float, np.floating))
+    if bad_type or (isinstance(nsub, (int, np.integer)) and nsub < 1):
         raise ValueError(f"nsub must be an int >= 1, got {nsub!r}")
 
 

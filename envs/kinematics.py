@@ -60,16 +60,22 @@ class ArmChain:
     tcp_quat: np.ndarray
     q_home: np.ndarray
 
-    def _key(self) -> tuple:
-        return tuple(
-            (f.name, np.asarray(getattr(self, f.name)).tobytes()) for f in dataclasses.fields(self)
-        )
+    def __post_init__(self):
+        # Read-only arrays and a content key computed once: jit hashes static args on every call.
+        for f in dataclasses.fields(self):
+            a = np.array(getattr(self, f.name))
+            a.flags.writeable = False
+            object.__setattr__(self, f.name, a)
+        key = tuple((f.name, a.dtype.str, a.shape, a.tobytes())
+                    for f in dataclasses.fields(self) for a in [getattr(self, f.name)])
+        object.__setattr__(self, "_key", key)
+        object.__setattr__(self, "_hash", hash(key))
 
     def __hash__(self) -> int:
-        return hash(self._key())
+        return self._hash
 
     def __eq__(self, other: object) -> bool:
-        return isinstance(other, ArmChain) and self._key() == other._key()
+        return isinstance(other, ArmChain) and (self is other or self._key == other._key)
 
     @classmethod
     def from_model(cls, m: mujoco.MjModel) -> "ArmChain":
@@ -174,7 +180,7 @@ def fk(chain: ArmChain, q: jax.Array) -> jax.Array:
 
 
 def jacobian(chain: ArmChain, q: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """tcp world pose [4, 4] and geometric Jacobian [6, 7] (rows: tcp linear m/rad, angular rad/rad, world)."""
+    """tcp world pose [4, 4] and geometric Jacobian [6, 7] of q [7] (rows: linear m/rad, angular; world)."""
     R, p = _frames(chain, jnp.asarray(q))
     dt = R.dtype
     axes = rm.matvec(R[:7], jnp.asarray(chain.jnt_axis, dt))  # [7, 3] world

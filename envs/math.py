@@ -9,14 +9,20 @@ Every function accepts leading batch dims ([..., 4], [..., 3, 3], ...) and is sa
 import jax
 import jax.numpy as jnp
 
-_EPS = 1e-12
+_TINY_SQ = 1e-30  # squared norms below this count as zero (above float32's smallest normal)
 
 
-def _safe_norm(v: jax.Array, axis: int = -1) -> jax.Array:
-    """Euclidean norm [...] with a zero-safe gradient."""
-    sq = jnp.sum(v * v, axis=axis)
-    ok = sq > _EPS
+def _safe_norm(v: jax.Array) -> jax.Array:
+    """Euclidean norm [...] over the last axis, with a zero-safe gradient."""
+    sq = jnp.sum(v * v, axis=-1)
+    ok = sq > _TINY_SQ
     return jnp.where(ok, jnp.sqrt(jnp.where(ok, sq, 1.0)), 0.0)
+
+
+def _normalize(v: jax.Array) -> jax.Array:
+    """v / |v| over the last axis; a zero vector is returned unchanged."""
+    n = _safe_norm(v)[..., None]
+    return v / jnp.where(n > 0, n, 1.0)
 
 
 def skew(v: jax.Array) -> jax.Array:
@@ -40,7 +46,7 @@ def matvec(A: jax.Array, v: jax.Array) -> jax.Array:
 
 def quat_to_mat(q: jax.Array) -> jax.Array:
     """Rotation matrix [..., 3, 3] of quaternion q [..., 4] (w, x, y, z); q is normalized first."""
-    q = q / jnp.maximum(_safe_norm(q), _EPS)[..., None]
+    q = _normalize(q)
     w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     r0 = jnp.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1)
     r1 = jnp.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1)
@@ -70,7 +76,7 @@ def mat_to_quat(R: jax.Array) -> jax.Array:
     cands = jnp.stack([c0, c1, c2, c3], -2)  # [..., 4 candidates, 4]
     onehot = jax.nn.one_hot(jnp.argmax(t, axis=-1), 4, dtype=R.dtype)  # select without a gather
     q = jnp.sum(onehot[..., :, None] * cands, axis=-2)
-    q = q / jnp.maximum(_safe_norm(q), _EPS)[..., None]
+    q = _normalize(q)
     return jnp.where(q[..., :1] < 0, -q, q)
 
 
@@ -96,7 +102,7 @@ def quat_conj(q: jax.Array) -> jax.Array:
 
 def axis_angle_to_mat(axis: jax.Array, angle: jax.Array) -> jax.Array:
     """Rodrigues rotation [..., 3, 3] about axis [..., 3] (normalized here) by angle [...] rad."""
-    n = axis / jnp.maximum(_safe_norm(axis), _EPS)[..., None]
+    n = _normalize(axis)
     K = skew(n)
     s, c = jnp.sin(angle)[..., None, None], jnp.cos(angle)[..., None, None]
     eye = jnp.eye(3, dtype=K.dtype)

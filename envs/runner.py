@@ -109,12 +109,13 @@ def run_plan(task: TaskSpec, engine, sim, plan: tuple[Subtask, ...], init_ro, q_
     steps = 0
     holds = jax.jit(lambda ro, init, sub: predicates.subtask_holds(task, info, sub, ro, init)
                     & predicates.settled(info, ro), static_argnums=2)
-    sd = np.asarray(engine.sensordata(sim))
+    host = engine.name == "cpu"   # cpu engine takes numpy controls; mjx keeps everything on device
+    sd = jnp.asarray(engine.sensordata(sim))
     for si, sub in enumerate(plan):
-        counter = np.zeros(w, np.int32)
+        counter = jnp.zeros(w, jnp.int32)
         nph = experts.n_phases(sub)
         for phase in range(nph):
-            ro = predicates.readout(info, jnp.asarray(sd))
+            ro = predicates.readout(info, sd)
             start_pos = ro.tcp_pos
             tcp_R = jax.vmap(lambda qq: kinematics.fk(chain, qq))(q_cmd)[:, :3, :3]
             start_yaw = jnp.arctan2(tcp_R[:, 1, 1], tcp_R[:, 0, 1])  # hand y axis heading
@@ -122,22 +123,21 @@ def run_plan(task: TaskSpec, engine, sim, plan: tuple[Subtask, ...], init_ro, q_
             n = int(np.ceil((prog.duration + (experts.SETTLE_S if phase == nph - 1 else 0.2)) / scene_lib.CTRL_DT_S))
             for k in range(n):
                 ctrl, q_cmd, tpos, tyaw, grip = _control(chain, prog, k * scene_lib.CTRL_DT_S, q_cmd)
-                ctrl_np = np.asarray(ctrl)
-                sim = engine.step(sim, ctrl_np, scene_lib.N_SUBSTEPS)
-                sd = np.asarray(engine.sensordata(sim))
+                ctrl_in = np.asarray(ctrl) if host else ctrl
+                sim = engine.step(sim, ctrl_in, scene_lib.N_SUBSTEPS)
+                sd = jnp.asarray(engine.sensordata(sim))
                 steps += 1
                 if phase == nph - 1:
-                    h = np.asarray(holds(predicates.readout(info, jnp.asarray(sd)), init_ro, sub))
-                    counter = np.where(h, counter + 1, 0)
+                    counter = predicates.hold_update(counter, holds(predicates.readout(info, sd), init_ro, sub))
                 if record:
-                    rec.sensordata.append(sd)
-                    rec.ctrl.append(ctrl_np)
+                    rec.sensordata.append(np.asarray(sd))
+                    rec.ctrl.append(np.asarray(ctrl))
                     rec.target_pos.append(np.asarray(tpos))
                     rec.target_yaw.append(np.asarray(tyaw))
                     rec.grip.append(np.asarray(grip))
                     rec.subtask.append(si)
-        ok[:, si] = counter >= PLAN_HOLD
-    ro = predicates.readout(info, jnp.asarray(sd))
+        ok[:, si] = np.asarray(counter) >= PLAN_HOLD
+    ro = predicates.readout(info, sd)
     final = np.asarray(predicates.plan_holds(task, info, plan, ro, init_ro))
     return sim, q_cmd, ok, ok.all(1) & final, rec, steps
 
@@ -158,10 +158,10 @@ def run_experts(task: TaskSpec, *, worlds: int, seed: int = 0, engine: str = "cp
     t0 = time.perf_counter()
     sim = eng.reset(init)
     # Let objects settle before the plan starts (0.2 s, arm holding home).
+    ctrl0_in = ctrl0 if eng.name == "cpu" else jnp.asarray(ctrl0)
     for _ in range(10):
-        sim = eng.step(sim, ctrl0, scene_lib.N_SUBSTEPS)
-    sd = np.asarray(eng.sensordata(sim))
-    init_ro = predicates.readout(info, jnp.asarray(sd))
+        sim = eng.step(sim, ctrl0_in, scene_lib.N_SUBSTEPS)
+    init_ro = predicates.readout(info, jnp.asarray(eng.sensordata(sim)))
     q_cmd = jnp.tile(jnp.asarray(scene_lib.Q_HOME), (worlds, 1))
     recs = {}
     sim, q_cmd, f_sub, f_ok, rec, n1 = run_plan(task, eng, sim, task.forward, init_ro, q_cmd, record=record)

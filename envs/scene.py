@@ -20,6 +20,7 @@ import functools
 import os
 import xml.etree.ElementTree as ET
 
+import jax.numpy as jnp
 import mujoco
 import numpy as np
 
@@ -77,6 +78,22 @@ class SceneInfo:
 
     def boxes(self) -> tuple[str, ...]:
         return tuple(o.name for o in self.objects if o.kind == "box")
+
+    def object_bodies(self) -> dict[int, list[str]]:
+        """Object id (1..K, in `objects` order) -> names of the MuJoCo bodies that make it up."""
+        return {k + 1: [o.name] + ([f"{o.name}_lid"] if o.kind == "box" else []) for k, o in enumerate(self.objects)}
+
+    def tracked_bodies(self) -> tuple[str, ...]:
+        """Every object body with pose sensors, in object order (the body axis of `body_poses`)."""
+        return tuple(b for bodies in self.object_bodies().values() for b in bodies)
+
+    def body_poses(self, sensordata, names: tuple[str, ...] | None = None):
+        """World poses of bodies from sensors: pos [..., B, 3], quat [..., B, 4] (w,x,y,z)."""
+        names = self.tracked_bodies() if names is None else names
+        xp = np if isinstance(sensordata, np.ndarray) else jnp
+        pos = xp.stack([self.sensor(sensordata, f"{b}_pos") for b in names], -2)
+        quat = xp.stack([self.sensor(sensordata, f"{b}_quat") for b in names], -2)
+        return pos, quat
 
 
 def _contact_cap(objects: tuple[objs.ObjectSpec, ...]) -> int:
@@ -138,6 +155,9 @@ def build_mjcf(objects: tuple[objs.ObjectSpec, ...], model_name: str = "radar_sc
         if o.movable:
             ET.SubElement(sensor, "framelinvel", {"name": f"{o.name}_linvel", "objtype": "xbody", "objname": o.name})
         if o.kind == "box":
+            ET.SubElement(sensor, "framepos", {"name": f"{o.name}_lid_pos", "objtype": "xbody", "objname": f"{o.name}_lid"})
+            ET.SubElement(sensor, "framequat", {"name": f"{o.name}_lid_quat", "objtype": "xbody",
+                                                "objname": f"{o.name}_lid"})
             ET.SubElement(sensor, "jointpos", {"name": f"{o.name}_hinge_q", "joint": f"{o.name}_hinge"})
             ET.SubElement(sensor, "jointvel", {"name": f"{o.name}_hinge_qd", "joint": f"{o.name}_hinge"})
             ET.SubElement(sensor, "framepos", {"name": f"{o.name}_knob_pos", "objtype": "site",

@@ -12,6 +12,7 @@
   This file is a fragment: scene.py inserts it into a full scene with the table and objects.
 -->
 <mujoco model="radar_panda">
+  <compiler angle="radian" autolimits="true"/>
   <default>
     <default class="arm">
       <joint type="hinge" axis="0 0 1" armature="0.1" damping="40" range="-2.8973 2.8973"/>

@@ -269,8 +269,9 @@ def test_cpu_mocap_pose_per_world_is_respected():
     _assert_close(box[:, 2], np.full(W, 2 * _TRAY_HALF[2] + _BOX_HALF), "box0 z on its tray", 1e-3)
 
 
-def test_cpu_is_finite_flags_blown_up_world_and_reset_where_repairs_it():
+def test_cpu_is_finite_flags_blown_up_world_and_reset_where_repairs_it(tmp_path, monkeypatch):
     """A NaN world is reported by is_finite, does not disturb the others, and reset_where fixes it."""
+    monkeypatch.chdir(tmp_path)  # MuJoCo appends its warnings to ./MUJOCO_LOG.TXT
     m, W = _scene(), 2
     eng = CpuEngine(m, W, nthread=2)
     init = _init(m, W)
@@ -342,7 +343,7 @@ def test_mjx_matches_cpu_on_the_same_controls(mjx_engine):
         # Targets stay within reach of the servos' force limits: where an actuator saturates at its
         # forcerange, MuJoCo C drops its kv from the implicitfast damping and MJX-JAX does not, so
         # the engines then differ by design (~6% of a wrist's velocity change per substep).
-        wave = np.array([0.15, 0.1, 0.1, -0.1, 0.0, 0.03, 0.0]) * np.sin(np.pi * (k + 1) / 8)
+        wave = np.array([0.1, 0.08, 0.08, -0.08, 0.0, 0.03, 0.0]) * np.sin(np.pi * (k + 1) / 8)
         ctrl = _hold(W, _HOME + wave * np.array([[1.0], [0.7]]))  # the two worlds move differently
         s_mjx, s_cpu = mj.step(s_mjx, ctrl, _NSUB), cpu.step(s_cpu, ctrl, _NSUB)
         for name in names:

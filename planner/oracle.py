@@ -1,0 +1,235 @@
+"""`scene-oracle`: the embedded default backend. It answers every stage from simulator state,
+as JSON text that goes through the same parsing and validation as a model's replies.
+
+    ground       objects of the scene with their shape, lid state and support (on what each rests)
+    plan         the first feasible candidate (its first goal does not hold yet), decomposed by
+                 the task grammar: task.forward, its LIFO reverse, mask = object + destination
+                 (distractors excluded), demos ranked by shape match
+    vqa_question the phrase table of vqa.question_for
+    vqa_answer   natural-language text from the ground-truth predicates (predicates.plan_holds)
+    decode       a leading yes/no of the answer read back as 'true'/'false'
+
+Optional error rates study how a noisy VLM corrupts data: `false_positive` = P(verdict true |
+goal does not hold), `false_negative` = P(verdict false | goal holds) (both applied to the
+answer, so the verdict follows), `wrong_object` = P(a forward step acts on another grounded
+object than the grammar's; the reverse still undoes the corrupted forward, so some such plans
+pass validation and some are refused). Every stage draws from one seeded numpy Generator in
+request order, the same number of draws whatever the rates, so runs that differ only in a
+rate corrupt the same worlds.
+
+Predicates run once per (scene, subtask) group over a stacked [G, ...] Readout, not per world.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+from collections.abc import Sequence
+
+import numpy as np
+
+from radar_mjx.envs import predicates
+from radar_mjx.envs.objects import ObjectSpec
+from radar_mjx.envs.predicates import Readout
+from radar_mjx.envs.tasks import INITIAL, TASKS, Subtask, TaskSpec, lifo_reverse, subtask_text
+from radar_mjx.planner import schema, vqa
+from radar_mjx.planner.backend import (AnswerRequest, DecodeRequest, GroundRequest, PlanRequest, QuestionRequest,
+                                       Reply, register_backend)
+from radar_mjx.planner.schema import GroundedObject, Grounding, Plan, Step, TaskProposal, segment_id
+from radar_mjx.planner.validate import DemoCatalog
+from radar_mjx.planner.worlds import stack
+
+
+@dataclasses.dataclass(frozen=True)
+class OracleConfig:
+    """seed: of the error Generator. false_positive, false_negative: verdict error rates.
+    wrong_object: per forward step, probability of acting on another grounded object."""
+
+    seed: int = 0
+    false_positive: float = 0.0
+    false_negative: float = 0.0
+    wrong_object: float = 0.0
+
+    def __post_init__(self):
+        for f in ("false_positive", "false_negative", "wrong_object"):
+            v = getattr(self, f)
+            if not 0.0 <= v <= 1.0:
+                raise ValueError(f"{f} must be a probability in [0, 1], got {v}")
+
+
+@functools.lru_cache(maxsize=64)
+def scene_spec(objects: tuple[ObjectSpec, ...]) -> TaskSpec:
+    """A task-less TaskSpec over a scene's objects (for object labels and predicate calls)."""
+    return TaskSpec(id="scene", title="scene", instruction="", objects=objects, placements=(), forward=())
+
+
+def _groups(keys: Sequence) -> dict:
+    out: dict = {}
+    for i, k in enumerate(keys):
+        out.setdefault(k, []).append(i)
+    return out
+
+
+def _holds(info, sub: Subtask, ro: Readout, init: Readout) -> np.ndarray:
+    """[G] bool: subtask goal holds, batched over a stacked group."""
+    return np.asarray(predicates.subtask_holds(scene_spec(info.objects), info, sub, ro, init), bool)
+
+
+def truth(infos, goals: Sequence[tuple[Subtask, ...]], ros: Sequence[Readout], inits: Sequence[Readout]) -> np.ndarray:
+    """Ground truth of each check's goal (predicates.plan_holds), batched per (scene, goal):
+    returns [n, S] per-final-subtask truth padded with True, as (all_true [n], per_sub list)."""
+    n = len(goals)
+    per: list[list[bool]] = [[] for _ in range(n)]
+    for (objects, goal), idx in _groups([(i.objects, g) for i, g in zip(infos, goals)]).items():
+        info = infos[idx[0]]
+        ro, init = stack([ros[i] for i in idx]), stack([inits[i] for i in idx])
+        for s in predicates.final_subtasks(goal):
+            h = _holds(info, s, ro, init)
+            for j, i in enumerate(idx):
+                per[i].append(bool(h[j]))
+    return np.array([all(p) for p in per], bool), per
+
+
+def oracle_truth(checks) -> np.ndarray:
+    """[n] bool: does each VqaCheck's goal hold (the scene-oracle's ground truth)?"""
+    t, _ = truth([c.info for c in checks], [c.goal for c in checks], [c.readout for c in checks],
+                 [c.init for c in checks])
+    return t
+
+
+def rank_demos(library: DemoCatalog | None, skill: str, shapes: tuple[str, ...]) -> tuple[str, ...]:
+    """Library demos of `skill` (action match), most shared shape attributes first (geometry)."""
+    if library is None:
+        return ()
+    demos = library.demos(skill)
+    order = sorted(range(len(demos)), key=lambda i: -sum(s in demos[i].shapes for s in shapes))
+    return tuple(demos[i].id for i in order)
+
+
+@register_backend("scene-oracle")
+class SceneOracle:
+    """Embedded backend answering from simulator state (see module docstring)."""
+
+    name = "scene-oracle"
+    needs_images = False
+
+    def __init__(self, config: OracleConfig | None = None, **kwargs):
+        if config is not None and kwargs:
+            raise ValueError("pass either config= or keyword rates, not both")
+        self.config = config or OracleConfig(**kwargs)
+        self.rng = np.random.default_rng(self.config.seed)
+
+    # --- stage 1: grounding ------------------------------------------------------------------
+
+    async def ground(self, reqs: Sequence[GroundRequest]) -> list[Reply]:
+        out: list[Reply | None] = [None] * len(reqs)
+        for objects, idx in _groups([r.world.info.objects for r in reqs]).items():
+            info = reqs[idx[0]].world.info
+            ro = stack([reqs[i].world.readout for i in idx])
+            on = np.full((len(idx), len(objects)), "table", dtype=object)
+            for a, oa in enumerate(objects):
+                if not oa.movable:
+                    continue
+                for b, ob in enumerate(objects):
+                    if a == b:
+                        continue
+                    skill = {"container": "pick_place", "tray": "pick_place", "target_pad": "push",
+                             "cube": "stack"}.get(ob.kind)
+                    if skill is None:
+                        continue
+                    h = _holds(info, Subtask(skill, oa.name, ob.name), ro, ro)
+                    on[h, a] = segment_id(b)
+                centre = ro.obj_pos[:, a] + np.array([0.0, 0.0, 0.02])
+                held = (ro.finger <= predicates.OPEN_FINGERS) & (
+                    np.linalg.norm(centre - ro.tcp_pos, axis=-1) < predicates.FREE_HAND_DIST)
+                on[held, a] = "gripper"
+            for j, i in enumerate(idx):
+                objs = []
+                for k, o in enumerate(objects):
+                    if o.kind == "box":
+                        lid = float(ro.lid[j, k])
+                        state = ("closed" if lid < predicates.LID_CLOSED_MAX
+                                 else "open" if lid > predicates.LID_OPEN_MIN else "ajar")
+                        art = "hinged_lid"
+                    else:
+                        state, art = "n/a", "none"
+                    objs.append(GroundedObject(segment_id(k), o.label, o.shape, art, state, str(on[j, k])))
+                out[i] = Reply(schema.to_json(Grounding(tuple(objs))))
+        return out
+
+    # --- stage 2: task choice + decomposition ------------------------------------------------
+
+    async def plan(self, reqs: Sequence[PlanRequest]) -> list[Reply]:
+        n = len(reqs)
+        feasible: list[dict[str, bool]] = [dict() for _ in range(n)]
+        for objects, idx in _groups([r.world.info.objects for r in reqs]).items():
+            info = reqs[idx[0]].world.info
+            ro = stack([reqs[i].world.readout for i in idx])
+            for tid in sorted({c.task_id for i in idx for c in reqs[i].candidates}):
+                first = TASKS[tid].forward[0]
+                done = _holds(info, first, ro, ro)
+                for j, i in enumerate(idx):
+                    feasible[i][tid] = not bool(done[j])
+        out = []
+        for i, r in enumerate(reqs):
+            # Fixed draws per world whatever the rates: one uniform + one index per step (max 2 steps).
+            u = self.rng.random(2)
+            pick = self.rng.integers(1 << 30, size=2)
+            choice = next((c for c in r.candidates if feasible[i].get(c.task_id)), None)
+            if choice is None:
+                plan = Plan(TaskProposal("", "", "every candidate's goal already holds"), (), ())
+                out.append(Reply(schema.to_json(plan)))
+                continue
+            out.append(Reply(schema.to_json(self._decompose(r, TASKS[choice.task_id], u, pick))))
+        return out
+
+    def _decompose(self, r: PlanRequest, task: TaskSpec, u: np.ndarray, pick: np.ndarray) -> Plan:
+        info = r.world.info
+        spec = scene_spec(info.objects)
+        sid = {o.name: segment_id(k) for k, o in enumerate(info.objects)}
+        grounded = [o.id for o in r.grounding.objects]
+        names = {segment_id(k): o.name for k, o in enumerate(info.objects)}
+        forward = []
+        for j, s in enumerate(task.forward):
+            obj = s.obj
+            if j < len(u) and u[j] < self.config.wrong_object:
+                others = [g for g in grounded if g != sid[s.obj] and g in names]
+                if others:
+                    obj = names[others[int(pick[j]) % len(others)]]
+            forward.append(Subtask(s.skill, obj, s.dest))
+
+        def step(s: Subtask) -> Step:
+            rel = (sid[s.obj],) + ((sid[s.dest],) if s.dest and s.dest != INITIAL else ())
+            shapes = tuple(info.objects[info.object_index(x)].shape for x in (s.obj, s.dest) if x in sid)
+            return Step(s.skill, sid[s.obj], sid.get(s.dest, s.dest), rank_demos(r.library, s.skill, shapes), rel,
+                        subtask_text(spec, s))
+
+        return Plan(TaskProposal(task.id, task.instruction, "the highest-ranked candidate whose goal does not hold yet"),
+                    tuple(step(s) for s in forward), tuple(step(s) for s in lifo_reverse(tuple(forward))))
+
+    # --- stage 3-5: success check ------------------------------------------------------------
+
+    async def vqa_question(self, reqs: Sequence[QuestionRequest]) -> list[Reply]:
+        return [Reply(json.dumps({"question": vqa.question_for(r.check.info, r.check.goal)})) for r in reqs]
+
+    async def vqa_answer(self, reqs: Sequence[AnswerRequest]) -> list[Reply]:
+        checks = [r.check for r in reqs]
+        ok, per = truth([c.info for c in checks], [c.goal for c in checks], [c.readout for c in checks],
+                        [c.init for c in checks])
+        u = self.rng.random(len(reqs))
+        cfg = self.config
+        claim = np.where(ok, u >= cfg.false_negative, u < cfg.false_positive)
+        return [Reply(json.dumps({"answer": vqa.answer_for(c.info, predicates.final_subtasks(c.goal), per[i],
+                                                           bool(claim[i]))}))
+                for i, c in enumerate(checks)]
+
+    async def decode(self, reqs: Sequence[DecodeRequest]) -> list[Reply]:
+        out = []
+        for r in reqs:
+            word = vqa.read_answer(r.answer)
+            out.append(Reply(json.dumps({"verdict": word}) if word in schema.VERDICTS else word))
+        return out
+
+    async def aclose(self) -> None:
+        return None

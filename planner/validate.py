@@ -1,0 +1,190 @@
+"""Semantic checks of a grounding and a plan; each failure is a `Rejection` with a reason.
+
+Nothing here raises on model output: a refused plan makes that world re-plan (the planner
+bounds the attempts). Codes (counted per round by the planner):
+
+    unknown_object   an id not in the grounding (or not a segment of the scene)
+    duplicate_object the grounding lists one id twice
+    unknown_skill    a skill outside envs.tasks.SKILLS
+    unknown_task     the plan's task is not one of the candidates offered
+    no_feasible_task the model says no candidate is feasible (empty task id, no steps)
+    empty_plan       a task but no forward steps
+    bad_argument     an argument of the wrong kind (e.g. pick_place into a cube, push a box)
+    bad_mask         the relevant-object mask misses the step's object or destination
+    no_demos         the library has no demo for a step's skill, or the step names none
+    unknown_demo     a demo id not in the library for that skill
+    not_lifo         the reverse plan is not the LIFO inverse of the forward plan
+
+The demo library is anything mapping `skill -> demo ids` (`DemoCatalog.from_mapping`); the
+affordance library (datasets/) provides it, the planner only needs ids and short notes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping, Sequence
+
+from radar_mjx.envs.objects import ObjectSpec
+from radar_mjx.envs.tasks import INITIAL, SKILLS, Subtask, lifo_reverse
+from radar_mjx.planner.schema import Grounding, Plan, Result, Step, segment_index
+
+LID_SKILLS = ("open_lid", "close_lid")
+DEST_KINDS = {  # forward destination kinds per skill (reverse steps go to INITIAL)
+    "pick_place": ("container", "tray"),
+    "push": ("target_pad",),
+    "stack": ("cube",),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class DemoRef:
+    """One library demo as the planner sees it: id, skill, a one-line note and the shape
+    attributes of the objects it was recorded on (used to rank by geometric similarity)."""
+
+    id: str
+    skill: str
+    text: str = ""
+    shapes: tuple[str, ...] = ()
+
+
+@dataclasses.dataclass(frozen=True)
+class DemoCatalog:
+    """Demo ids per skill, in library order: by_skill {skill: (DemoRef, ...)}."""
+
+    by_skill: Mapping[str, tuple[DemoRef, ...]]
+
+    @staticmethod
+    def from_mapping(m: Mapping[str, Sequence[str | DemoRef]]) -> "DemoCatalog":
+        """From {skill: [demo id or DemoRef, ...]}; plain ids get empty notes."""
+        out = {}
+        for skill, demos in m.items():
+            out[skill] = tuple(d if isinstance(d, DemoRef) else DemoRef(str(d), skill) for d in demos)
+        return DemoCatalog(out)
+
+    def demos(self, skill: str) -> tuple[DemoRef, ...]:
+        return tuple(self.by_skill.get(skill, ()))
+
+    def ids(self, skill: str) -> tuple[str, ...]:
+        return tuple(d.id for d in self.demos(skill))
+
+
+def as_catalog(library) -> DemoCatalog | None:
+    """None, a DemoCatalog, or a {skill: ids} mapping -> DemoCatalog | None."""
+    if library is None or isinstance(library, DemoCatalog):
+        return library
+    return DemoCatalog.from_mapping(library)
+
+
+def validate_grounding(g: Grounding, n_segments: int) -> Result[Grounding]:
+    """Ids must be segments o1..o{n_segments}, each listed once; names must not be empty."""
+    seen = set()
+    for i, o in enumerate(g.objects):
+        k = segment_index(o.id)
+        if not 0 <= k < n_segments:
+            return Result.fail("unknown_object", f"objects[{i}].id {o.id!r} is not a segment (o1..o{n_segments})")
+        if o.id in seen:
+            return Result.fail("duplicate_object", f"objects[{i}].id {o.id!r} is listed twice")
+        if not o.name.strip():
+            return Result.fail("schema", f"objects[{i}].name is empty")
+        seen.add(o.id)
+    if not g.objects:
+        return Result.fail("schema", "the grounding lists no objects")
+    return Result(g)
+
+
+def _kind(objects: tuple[ObjectSpec, ...], sid: str) -> str:
+    return objects[segment_index(sid)].kind
+
+
+def check_step(step: Step, where: str, grounding: Grounding, objects: tuple[ObjectSpec, ...],
+               library: DemoCatalog | None, *, reverse: bool) -> Result[Step]:
+    """Ids, skill, argument kinds, mask and demos of one step. `where` names it ('forward[0]')."""
+    ids = set(grounding.ids)
+    if step.skill not in SKILLS:
+        return Result.fail("unknown_skill", f"{where}.skill {step.skill!r}; known: {', '.join(SKILLS)}")
+    if step.obj not in ids:
+        return Result.fail("unknown_object", f"{where}.obj {step.obj!r} is not in the grounding {sorted(ids)}")
+    kind = _kind(objects, step.obj)
+    if step.skill in LID_SKILLS:
+        if kind != "box":
+            return Result.fail("bad_argument", f"{where}: {step.skill} needs a box with a lid, {step.obj} is a {kind}")
+        if step.dest:
+            return Result.fail("bad_argument", f"{where}.dest must be '' for {step.skill}, got {step.dest!r}")
+    else:
+        if kind not in ("cube", "cup", "laptop"):
+            return Result.fail("bad_argument", f"{where}: {step.skill} needs a movable object, {step.obj} is a {kind}")
+        if step.dest == INITIAL:
+            if not reverse:
+                return Result.fail("bad_argument", f"{where}.dest '{INITIAL}' only belongs in the reverse plan")
+            if step.skill == "stack":
+                return Result.fail("bad_argument", f"{where}: stack cannot go to '{INITIAL}' (use pick_place)")
+        elif step.dest not in ids:
+            return Result.fail("unknown_object", f"{where}.dest {step.dest!r} is not in the grounding {sorted(ids)}")
+        elif step.dest == step.obj:
+            return Result.fail("bad_argument", f"{where}: obj and dest are the same object {step.obj}")
+        else:
+            dkind = _kind(objects, step.dest)
+            if dkind not in DEST_KINDS[step.skill]:
+                return Result.fail("bad_argument", f"{where}: {step.skill} destination must be a "
+                                   f"{' or '.join(DEST_KINDS[step.skill])}, {step.dest} is a {dkind}")
+    for r in step.relevant:
+        if r not in ids:
+            return Result.fail("unknown_object", f"{where}.relevant {r!r} is not in the grounding {sorted(ids)}")
+    need = [step.obj] + ([step.dest] if step.dest in ids else [])
+    missing = [n for n in need if n not in step.relevant]
+    if missing:
+        return Result.fail("bad_mask", f"{where}.relevant {list(step.relevant)} misses {missing}")
+    if library is not None:
+        known = library.ids(step.skill)
+        if not known:
+            return Result.fail("no_demos", f"{where}: the library has no demo for skill {step.skill}")
+        if not step.demo_ids:
+            return Result.fail("no_demos", f"{where}.demo_ids is empty; choose from {list(known)}")
+        for d in step.demo_ids:
+            if d not in known:
+                return Result.fail("unknown_demo", f"{where}.demo_ids {d!r} is not a {step.skill} demo; "
+                                   f"known: {list(known)}")
+    return Result(step)
+
+
+def as_subtask(step: Step) -> Subtask:
+    """The (skill, obj, dest) triple of a step, over segment ids."""
+    return Subtask(step.skill, step.obj, step.dest)
+
+
+def check_lifo(forward: Sequence[Step], reverse: Sequence[Step]) -> Result[None]:
+    """Reverse step j must undo forward step N-j+1 (envs.tasks.lifo_reverse)."""
+    want = lifo_reverse(tuple(as_subtask(s) for s in forward))
+    if len(reverse) != len(want):
+        return Result.fail("not_lifo", f"reverse has {len(reverse)} steps, the LIFO inverse of the "
+                           f"{len(forward)}-step forward plan has {len(want)}")
+    n = len(forward)
+    for j, (got, w) in enumerate(zip(reverse, want)):
+        if as_subtask(got) != w:
+            need = Step(w.skill, w.obj, w.dest).signature()
+            return Result.fail("not_lifo", f"reverse[{j}] is {got.signature()}; undoing forward[{n - 1 - j}] "
+                               f"({forward[n - 1 - j].signature()}) needs {need}")
+    return Result(None)
+
+
+def validate_plan(plan: Plan, grounding: Grounding, objects: tuple[ObjectSpec, ...],
+                  candidates: Sequence[str], library: DemoCatalog | None = None) -> Result[Plan]:
+    """All semantic checks of a plan for one world.
+
+    grounding: the validated grounding the plan was made from. objects: the scene's objects
+    (segment k+1 = objects[k]) for argument kinds. candidates: task ids offered to the model.
+    library: demo ids per skill, or None to skip demo checks.
+    """
+    if not plan.task.task_id and not plan.forward:
+        return Result.fail("no_feasible_task", plan.task.reason or "the model found no feasible candidate")
+    if plan.task.task_id not in candidates:
+        return Result.fail("unknown_task", f"task {plan.task.task_id!r} is not a candidate; offered: {list(candidates)}")
+    if not plan.forward:
+        return Result.fail("empty_plan", f"task {plan.task.task_id} has no forward steps")
+    for name, steps in (("forward", plan.forward), ("reverse", plan.reverse)):
+        for i, s in enumerate(steps):
+            r = check_step(s, f"{name}[{i}]", grounding, objects, library, reverse=name == "reverse")
+            if not r.ok:
+                return r
+    r = check_lifo(plan.forward, plan.reverse)
+    return r if not r.ok else Result(plan)

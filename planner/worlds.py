@@ -1,0 +1,106 @@
+"""What the planner is told about a world at a tick: `WorldState` (plan round) and `VqaCheck`
+(success-check round). Both are per world, host-side, numpy.
+
+The factory builds them from its batched read-outs with `world_states` / `vqa_checks`, which
+convert device arrays to numpy once and slice per world (no per-world device transfers).
+Images are optional: only backends with `needs_images` (the `openai` one) use them; render
+them with `planner.images.WorldRenderer` for exactly the worlds in the round.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+
+import jax
+import numpy as np
+
+from radar_mjx.envs.predicates import Readout
+from radar_mjx.envs.scene import SceneInfo
+from radar_mjx.envs.tasks import Subtask
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class WorldState:
+    """One world that needs a plan.
+
+    world: the world's index in the run (seeds noise streams and labels results).
+    info: the world's scene (objects; segment k+1 = info.objects[k]).
+    readout: its current state, unbatched (obj_pos [K, 3], lid [K], ...).
+    image: RGB [H, W, 3] uint8 from the fixed `scene` camera, or None.
+    marks: pixel (x, y) [K, 2] of each object's centre in `image`, or None.
+    tasks: task ids this world may be given (None = every registry task the scene supports).
+    """
+
+    world: int
+    info: SceneInfo
+    readout: Readout
+    image: np.ndarray | None = None
+    marks: np.ndarray | None = None
+    tasks: tuple[str, ...] | None = None
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class VqaCheck:
+    """One world whose last subtask (or whole plan) needs a success verdict.
+
+    command: the instruction to judge, e.g. 'put the red cup into the large container'.
+    goal: the subtasks (scene object names) whose goals must hold; the scene-oracle answers
+    from `predicates.plan_holds(goal)`. One subtask for a per-step check.
+    readout: the final state; init: the state when the plan started (for 'back to initial').
+    image: final RGB [H, W, 3] uint8 or None. init_image: RGB at plan start (sent before the
+    final image, so a model can judge 'back where it started'), or None.
+    """
+
+    world: int
+    info: SceneInfo
+    command: str
+    goal: tuple[Subtask, ...]
+    readout: Readout
+    init: Readout
+    image: np.ndarray | None = None
+    init_image: np.ndarray | None = None
+
+
+def to_numpy(ro: Readout) -> Readout:
+    """A Readout with every field as a numpy array (one transfer per field)."""
+    return jax.tree.map(np.asarray, ro)
+
+
+def take(ro: Readout, i: int) -> Readout:
+    """World i of a batched numpy Readout."""
+    return Readout(**{f.name: getattr(ro, f.name)[i] for f in dataclasses.fields(Readout)})
+
+
+def stack(ros: Sequence[Readout]) -> Readout:
+    """Per-world Readouts -> one with a leading world axis."""
+    return Readout(**{f.name: np.stack([getattr(r, f.name) for r in ros]) for f in dataclasses.fields(Readout)})
+
+
+def world_states(info: SceneInfo, ro: Readout, worlds: Sequence[int], *, rows: Sequence[int] | None = None,
+                 images: np.ndarray | None = None, marks: np.ndarray | None = None,
+                 tasks: tuple[str, ...] | None = None) -> list[WorldState]:
+    """WorldStates for `worlds` of one scene from a batched Readout [B, ...].
+
+    rows: row of each world in `ro` (default: the world index itself). images [len(worlds),
+    H, W, 3] and marks [len(worlds), K, 2] are per listed world, in order.
+    """
+    ro = to_numpy(ro)
+    rows = worlds if rows is None else rows
+    return [WorldState(int(w), info, take(ro, int(r)), None if images is None else images[i],
+                       None if marks is None else marks[i], tasks)
+            for i, (w, r) in enumerate(zip(worlds, rows))]
+
+
+def vqa_checks(info: SceneInfo, ro: Readout, init: Readout, worlds: Sequence[int], commands: Sequence[str],
+               goals: Sequence[tuple[Subtask, ...]], *, rows: Sequence[int] | None = None,
+               images: np.ndarray | None = None, init_images: np.ndarray | None = None) -> list[VqaCheck]:
+    """VqaChecks for `worlds` of one scene from batched final and plan-start Readouts.
+
+    images / init_images [len(worlds), H, W, 3] are per listed world, in order.
+    """
+    ro, init = to_numpy(ro), to_numpy(init)
+    rows = worlds if rows is None else rows
+    return [VqaCheck(int(w), info, c, tuple(g), take(ro, int(r)), take(init, int(r)),
+                     None if images is None else images[i], None if init_images is None else init_images[i])
+            for i, (w, r, c, g) in enumerate(zip(worlds, rows, commands, goals))]

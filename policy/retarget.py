@@ -1,0 +1,304 @@
+"""Demo-retargeting executor: imitate ONE retrieved demo from the current masked point cloud.
+
+The demo is reduced to L waypoints (EE pose, gripper, time) plus the segmented clouds of its
+reference objects at those waypoints. Each waypoint is expressed relative to one reference:
+
+* `REF_OBJ`  - the manipulated object (approach and grasp; lid skills: the box),
+* `REF_DEST` - the destination (after the grasp: container, tray, bottom block, or the
+  object's own start pose for back-to-initial steps, given as an anchor cloud),
+* `REF_PAIR` - the object/destination pair (pushing: translation of the object, yaw of the
+  object -> destination direction).
+
+At the start and at every re-estimation waypoint (gripper changes; for pushes every waypoint
+in free space) the executor estimates the rigid transform from the demo's reference cloud
+at that waypoint to the current one: centroid alignment, a coarse-to-fine yaw search over a
+symmetric chamfer score, then translation refinement by nearest neighbours (ICP-style).
+Waypoints are mapped with that transform and tracked with a minimum-jerk time law at the
+demo's timing. After a grasp the object's offset in the hand is measured from the cloud and
+corrected, so the object (not the hand) lands where the demo put it.
+
+Everything is batched over worlds with fixed shapes and jit-compiled; frames are world,
+metres, quaternions (w,x,y,z). Executor contract: `begin(...) -> state`,
+`act(state, obs, key) -> (state, targets [W,H,4,4], grip [W,H], done [W])`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from radar_mjx.envs.math import so3_exp, so3_log
+
+REF_OBJ, REF_DEST, REF_PAIR = 0, 1, 2
+YAW_COARSE = 48          # 7.5 deg grid
+YAW_FINE = 15            # +-7.5 deg at 1 deg
+ICP_ITERS = 3
+BIG = 1e3
+
+
+@dataclasses.dataclass(frozen=True)
+class DemoContext:
+    """One demo per world, as arrays with a leading world axis W.
+
+    T [W,L,4,4] waypoint EE poses; grip [W,L] command in [0,1] (1 open); t [W,L] s from start;
+    ref [W,L] int (REF_*); reest [W,L] bool (re-estimate the transform at this waypoint);
+    obj_pts [W,L,Pd,3], obj_ok [W,L,Pd]: the manipulated object's cloud at each waypoint;
+    dest_pts/dest_ok likewise for the destination (or the object's start cloud for
+    back-to-initial demos).
+    """
+
+    T: jax.Array
+    grip: jax.Array
+    t: jax.Array
+    ref: jax.Array
+    reest: jax.Array
+    obj_pts: jax.Array
+    obj_ok: jax.Array
+    dest_pts: jax.Array
+    dest_ok: jax.Array
+
+
+@dataclasses.dataclass(frozen=True)
+class RetargetState:
+    """Per-world executor state: the demo, the current waypoint transform per reference
+    (T_ref [W,3,4,4]: demo -> scene for obj, dest, pair), the in-hand correction [W,3],
+    the executor clock t [W] s, and the index of the last re-estimated waypoint [W]."""
+
+    demo: DemoContext
+    T_ref: jax.Array
+    hand_fix: jax.Array
+    clock: jax.Array
+    last: jax.Array
+
+
+for _cls in (DemoContext, RetargetState):
+    jax.tree_util.register_dataclass(_cls, data_fields=[f.name for f in dataclasses.fields(_cls)], meta_fields=[])
+
+
+# --- registration -----------------------------------------------------------------------
+
+def _rotz(yaw):
+    c, s = jnp.cos(yaw), jnp.sin(yaw)
+    z, o = jnp.zeros_like(c), jnp.ones_like(c)
+    return jnp.stack([jnp.stack([c, -s, z], -1), jnp.stack([s, c, z], -1), jnp.stack([z, z, o], -1)], -2)
+
+
+def _centroid(p, ok):
+    w = ok.astype(p.dtype)
+    return jnp.sum(p * w[..., None], -2) / jnp.maximum(jnp.sum(w, -1, keepdims=True), 1.0)
+
+
+def _nn_dist(a, a_ok, b, b_ok):
+    """For every point of a [N,3]: distance to the nearest valid point of b [M,3] -> [N]."""
+    d2 = jnp.sum((a[:, None, :] - b[None, :, :]) ** 2, -1)
+    d2 = jnp.where(b_ok[None, :], d2, BIG)
+    return jnp.sqrt(jnp.min(d2, -1) + 1e-12), jnp.argmin(d2, -1)
+
+
+def _chamfer(a, a_ok, b, b_ok):
+    da, _ = _nn_dist(a, a_ok, b, b_ok)
+    db, _ = _nn_dist(b, b_ok, a, a_ok)
+    wa, wb = a_ok.astype(a.dtype), b_ok.astype(b.dtype)
+    return (jnp.sum(da * wa) / jnp.maximum(wa.sum(), 1) + jnp.sum(db * wb) / jnp.maximum(wb.sum(), 1)) / 2
+
+
+def register(src, src_ok, dst, dst_ok):
+    """Rigid yaw + translation taking cloud src [N,3] onto dst [M,3] -> T [4,4].
+
+    Centroids are aligned, yaw is searched coarse-to-fine on the symmetric chamfer distance,
+    then the translation is refined with nearest-neighbour residuals. If either cloud is
+    empty the identity is returned (the caller keeps its previous transform).
+    """
+    cs, cd = _centroid(src, src_ok), _centroid(dst, dst_ok)
+    s0, d0 = src - cs, dst - cd
+
+    def score(yaw):
+        return _chamfer(s0 @ _rotz(yaw).T, src_ok, d0, dst_ok)
+
+    coarse = jnp.linspace(-jnp.pi, jnp.pi, YAW_COARSE, endpoint=False)
+    y0 = coarse[jnp.argmin(jax.vmap(score)(coarse))]
+    fine = y0 + jnp.deg2rad(jnp.arange(YAW_FINE) - YAW_FINE // 2)
+    yaw = fine[jnp.argmin(jax.vmap(score)(fine))]
+    R = _rotz(yaw)
+    t = cd - R @ cs
+
+    def icp(t, _):
+        moved = src @ R.T + t
+        d, j = _nn_dist(moved, src_ok, dst, dst_ok)
+        w = (src_ok & (d < 0.02)).astype(src.dtype)
+        resid = jnp.sum((dst[j] - moved) * w[:, None], 0) / jnp.maximum(w.sum(), 1.0)
+        return t + resid, None
+
+    t, _ = jax.lax.scan(icp, t, None, length=ICP_ITERS)
+    T = jnp.eye(4).at[:3, :3].set(R).at[:3, 3].set(t)
+    valid = (src_ok.sum() > 3) & (dst_ok.sum() > 3)
+    return jnp.where(valid, T, jnp.eye(4))
+
+
+def pair_transform(obj_src, obj_src_ok, dest_src, dest_src_ok, obj_dst, obj_dst_ok, dest_dst, dest_dst_ok):
+    """Transform [4,4] that moves the demo object centroid onto the current one and turns the
+    demo object->destination direction (xy) onto the current one (for pushes)."""
+    a0, b0 = _centroid(obj_src, obj_src_ok), _centroid(dest_src, dest_src_ok)
+    a1, b1 = _centroid(obj_dst, obj_dst_ok), _centroid(dest_dst, dest_dst_ok)
+    yaw0 = jnp.arctan2(b0[1] - a0[1], b0[0] - a0[0])
+    yaw1 = jnp.arctan2(b1[1] - a1[1], b1[0] - a1[0])
+    R = _rotz(yaw1 - yaw0)
+    t = a1 - R @ a0
+    return jnp.eye(4).at[:3, :3].set(R).at[:3, 3].set(t)
+
+
+# --- executor ---------------------------------------------------------------------------
+
+def _select_cloud(points, ids, valid, obj_id, n):
+    """The n points [n,3] of object obj_id in a cloud (first n matches; ok [n])."""
+    m = valid & (ids == obj_id)
+    order = jnp.argsort(~m)  # matches first (stable)
+    take = order[:n]
+    return points[take], m[take]
+
+
+def _estimate(demo: DemoContext, k, cur_obj, cur_obj_ok, cur_dest, cur_dest_ok):
+    """Transforms [3,4,4] (obj, dest, pair) from demo waypoint k to the current clouds."""
+    Do, Do_ok = demo.obj_pts[k], demo.obj_ok[k]
+    Dd, Dd_ok = demo.dest_pts[k], demo.dest_ok[k]
+    T_obj = register(Do, Do_ok, cur_obj, cur_obj_ok)
+    T_dest = register(Dd, Dd_ok, cur_dest, cur_dest_ok)
+    T_pair = pair_transform(Do, Do_ok, Dd, Dd_ok, cur_obj, cur_obj_ok, cur_dest, cur_dest_ok)
+    return jnp.stack([T_obj, T_dest, T_pair])
+
+
+def _interp_pose(Ta, Tb, s):
+    """Pose between Ta and Tb [4,4] at s in [0,1]: lerp position, geodesic rotation."""
+    Ra, Rb = Ta[:3, :3], Tb[:3, :3]
+    R = Ra @ so3_exp(s * so3_log(Ra.T @ Rb))
+    p = Ta[:3, 3] + s * (Tb[:3, 3] - Ta[:3, 3])
+    return jnp.eye(4).at[:3, :3].set(R).at[:3, 3].set(p)
+
+
+def _mapped(state_T_ref, hand_fix, demo: DemoContext, i):
+    """Waypoint i mapped into the scene with the transform of its reference."""
+    T = state_T_ref[demo.ref[i]] @ demo.T[i]
+    fix = jnp.where(demo.ref[i] == REF_DEST, 1.0, 0.0) * hand_fix
+    return T.at[:3, 3].add(fix)
+
+
+def _world_begin(demo: DemoContext, ee, cur_obj, cur_obj_ok, cur_dest, cur_dest_ok):
+    T_ref = _estimate(demo, 0, cur_obj, cur_obj_ok, cur_dest, cur_dest_ok)
+    return RetargetState(demo=demo, T_ref=T_ref, hand_fix=jnp.zeros(3), clock=jnp.zeros(()),
+                         last=jnp.zeros((), jnp.int32))
+
+
+def _world_act(st: RetargetState, ee, cur_obj, cur_obj_ok, cur_dest, cur_dest_ok, horizon: int, dt: float):
+    demo = st.demo
+    L = demo.t.shape[0]
+    # Which waypoint segment are we in? seg i = (i-1 -> i).
+    i_next = jnp.clip(jnp.sum(demo.t <= st.clock), 1, L - 1)
+    k_start = i_next - 1
+    # Re-estimate when we stand at a re-estimation waypoint we have not handled yet.
+    at_wp = jnp.abs(st.clock - demo.t[k_start]) < 0.5 * dt
+    need = demo.reest[k_start] & (k_start > st.last) & at_wp
+    T_new = _estimate(demo, k_start, cur_obj, cur_obj_ok, cur_dest, cur_dest_ok)
+    # Only the reference used next is refreshed (the others keep their last estimate).
+    use = jax.nn.one_hot(demo.ref[jnp.minimum(k_start + 1, L - 1)], 3, dtype=bool)
+    T_ref = jnp.where((need & use)[:, None, None], T_new, st.T_ref)
+    # In-hand correction at the grasp -> transport boundary: object offset from the TCP,
+    # now versus in the demo (rotated into the scene).
+    to_dest = (demo.ref[k_start] != REF_DEST) & (demo.ref[jnp.minimum(k_start + 1, L - 1)] == REF_DEST)
+    c_now = _centroid(cur_obj, cur_obj_ok)
+    c_demo = _centroid(demo.obj_pts[k_start], demo.obj_ok[k_start])
+    off_now = c_now - ee[:3, 3]
+    off_demo = demo.T[k_start][:3, :3].T @ (c_demo - demo.T[k_start][:3, 3])
+    # Demo offset expressed with the current hand orientation.
+    off_demo_now = ee[:3, :3] @ off_demo
+    fix = jnp.where(need & to_dest & (cur_obj_ok.sum() > 3), off_demo_now - off_now, st.hand_fix)
+    fix = fix.at[2].set(0.0)  # heights come from the destination; keep the correction planar
+    last = jnp.where(need, k_start, st.last)
+    st = dataclasses.replace(st, T_ref=T_ref, hand_fix=fix, last=last)
+
+    # Next re-estimation waypoint after the current one bounds this call's horizon.
+    idx = jnp.arange(L)
+    later = demo.reest & (idx > k_start)
+    t_stop = jnp.min(jnp.where(later, demo.t, demo.t[-1] + 10.0))
+    times = jnp.minimum(st.clock + dt * (1 + jnp.arange(horizon)), t_stop)
+
+    def target(tt):
+        j = jnp.clip(jnp.sum(demo.t <= tt), 1, L - 1)
+        t0, t1 = demo.t[j - 1], demo.t[j]
+        s = jnp.clip((tt - t0) / jnp.maximum(t1 - t0, 1e-6), 0, 1)
+        s = s * s * s * (10 - 15 * s + 6 * s * s)
+        Ta = _mapped(T_ref, fix, demo, j - 1)
+        Tb = _mapped(T_ref, fix, demo, j)
+        T = _interp_pose(Ta, Tb, jnp.where(tt >= demo.t[-1], 1.0, s))
+        return T, demo.grip[j]
+
+    Ts, g = jax.vmap(target)(times)
+    st = dataclasses.replace(st, clock=times[-1])
+    done = st.clock >= demo.t[-1]
+    return st, Ts, g, done
+
+
+class RetargetExecutor:
+    """Batched, jit-compiled demo retargeting (see module docstring).
+
+    begin(demo, ee [W,4,4], cloud, obj_id [W], dest_id [W], anchor=None) -> state
+    act(state, ee, cloud, obj_id, dest_id, anchor=None) -> (state, targets [W,H,4,4], grip [W,H], done [W])
+
+    `cloud` = (points [W,P,3], ids [W,P], valid [W,P]) masked to the plan's relevant objects.
+    `anchor` = (points [W,Pa,3], ok [W,Pa]) replaces the destination cloud where `dest_id`
+    is 0 (back-to-initial steps: the object's cloud at the start of the forward plan).
+    """
+
+    def __init__(self, horizon: int = 8, ctrl_dt: float = 0.02, points_per_object: int = 128):
+        self.horizon = horizon
+        self.dt = ctrl_dt
+        self.n = points_per_object
+        self._begin = jax.jit(jax.vmap(_world_begin))
+        self._act = jax.jit(jax.vmap(functools.partial(_world_act, horizon=horizon, dt=ctrl_dt)))
+
+    def _clouds(self, cloud, obj_id, dest_id, anchor):
+        pts, ids, valid = cloud
+        sel = jax.vmap(lambda p, i, v, o: _select_cloud(p, i, v, o, self.n))
+        co, co_ok = sel(pts, ids, valid, obj_id)
+        cd, cd_ok = sel(pts, ids, valid, dest_id)
+        if anchor is not None:
+            ap, aok = anchor
+            ap, aok = ap[:, :self.n], aok[:, :self.n]
+            use = (dest_id == 0)[:, None]
+            cd = jnp.where(use[..., None], ap, cd)
+            cd_ok = jnp.where(use, aok, cd_ok)
+        return co, co_ok, cd, cd_ok
+
+    def begin(self, demo: DemoContext, ee, cloud, obj_id, dest_id, anchor=None) -> RetargetState:
+        return self._begin(demo, jnp.asarray(ee), *self._clouds(cloud, obj_id, dest_id, anchor))
+
+    def act(self, state: RetargetState, ee, cloud, obj_id, dest_id, anchor=None):
+        return self._act(state, jnp.asarray(ee), *self._clouds(cloud, obj_id, dest_id, anchor))
+
+
+def demo_refs(skill: str, grip: np.ndarray, tcp_z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Reference kind [L] and re-estimation flags [L] of a demo's waypoints, by skill.
+
+    pick_place/stack: waypoints up to the grasp follow the object, after it the destination;
+    re-estimate at the start and at the grasp. push: the object/destination pair, re-estimated
+    at every waypoint in free space (TCP >= 5 cm above its lowest point). Lid skills: the box,
+    re-estimated at the start only.
+    """
+    L = len(grip)
+    ref = np.zeros(L, np.int32)
+    reest = np.zeros(L, bool)
+    reest[0] = True
+    closed = np.asarray(grip) < 0.5
+    if skill in ("pick_place", "stack"):
+        first_close = int(np.argmax(closed)) if closed.any() else L - 1
+        ref[first_close + 1:] = REF_DEST
+        # The grasp waypoint itself is the boundary: the transport is planned from there.
+        if first_close + 1 < L:
+            reest[first_close] = True
+    elif skill == "push":
+        ref[:] = REF_PAIR
+        reest |= np.asarray(tcp_z) >= np.min(tcp_z) + 0.05
+    return ref, reest

@@ -1,0 +1,133 @@
+"""Record the shipped affordance library from the scripted experts.
+
+For every skill variant the LIFO plans need, run the expert on a few seeded worlds of a source
+task, cut each successful subtask out of the recording and store it as a demo episode: EE pose,
+gripper, joints, body poses, the segmented cloud (every `cloud_every` steps and at every
+waypoint, float16), the expert's EE targets, the scene MJCF, and `meta["subtask"]`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from radar_mjx import __version__
+from radar_mjx.datasets.episode import Episode, write_episode
+from radar_mjx.datasets.library import Library
+from radar_mjx.datasets.waypoints import extract_waypoints
+from radar_mjx.envs import observation, runner, scene as scene_lib, tasks
+from radar_mjx.envs.math import down_grasp_rotation, make_pose, quat_to_mat
+from radar_mjx.envs.tasks import INITIAL
+
+# (source task, plan, subtask index): one skill variant each.
+SOURCES = (
+    ("container_cup", "forward", 0), ("container_block", "forward", 0), ("container_laptop", "forward", 0),
+    ("container_cup", "reverse", 0), ("container_block", "reverse", 0), ("container_laptop", "reverse", 0),
+    ("laptop_cup_tray", "forward", 0), ("laptop_cup_tray", "forward", 1),
+    ("laptop_cup_tray", "reverse", 0), ("laptop_cup_tray", "reverse", 1),
+    ("push_block", "forward", 0), ("push_block", "reverse", 0),
+    ("stack_block", "forward", 0), ("stack_block", "reverse", 0),
+    ("open_box", "forward", 0), ("close_box", "forward", 0),
+)
+CLOUD_POINTS = 256
+CLOUD_EVERY = 10      # in demo steps (after subsampling to 25 Hz), plus every waypoint
+DEMO_STRIDE = 2       # demos are stored at 25 Hz (every 2nd 50 Hz control step), as Instant Policy records them
+DECIMALS = 6          # poses rounded to 1 um / 1 urad: keeps the JSON messages short
+
+
+@dataclasses.dataclass(frozen=True)
+class RecordConfig:
+    root: str
+    demos_per_variant: int = 2
+    seed: int = 100
+    cloud_points: int = CLOUD_POINTS
+    cloud_every: int = CLOUD_EVERY
+
+
+def _objects_meta(task: tasks.TaskSpec) -> list[dict]:
+    return [{"id": k + 1, "name": o.name, "kind": o.kind, "shape": o.shape, "label": o.label}
+            for k, o in enumerate(task.objects)]
+
+
+def _demo(task, info, spec, xml, rec, plan_name, si, w, seed, cfg, init_sd) -> Episode | None:
+    plan = task.forward if plan_name == "forward" else task.reverse
+    sub = plan[si]
+    steps = np.nonzero(np.asarray(rec["subtask"]) == si)[0]
+    steps = np.unique(np.concatenate([steps[::DEMO_STRIDE], steps[-1:]]))
+    sd = rec["sensordata"][steps, w]                              # [T, ns]
+    n = len(steps)
+    tcp_p, tcp_q = info.sensor(sd, "tcp_pos"), info.sensor(sd, "tcp_quat")
+    ee = np.tile(np.eye(4), (n, 1, 1))
+    ee[:, :3, :3] = np.asarray(quat_to_mat(jnp.asarray(tcp_q)))
+    ee[:, :3, 3] = tcp_p
+    grip_cmd = rec["grip"][steps, w].astype(np.float64)
+    wp = extract_waypoints(ee, grip_cmd, 16)
+    cloud_steps = np.unique(np.concatenate([np.arange(0, n, cfg.cloud_every), wp]))
+    bp, bq = info.body_poses(sd, spec.tracked_bodies)
+    keys = jax.random.split(jax.random.PRNGKey(seed * 1000 + w), len(cloud_steps))
+    cloud = observation.observe_batch(spec, jnp.asarray(bp[cloud_steps]), jnp.asarray(bq[cloud_steps]), keys,
+                                      num_points=cfg.cloud_points)
+    names = [o.name for o in task.objects]
+    obj_id = names.index(sub.obj) + 1
+    dest_id = 0 if sub.dest in (INITIAL, "") else names.index(sub.dest) + 1
+    target = make_pose(down_grasp_rotation(jnp.asarray(rec["target_yaw"][steps, w])),
+                       jnp.asarray(rec["target_pos"][steps, w]))
+    q = np.concatenate([info.sensor(sd, f"q_{j}") for j in scene_lib.ARM_JOINTS + scene_lib.FINGER_JOINTS], -1)
+    meta = {
+        "kind": "demo", "task": task.id, "skills": [sub.skill], "text": tasks.subtask_text(task, sub),
+        "world": int(w), "seed": int(seed), "episode_index": 0, "loop_index": 0, "fsm_path": [],
+        "engine": "cpu", "versions": {"radar_mjx": __version__, "mujoco": mujoco.__version__, "jax": jax.__version__},
+        "vqa": {"question": "", "answer": "", "verdict": None}, "ground_truth": True,
+        "objects": _objects_meta(task), "relevant_ids": sorted({obj_id} | ({dest_id} if dest_id else set())),
+        "subtask": {"skill": sub.skill, "obj": sub.obj, "obj_id": obj_id, "dest": sub.dest, "dest_id": dest_id},
+        "plan": plan_name, "subtask_index": si,
+    }
+    if dest_id == 0 and sub.skill in ("pick_place", "push"):
+        meta["anchor"] = {"pos": np.round(info.sensor(init_sd[w], f"{sub.obj}_pos"), DECIMALS).tolist(),
+                          "quat": np.round(info.sensor(init_sd[w], f"{sub.obj}_quat"), DECIMALS).tolist()}
+    r = lambda a: np.round(np.asarray(a, np.float64), DECIMALS)  # noqa: E731
+    return Episode(
+        meta=meta, time_s=np.round((steps - steps[0]) * scene_lib.CTRL_DT_S, 6), ee_pose=r(ee),
+        gripper=r(info.sensor(sd, "q_finger_joint1")[:, 0] + info.sensor(sd, "q_finger_joint2")[:, 0]),
+        grip_cmd=grip_cmd, joint_pos=r(q), joint_names=scene_lib.ARM_JOINTS + scene_lib.FINGER_JOINTS,
+        body_pos=r(bp), body_quat=r(bq), body_names=spec.tracked_bodies,
+        points=np.asarray(cloud.points, np.float16), point_ids=np.asarray(cloud.object_id, np.int32),
+        points_step=cloud_steps.astype(np.int64), action_ee=r(target), action_grip=grip_cmd,
+        replay=None, scene_xml=xml,
+    )
+
+
+def record_library(cfg: RecordConfig, sources=SOURCES, log=print) -> dict:
+    """Record demos for every source variant into `cfg.root`; returns counts."""
+    lib = Library.load(cfg.root)
+    os.makedirs(os.path.join(cfg.root, "demos"), exist_ok=True)
+    done = {}
+    cache = {}
+    for tid, plan_name, si in sources:
+        task = tasks.get_task(tid)
+        if tid not in cache:
+            res = runner.run_experts(task, worlds=cfg.demos_per_variant, seed=cfg.seed, engine="cpu", record=True)
+            cache[tid] = res
+        res = cache[tid]
+        m, info, xml = scene_lib.build_scene(task.objects)
+        spec = observation.CloudSpec.from_model(m, info.object_bodies(), samples_per_object=1024, seed=0)
+        rec = res.recordings[plan_name].stacked()
+        ok = res.forward_subtasks if plan_name == "forward" else res.reverse_subtasks
+        init_sd = res.recordings["forward"].stacked()["sensordata"][0]
+        for w in range(cfg.demos_per_variant):
+            if not ok[w, si]:
+                continue
+            ep = _demo(task, info, spec, xml, rec, plan_name, si, w, cfg.seed, cfg, init_sd)
+            sub = ep.meta["subtask"]
+            demo_id = f"{sub['skill']}-{tid}-{plan_name}{si}-s{cfg.seed}w{w}"
+            tmp = os.path.join(cfg.root, "demos", demo_id + ".mcap")
+            write_episode(tmp, ep)
+            lib.add(tmp, demo_id, overwrite=True)
+            done[demo_id] = ep.num_steps
+            log(f"recorded {demo_id}: {ep.num_steps} steps, {os.path.getsize(tmp) / 1024:.0f} KiB")
+    return {"root": cfg.root, "demos": len(done), "library_size": len(lib)}

@@ -1,0 +1,395 @@
+"""Contract tests for datasets/episode.py: the episode MCAP format (demos and generated episodes)."""
+
+import json
+import os
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap.writer import CompressionType, Writer
+
+from radar_mjx.datasets import episode as epm
+from radar_mjx.datasets import schemas as sc
+from radar_mjx.datasets.episode import (
+    Episode,
+    EpisodeFormatError,
+    Replay,
+    inspect_episode,
+    read_episode,
+    write_episode,
+)
+
+_RERUN = "/work/venv/bin/rerun"
+
+
+def _rot_z(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+
+
+def _make_episode(T=250, P=512, B=12, J=9, H=0, point_every=1, K=10, points_dtype=np.float32,
+                  seed=0, replay=True, scene=True, kind="forward") -> Episode:
+    """A synthetic episode with every field filled by seeded noise (shapes as the factory's)."""
+    rng = np.random.default_rng(seed)
+    ee = np.tile(np.eye(4), (T, 1, 1))
+    ee[:, :3, :3] = np.stack([_rot_z(a) for a in rng.uniform(-3, 3, T)])
+    ee[:, :3, 3] = rng.normal(size=(T, 3))
+    quat = rng.normal(size=(T, B, 4))
+    quat /= np.linalg.norm(quat, axis=-1, keepdims=True)
+    Tp = len(range(0, T, point_every))
+    act_shape = (T, H) if H else (T,)
+    act = np.tile(np.eye(4), act_shape + (1, 1))
+    act[..., :3, 3] = rng.normal(size=act_shape + (3,))
+    objects = [{"id": i, "name": f"obj{i}", "kind": "block", "shape": "cuboid",
+                "label": f"block {i}"} for i in (1, 2, 3)]
+    meta = {
+        "kind": kind, "task": "push_block", "skills": ["push"], "text": "push the red block",
+        "world": 3, "seed": 42 + seed, "episode_index": 7, "loop_index": 1,
+        "fsm_path": ["A", "B", "C", "D"], "engine": "cpu",
+        "versions": {"radar_mjx": "0.1.0", "mujoco": "3.3"},
+        "vqa": {"question": "Is the block at the goal?", "answer": "Yes, it is.", "verdict": True},
+        "ground_truth": True, "objects": objects, "relevant_ids": [1, 3],
+        "note": {"free": ["extra keys are kept"]},
+    }
+    rep = None
+    if replay:
+        rep = Replay(ctrl=rng.normal(size=(T, 8)), states=rng.normal(size=(T // K + 1, 61)),
+                     state_every_k=K, state_spec=8191, substeps=10,
+                     mocap_pos=rng.normal(size=(1, 3)), mocap_quat=np.array([[1.0, 0, 0, 0]]))
+    return Episode(
+        meta=meta,
+        time_s=np.arange(T) * 0.02,
+        ee_pose=ee,
+        gripper=rng.uniform(0, 0.08, T),
+        grip_cmd=rng.uniform(0, 1, T),
+        joint_pos=rng.normal(size=(T, J)),
+        joint_names=tuple(f"joint{j}" for j in range(J)),
+        body_pos=rng.normal(size=(T, B, 3)),
+        body_quat=quat,
+        body_names=tuple(f"body{b}" for b in range(B)),
+        points=rng.normal(size=(Tp, P, 3)).astype(points_dtype),
+        point_ids=rng.integers(0, 4, size=(Tp, P)),
+        points_step=np.arange(0, T, point_every),
+        action_ee=act,
+        action_grip=rng.uniform(0, 1, act_shape),
+        replay=rep,
+        scene_xml="<mujoco model='synthetic'><worldbody/></mujoco>" if scene else None,
+    )
+
+
+def _assert_same(a: Episode, b: Episode):
+    aa, bb = a.arrays(), b.arrays()
+    assert aa.keys() == bb.keys()
+    for k in aa:
+        assert aa[k].dtype == bb[k].dtype, k
+        assert aa[k].shape == bb[k].shape, k
+        assert np.array_equal(aa[k], bb[k]), k
+    assert a.meta == b.meta
+    assert a.joint_names == b.joint_names and a.body_names == b.body_names
+    assert a.scene_xml == b.scene_xml
+    if a.replay is not None:
+        for f in ("state_every_k", "state_spec", "substeps"):
+            assert getattr(a.replay, f) == getattr(b.replay, f), f
+    else:
+        assert b.replay is None
+
+
+def _rewrite(src, dst, *, schema_name=None, drop_meta_key=None, drop_topic=None,
+             drop_message=None, edit_message=None):
+    """Copy an episode file record by record with the mcap API, applying one defect."""
+    with open(src, "rb") as f:
+        r = make_reader(f)
+        summary = r.get_summary()
+        metas = [(m.name, dict(m.metadata)) for m in r.iter_metadata()]
+        atts = list(r.iter_attachments())
+        msgs = list(r.iter_messages(log_time_order=False))
+    with open(dst, "wb") as f:
+        w = Writer(f, compression=CompressionType.ZSTD)
+        w.start(profile=sc.PROFILE, library="test")
+        sids, cids = {}, {}
+        for ch in summary.channels.values():
+            if ch.topic == drop_topic:
+                continue
+            s = summary.schemas[ch.schema_id]
+            name = schema_name[1] if schema_name and ch.topic == schema_name[0] else s.name
+            sids[ch.id] = w.register_schema(name, s.encoding, s.data)
+            cids[ch.id] = w.register_channel(ch.topic, ch.message_encoding, sids[ch.id],
+                                             ch.metadata)
+        for name, md in metas:
+            if name == "episode" and drop_meta_key:
+                md.pop(drop_meta_key)
+            w.add_metadata(name, md)
+        for a in atts:
+            w.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
+        seen = {}
+        for _s, ch, m in msgs:
+            if ch.id not in cids:
+                continue
+            seen[ch.topic] = seen.get(ch.topic, -1) + 1
+            if drop_message == (ch.topic, seen[ch.topic]):
+                continue
+            data = m.data
+            if edit_message and edit_message[:2] == (ch.topic, seen[ch.topic]):
+                data = json.dumps(edit_message[2](json.loads(data))).encode()
+            w.add_message(cids[ch.id], m.log_time, data, m.publish_time, m.sequence)
+        w.finish()
+    return dst
+
+
+@pytest.fixture(scope="module")
+def written(tmp_path_factory):
+    ep = _make_episode()
+    path = str(tmp_path_factory.mktemp("ep") / "episode_000000.mcap")
+    return ep, write_episode(path, ep)
+
+
+# --------------------------------------------------------------------------- round trip
+def test_round_trip_gives_identical_arrays(written):
+    """write then read returns every array bit-identical (values, dtype, shape), meta and names."""
+    ep, res = written
+    _assert_same(ep, read_episode(res.path))
+
+
+@pytest.mark.parametrize("kw", [
+    dict(points_dtype=np.float16, point_every=5, H=8, K=7),      # library demo style, horizon
+    dict(T=1, P=4, B=0, J=0, replay=False, scene=False, kind="demo"),  # imported, no physics
+    dict(T=30, K=30, point_every=29),                             # K divides T: final state row
+    dict(T=13, P=0, K=4),                                         # empty clouds
+])
+def test_round_trip_variants(tmp_path, kw):
+    """float16 clouds every k-th step, [T,H,4,4] actions, no replay, empty axes: all exact."""
+    ep = _make_episode(**kw)
+    back = read_episode(write_episode(tmp_path / "e.mcap", ep).path)
+    _assert_same(ep, back)
+    if kw.get("points_dtype") is np.float16:
+        assert back.points.dtype == np.float16
+        assert np.array_equal(back.points_time_s, ep.time_s[::5])
+
+
+def test_bytes_identical_for_same_input(tmp_path, written):
+    """the same episode written twice (also rebuilt from the same seed) gives the same bytes."""
+    ep, res = written
+    b = write_episode(tmp_path / "b.mcap", _make_episode())
+    assert open(res.path, "rb").read() == open(b.path, "rb").read()
+    assert (b.sha256, b.num_bytes) == (res.sha256, res.num_bytes)
+
+
+def test_message_counts_and_mcap_reader_reads_every_message(written):
+    """the mcap reader with CRC validation reads every message; counts match write_episode's."""
+    ep, res = written
+    T = ep.num_steps
+    assert res.message_counts == {"/task": 1, "/tf": T, "/ee_pose": T, "/joint_states": T,
+                                  "/gripper": T, "/action": T, "/points": T,
+                                  "/replay": T // 10 + 1, "/vqa": 1}
+    counts = {}
+    with open(res.path, "rb") as f:
+        r = make_reader(f, validate_crcs=True)
+        for schema, ch, msg in r.iter_messages():
+            assert schema.name == sc.TOPICS[ch.topic]
+            json.loads(msg.data)
+            counts[ch.topic] = counts.get(ch.topic, 0) + 1
+        assert {m.name for m in r.iter_metadata()} == {"radar.format", "episode"}
+        assert [a.name for a in r.iter_attachments()] == ["scene.xml"]
+    assert counts == res.message_counts
+
+
+def test_foxglove_messages_follow_conventions(written):
+    """tf rotations are (x,y,z,w) of body_quat; the PoseInFrame quaternion matches the matrix."""
+    ep, res = written
+    with open(res.path, "rb") as f:
+        msgs = {ch.topic: json.loads(m.data) for _s, ch, m in make_reader(f).iter_messages()
+                if m.log_time == 20_000_000}  # step 1
+    q = msgs["/tf"]["transforms"][2]["rotation"]
+    assert [q["x"], q["y"], q["z"], q["w"]] == ep.body_quat[1, 2, [1, 2, 3, 0]].tolist()
+    o = msgs["/ee_pose"]["pose"]["orientation"]
+    x, y, z, w = o["x"], o["y"], o["z"], o["w"]
+    R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                  [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                  [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+    np.testing.assert_allclose(R, ep.ee_pose[1, :3, :3], atol=1e-12)
+    assert msgs["/points"]["fields"][3] == {"name": "object_id", "offset": 12, "type": 5}
+
+
+def test_inspect_lists_metadata_and_counts(written):
+    """inspect_episode returns meta, format and counts from the summary alone."""
+    ep, res = written
+    info = inspect_episode(res.path)
+    assert info["meta"] == ep.meta
+    assert info["message_counts"] == res.message_counts
+    assert info["num_steps"] == 250 and info["version"] == sc.FORMAT_VERSION
+    assert info["schemas"]["/points"] == "foxglove.PointCloud"
+    assert info["attachments"] == ["scene.xml"] and info["has_replay"]
+
+
+# --------------------------------------------------------------------------- refusals
+def _refused(path, *words, fn=read_episode):
+    with pytest.raises(EpisodeFormatError) as e:
+        fn(path)
+    msg = str(e.value)
+    assert str(path) in msg and e.value.path == str(path)
+    for w in words:
+        assert w in msg, msg
+    return msg
+
+
+def test_truncated_file_is_refused(tmp_path, written):
+    """a file cut in the middle is refused, by read and inspect, naming truncation."""
+    data = open(written[1].path, "rb").read()
+    p = tmp_path / "cut.mcap"
+    p.write_bytes(data[: len(data) // 2])
+    _refused(p, "truncated")
+    _refused(p, "truncated", fn=inspect_episode)
+
+
+def test_random_bytes_are_refused(tmp_path):
+    """random bytes (and an empty file) are refused as not MCAP."""
+    p = tmp_path / "noise.mcap"
+    p.write_bytes(np.random.default_rng(0).bytes(4096))
+    _refused(p, "not an MCAP file")
+    e = tmp_path / "empty.mcap"
+    e.write_bytes(b"")
+    _refused(e, "not an MCAP file")
+    _refused(tmp_path / "absent.mcap", "cannot open")
+
+
+def test_renamed_schema_is_refused(tmp_path, written):
+    """a topic whose schema was renamed is refused, naming topic and both schema names."""
+    p = _rewrite(written[1].path, tmp_path / "s.mcap",
+                 schema_name=("/tf", "foxglove.FrameTransform"))
+    _refused(p, "/tf", "'foxglove.FrameTransform'", "'foxglove.FrameTransforms'")
+    _refused(p, "/tf", fn=inspect_episode)
+
+
+def test_missing_required_metadata_key_is_refused(tmp_path, written):
+    """a file whose episode metadata lacks a required key is refused, naming the key."""
+    p = _rewrite(written[1].path, tmp_path / "m.mcap", drop_meta_key="ground_truth")
+    _refused(p, "missing required key", "ground_truth")
+
+
+def test_missing_topic_is_refused(tmp_path, written):
+    p = _rewrite(written[1].path, tmp_path / "t.mcap", drop_topic="/points")
+    _refused(p, "missing topic /points")
+
+
+def test_inconsistent_lengths_are_refused(tmp_path, written):
+    """a dropped step message makes the topic's count disagree with num_steps."""
+    p = _rewrite(written[1].path, tmp_path / "l.mcap", drop_message=("/joint_states", 17))
+    _refused(p, "inconsistent lengths", "/joint_states", "249")
+
+
+def test_unknown_format_version_is_refused(tmp_path, written, monkeypatch):
+    monkeypatch.setattr(sc, "FORMAT_VERSION", 99)
+    p = write_episode(tmp_path / "v.mcap", _make_episode(T=5, P=8)).path
+    monkeypatch.undo()
+    _refused(p, "unknown format version 99")
+
+
+def test_corrupt_chunk_is_refused_with_crc_check(tmp_path, written):
+    """a flipped byte inside a compressed chunk is caught (CRC or zstd), naming the file."""
+    data = bytearray(open(written[1].path, "rb").read())
+    data[len(data) // 3] ^= 0xFF
+    p = tmp_path / "flip.mcap"
+    p.write_bytes(bytes(data))
+    _refused(p)
+
+
+# --------------------------------------------------------------------------- atomic writing
+def test_temp_then_rename_leaves_no_tmp(tmp_path):
+    res = write_episode(tmp_path / "e.mcap", _make_episode(T=5, P=8))
+    assert os.listdir(tmp_path) == ["e.mcap"] and res.path == str(tmp_path / "e.mcap")
+
+
+def test_crash_while_encoding_exposes_no_file(tmp_path, monkeypatch):
+    """the writer raising mid-way (after 40 messages) leaves neither the final name nor a tmp."""
+    calls = {"n": 0}
+    real = Writer.add_message
+
+    def flaky(self, *a, **k):
+        calls["n"] += 1
+        if calls["n"] == 40:
+            raise RuntimeError("simulated crash")
+        return real(self, *a, **k)
+
+    monkeypatch.setattr(Writer, "add_message", flaky)
+    with pytest.raises(RuntimeError, match="simulated crash"):
+        write_episode(tmp_path / "e.mcap", _make_episode(T=50, P=8))
+    assert os.listdir(tmp_path) == []
+
+
+def test_crash_while_writing_file_keeps_old_file(tmp_path, monkeypatch):
+    """a failure after the temp file is written (at fsync) removes it; an old file stays intact."""
+    path = tmp_path / "e.mcap"
+    old = write_episode(path, _make_episode(T=5, P=8, seed=1))
+
+    def boom(fd):
+        assert os.path.exists(epm.temp_path(path)) and open(path, "rb").read()  # old file there
+        raise OSError("disk full")
+
+    monkeypatch.setattr(epm.os, "fsync", boom)
+    with pytest.raises(OSError, match="disk full"):
+        write_episode(path, _make_episode(T=5, P=8, seed=2))
+    monkeypatch.undo()
+    assert os.listdir(tmp_path) == ["e.mcap"]
+    assert read_episode(path).meta["seed"] == 43 and old.num_bytes == os.path.getsize(path)
+
+
+# --------------------------------------------------------------------------- construction checks
+def test_episode_refuses_bad_fields():
+    """construction names the bad field: shape, dtype, meta key, ids outside the vocabulary."""
+    base = _make_episode(T=4, P=8)
+    fields = {f: getattr(base, f) for f in base.__dataclass_fields__}
+
+    def bad(match, **kw):
+        with pytest.raises(ValueError, match=match):
+            Episode(**{**fields, **kw})
+
+    bad("ee_pose", ee_pose=np.zeros((4, 3, 4)))
+    bad("points must be float32 or float16", points=base.points.astype(np.float64))
+    bad("missing required key", meta={k: v for k, v in base.meta.items() if k != "task"})
+    bad("kind", meta={**base.meta, "kind": "sideways"})
+    bad("not ids of", point_ids=np.full((4, 8), 9))
+    bad("relevant_ids", meta={**base.meta, "relevant_ids": [5]})
+    bad("non-finite", gripper=np.array([0, np.nan, 0, 0]))
+    bad("strictly increasing", time_s=np.array([0, 0.02, 0.02, 0.06]))
+    bad("points_step", points_step=np.array([0, 1, 1, 3]))
+    bad("replay.ctrl", replay=_make_episode(T=5, P=8).replay)
+
+
+@pytest.mark.skipif(not os.path.exists(_RERUN), reason="rerun CLI not in the venv")
+def test_rerun_mcap_check_passes(written):
+    """`rerun mcap check` accepts the file (ordering, timelines)."""
+    env = {**os.environ, "RERUN_ANALYTICS": "0", "RERUN": "0"}
+    r = subprocess.run([_RERUN, "mcap", "check", written[1].path], capture_output=True,
+                       text=True, timeout=60, env=env)
+    assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_message_missing_a_field_is_refused(tmp_path, written):
+    """a PoseInFrame without the exact `matrix` (e.g. written by another tool) names the topic."""
+    def no_matrix(msg):
+        msg.pop("matrix")
+        return msg
+
+    p = _rewrite(written[1].path, tmp_path / "f.mcap", edit_message=("/ee_pose", 3, no_matrix))
+    _refused(p, "topic /ee_pose", "matrix")
+
+
+def test_pose_quaternion_matches_matrix_for_all_branches():
+    """the PoseInFrame quaternion reproduces the rotation, incl. 180 degree turns about x, y, z."""
+    rng = np.random.default_rng(3)
+    q = rng.normal(size=(200, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    w, x, y, z = q.T
+    R = np.stack([np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+                  np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+                  np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)],
+                 -2)
+    R = np.concatenate([R, np.diag([1.0, -1, -1])[None], np.diag([-1.0, 1, -1])[None],
+                        np.diag([-1.0, -1, 1])[None], np.eye(3)[None]])
+    ref = np.concatenate([q[:, [1, 2, 3, 0]], [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0],
+                                              [0, 0, 0, 1]]])
+    got = epm._mat_to_quat_xyzw(R)
+    sign = np.sign(np.sum(got * ref, axis=1, keepdims=True))
+    np.testing.assert_allclose(got, sign * ref, atol=1e-12)

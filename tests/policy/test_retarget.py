@@ -1,0 +1,101 @@
+"""Retargeting: cloud registration recovers a known rigid transform; the executor maps waypoints."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from radar_mjx.policy import retarget as rt
+
+
+def _slab_cloud(n=200, half=(0.075, 0.0325, 0.015), seed=0):
+    """Points on the top and side faces of a laptop-sized slab (a depth camera sees these)."""
+    rng = np.random.default_rng(seed)
+    u = rng.uniform(-1, 1, (n, 3)) * np.array(half)
+    face = rng.integers(0, 3, n)
+    u[face == 0, 2] = 2 * half[2]                        # top face (origin on the bottom face)
+    u[face != 0, 2] = (u[face != 0, 2] + half[2])
+    u[face == 1, 0] = half[0]
+    u[face == 2, 1] = half[1]
+    return u.astype(np.float32)
+
+
+def _T(yaw, t):
+    c, s = np.cos(yaw), np.sin(yaw)
+    T = np.eye(4, dtype=np.float32)
+    T[:2, :2] = [[c, -s], [s, c]]
+    T[:3, 3] = t
+    return T
+
+
+def test_register_recovers_known_transform():
+    """A demo cloud moved by a known yaw + translation is registered within 5 mm and 3 degrees."""
+    src = _slab_cloud() + np.array([0.5, 0.1, 0.0], np.float32)
+    for yaw, t in [(0.7, (0.08, -0.05, 0.0)), (-1.1, (-0.12, 0.03, 0.0)), (0.2, (0.0, 0.15, 0.0))]:
+        T = _T(yaw, t)
+        dst = (src @ T[:3, :3].T + T[:3, 3]).astype(np.float32)
+        dst = dst[np.random.default_rng(1).permutation(len(dst))][:150]   # other samples, fewer points
+        est = np.asarray(rt.register(jnp.asarray(src), jnp.ones(len(src), bool), jnp.asarray(dst),
+                                     jnp.ones(len(dst), bool)))
+        # Compare the motion of the object's points, not raw matrices (translation depends on yaw).
+        moved_true = src @ T[:3, :3].T + T[:3, 3]
+        moved_est = src @ est[:3, :3].T + est[:3, 3]
+        assert np.abs(moved_true - moved_est).max() < 0.005 + 0.08 * np.deg2rad(3)
+        dyaw = np.arctan2(est[1, 0], est[0, 0]) - yaw
+        dyaw = (dyaw + np.pi / 2) % np.pi - np.pi / 2         # the slab is symmetric under 180 deg
+        assert abs(np.rad2deg(dyaw)) < 3.0
+        c_err = np.linalg.norm(moved_true.mean(0) - moved_est.mean(0))
+        assert c_err < 0.005
+
+
+def test_register_with_empty_cloud_is_identity():
+    src = jnp.asarray(_slab_cloud())
+    est = rt.register(src, jnp.ones(len(src), bool), src, jnp.zeros(len(src), bool))
+    np.testing.assert_allclose(np.asarray(est), np.eye(4), atol=1e-6)
+
+
+def test_executor_maps_demo_waypoints_into_the_scene():
+    """With the object moved by T, the executor's targets are the demo waypoints moved by T."""
+    W, L, Pd = 2, 4, 128
+    obj = _slab_cloud(Pd) + np.array([0.5, 0.0, 0.0], np.float32)
+    wp = np.tile(np.eye(4, dtype=np.float32), (L, 1, 1))
+    wp[:, :3, 3] = [[0.5, 0.0, 0.3], [0.5, 0.0, 0.1], [0.5, 0.0, 0.05], [0.5, 0.0, 0.2]]
+    wp[:, :3, :3] = np.diag([1, -1, -1])
+    tile = lambda a: jnp.asarray(np.broadcast_to(a, (W,) + a.shape))  # noqa: E731
+    demo = rt.DemoContext(T=tile(wp), grip=tile(np.array([1, 1, 0, 0], np.float32)),
+                          t=tile(np.array([0, 1, 2, 3], np.float32)), ref=tile(np.zeros(L, np.int32)),
+                          reest=tile(np.array([1, 0, 0, 0], bool)), obj_pts=tile(np.stack([obj] * L)),
+                          obj_ok=tile(np.ones((L, Pd), bool)), dest_pts=tile(np.stack([obj] * L)),
+                          dest_ok=tile(np.ones((L, Pd), bool)))
+    T = _T(0.5, (0.05, 0.1, 0.0))
+    cur = obj @ T[:3, :3].T + T[:3, 3]
+    P = 300
+    pts = np.zeros((W, P, 3), np.float32)
+    pts[:, :Pd] = cur
+    ids = np.zeros((W, P), np.int32)
+    ids[:, :Pd] = 3
+    cloud = (jnp.asarray(pts), jnp.asarray(ids), jnp.asarray(ids > 0))
+    ex = rt.RetargetExecutor(horizon=8, ctrl_dt=0.02)
+    ee = jnp.asarray(np.broadcast_to(wp[0], (W, 4, 4)))
+    oid = jnp.full(W, 3, jnp.int32)
+    st = ex.begin(demo, ee, cloud, oid, oid)
+    targets = []
+    for _ in range(30):
+        st, tg, g, done = ex.act(st, ee, cloud, oid, oid)
+        targets.append(np.asarray(tg))
+    final = targets[-1][:, -1]
+    expect = T @ wp[-1]
+    assert np.asarray(done).all()
+    np.testing.assert_allclose(final[:, :3, 3], np.broadcast_to(expect[:3, 3], (W, 3)), atol=0.006)
+    np.testing.assert_allclose(final[:, :3, :3], np.broadcast_to(expect[:3, :3], (W, 3, 3)), atol=0.05)
+    # Timing: the demo lasts 3 s, so 30 calls x 8 steps x 20 ms cover it.
+    assert np.isfinite(np.stack(targets)).all()
+
+
+def test_demo_refs_by_skill():
+    g = np.array([1, 1, 1, 0, 0, 0, 1, 1], float)
+    ref, reest = rt.demo_refs("pick_place", g, np.linspace(0.3, 0.1, 8))
+    assert ref.tolist() == [0, 0, 0, 0, 1, 1, 1, 1] and reest[0] and reest[3]
+    ref, reest = rt.demo_refs("push", np.zeros(5), np.array([0.2, 0.02, 0.02, 0.2, 0.02]))
+    assert (ref == rt.REF_PAIR).all() and reest.tolist() == [True, False, False, True, False]
+    ref, reest = rt.demo_refs("open_lid", g, np.zeros(8))
+    assert (ref == 0).all() and reest.sum() == 1

@@ -239,6 +239,8 @@ def demo_waypoints(ep: Episode, L: int = 16, points_per_object: int = 128, seed:
     obj = [_object_cloud(ep, int(j), sub["obj_id"], points_per_object, rng) for j in near]
     if sub["dest_id"]:
         dest = [_object_cloud(ep, int(j), sub["dest_id"], points_per_object, rng) for j in near]
+    elif "anchor" not in ep.meta:  # lid skills: the box is both the object and the reference
+        dest = obj
     else:
         # Anchor: the object's first cloud moved rigidly from its first pose to the start pose.
         name = sub["obj"]

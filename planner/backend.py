@@ -18,6 +18,7 @@ builds one, the default being `scene-oracle`.
 from __future__ import annotations
 
 import dataclasses
+import logging
 import time
 from collections.abc import Callable, Sequence
 from typing import Protocol, runtime_checkable
@@ -27,6 +28,7 @@ from radar_mjx.planner.validate import DemoCatalog
 from radar_mjx.planner.worlds import VqaCheck, WorldState
 
 DEFAULT_BACKEND = "scene-oracle"
+_log = logging.getLogger(__name__)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -124,10 +126,19 @@ class VlmBackend(Protocol):
 
 async def call_stage(stage_fn, reqs: list) -> tuple[list[Reply], float]:
     """Run one batched round of a stage: (one Reply per request, wall-clock latency in s).
-    A backend that returns the wrong number of replies fails every request of the round."""
+
+    A backend that raises, or returns the wrong number of replies, fails every request of
+    the round with reason `backend_error` / `reply_count` (logged), so the run goes on.
+    """
     t0 = time.perf_counter()
-    replies = list(await stage_fn(reqs)) if reqs else []
+    try:
+        replies = list(await stage_fn(reqs)) if reqs else []
+    except Exception:   # noqa: BLE001 -- a backend bug must not stop the factory; it is logged and counted
+        _log.exception("VLM backend stage %s failed for %d requests", getattr(stage_fn, "__name__", "?"), len(reqs))
+        replies = [Reply(None, "backend_error")] * len(reqs)
     if len(replies) != len(reqs):
+        _log.error("VLM backend stage %s returned %d replies for %d requests",
+                   getattr(stage_fn, "__name__", "?"), len(replies), len(reqs))
         replies = [Reply(None, "reply_count")] * len(reqs)
     return replies, time.perf_counter() - t0
 

@@ -198,8 +198,8 @@ class OpenAIBackend:
 
     async def vqa_question(self, reqs: Sequence[QuestionRequest]) -> list[Reply]:
         p = load_prompt("question")
-        return await self._gather(self._one(*p.render(command=r.check.command), "vqa_question", self.config.short_tokens)
-                                  for r in reqs)
+        return await self._gather(
+            self._one(*p.render(command=r.check.command), "vqa_question", self.config.short_tokens) for r in reqs)
 
     async def vqa_answer(self, reqs: Sequence[AnswerRequest]) -> list[Reply]:
         p = load_prompt("answer")

@@ -4,7 +4,7 @@ as JSON text that goes through the same parsing and validation as a model's repl
     ground       objects of the scene with their shape, lid state and support (on what each rests)
     plan         the first feasible candidate (its first goal does not hold yet), decomposed by
                  the task grammar: task.forward, its LIFO reverse, mask = object + destination
-                 (distractors excluded), demos ranked by shape match
+                 (distractors excluded), demos ranked by motion then object geometry
     vqa_question the phrase table of vqa.question_for
     vqa_answer   natural-language text from the ground-truth predicates (predicates.plan_holds)
     decode       a leading yes/no of the answer read back as 'true'/'false'
@@ -76,9 +76,13 @@ def _holds(info, sub: Subtask, ro: Readout, init: Readout) -> np.ndarray:
     return np.asarray(predicates.subtask_holds(scene_spec(info.objects), info, sub, ro, init), bool)
 
 
-def truth(infos, goals: Sequence[tuple[Subtask, ...]], ros: Sequence[Readout], inits: Sequence[Readout]) -> np.ndarray:
-    """Ground truth of each check's goal (predicates.plan_holds), batched per (scene, goal):
-    returns [n, S] per-final-subtask truth padded with True, as (all_true [n], per_sub list)."""
+def truth(infos, goals: Sequence[tuple[Subtask, ...]], ros: Sequence[Readout],
+          inits: Sequence[Readout]) -> tuple[np.ndarray, list[list[bool]]]:
+    """Ground truth of n goals (predicates.plan_holds), batched per (scene, goal).
+
+    Returns (holds [n] bool, per-world list of the truth of each of
+    predicates.final_subtasks(goal), in order).
+    """
     n = len(goals)
     per: list[list[bool]] = [[] for _ in range(n)]
     for (objects, goal), idx in _groups([(i.objects, g) for i, g in zip(infos, goals)]).items():
@@ -98,13 +102,19 @@ def oracle_truth(checks) -> np.ndarray:
     return t
 
 
-def rank_demos(library: DemoCatalog | None, skill: str, shapes: tuple[str, ...]) -> tuple[str, ...]:
-    """Library demos of `skill` (action match), most shared shape attributes first (geometry)."""
+def rank_demos(library: DemoCatalog | None, skill: str, obj: ObjectSpec, dest_kind: str) -> tuple[str, ...]:
+    """Library demos of `skill`, best first: by the motion (same destination kind, 'initial'
+    for a return to the start pose), then by geometry (same object kind or shape); ties keep
+    library order."""
     if library is None:
         return ()
     demos = library.demos(skill)
-    order = sorted(range(len(demos)), key=lambda i: -sum(s in demos[i].shapes for s in shapes))
-    return tuple(demos[i].id for i in order)
+
+    def key(i: int):
+        d = demos[i]
+        return (-(d.dest_kind == dest_kind), -(d.obj_kind == obj.kind or obj.shape in d.shapes), i)
+
+    return tuple(demos[i].id for i in sorted(range(len(demos)), key=key))
 
 
 @register_backend("scene-oracle")
@@ -201,11 +211,12 @@ class SceneOracle:
 
         def step(s: Subtask) -> Step:
             rel = (sid[s.obj],) + ((sid[s.dest],) if s.dest and s.dest != INITIAL else ())
-            shapes = tuple(info.objects[info.object_index(x)].shape for x in (s.obj, s.dest) if x in sid)
-            return Step(s.skill, sid[s.obj], sid.get(s.dest, s.dest), rank_demos(r.library, s.skill, shapes), rel,
-                        subtask_text(spec, s))
+            dest_kind = info.objects[info.object_index(s.dest)].kind if s.dest in sid else INITIAL
+            demos = rank_demos(r.library, s.skill, info.objects[info.object_index(s.obj)], dest_kind)
+            return Step(s.skill, sid[s.obj], sid.get(s.dest, s.dest), demos, rel, subtask_text(spec, s))
 
-        return Plan(TaskProposal(task.id, task.instruction, "the highest-ranked candidate whose goal does not hold yet"),
+        reason = "the highest-ranked candidate whose goal does not hold yet"
+        return Plan(TaskProposal(task.id, task.instruction, reason),
                     tuple(step(s) for s in forward), tuple(step(s) for s in lifo_reverse(tuple(forward))))
 
     # --- stage 3-5: success check ------------------------------------------------------------

@@ -217,11 +217,17 @@ class Planner:
     def close(self) -> None:
         """Close the backend and stop the loop thread (idempotent)."""
         if self._loop is not None:
-            asyncio.run_coroutine_threadsafe(self.backend.aclose(), self._loop).result()
-            self._loop.call_soon_threadsafe(self._loop.stop)
-            self._thread.join()
-            self._loop.close()
-            self._loop = self._thread = None
+            try:
+                asyncio.run_coroutine_threadsafe(self.backend.aclose(), self._loop).result(timeout=30)
+            finally:
+                self._loop.call_soon_threadsafe(self._loop.stop)
+                self._thread.join()
+                self._loop.close()
+                self._loop = self._thread = None
+
+    async def aclose(self) -> None:
+        """Close the backend from the caller's own event loop (when only a*_round were used)."""
+        await self.backend.aclose()
 
     def __enter__(self):
         return self

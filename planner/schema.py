@@ -225,7 +225,8 @@ class Grounding:
         return None
 
     def to_dict(self) -> dict:
-        return {"objects": [dataclasses.asdict(o) for o in self.objects]}
+        return {"objects": [{"id": o.id, "name": o.name, "shape": o.shape, "articulation": o.articulation,
+                             "state": o.state, "on": o.on} for o in self.objects]}
 
     @staticmethod
     def from_dict(d: dict) -> "Grounding":
@@ -242,7 +243,7 @@ class TaskProposal:
     reason: str = ""
 
     def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
+        return {"task_id": self.task_id, "instruction": self.instruction, "reason": self.reason}
 
     @staticmethod
     def from_dict(d: dict) -> "TaskProposal":

@@ -38,13 +38,16 @@ DEST_KINDS = {  # forward destination kinds per skill (reverse steps go to INITI
 
 @dataclasses.dataclass(frozen=True)
 class DemoRef:
-    """One library demo as the planner sees it: id, skill, a one-line note and the shape
-    attributes of the objects it was recorded on (used to rank by geometric similarity)."""
+    """One library demo as the planner sees it: id, skill, a one-line note, the shape
+    attributes of the objects it was recorded on, the kind of object moved and the kind of
+    destination ('initial' = back to the start pose) -- what demo ranking compares."""
 
     id: str
     skill: str
     text: str = ""
     shapes: tuple[str, ...] = ()
+    obj_kind: str = ""
+    dest_kind: str = ""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -69,10 +72,21 @@ class DemoCatalog:
 
 
 def as_catalog(library) -> DemoCatalog | None:
-    """None, a DemoCatalog, or a {skill: ids} mapping -> DemoCatalog | None."""
+    """None, a DemoCatalog, a {skill: ids or DemoRefs} mapping, or an affordance library
+    object whose `list()` gives rows with id, skill, text, obj_shape, obj_kind, dest_kind
+    (datasets.library.Library) -> DemoCatalog | None."""
     if library is None or isinstance(library, DemoCatalog):
         return library
-    return DemoCatalog.from_mapping(library)
+    if isinstance(library, Mapping):
+        return DemoCatalog.from_mapping(library)
+    if callable(getattr(library, "list", None)):
+        out: dict[str, list[DemoRef]] = {}
+        for d in library.list():
+            out.setdefault(d.skill, []).append(DemoRef(d.id, d.skill, getattr(d, "text", ""),
+                                                       (getattr(d, "obj_shape", ""),), getattr(d, "obj_kind", ""),
+                                                       getattr(d, "dest_kind", "")))
+        return DemoCatalog({k: tuple(v) for k, v in out.items()})
+    raise TypeError(f"library must be a {{skill: demo ids}} mapping or have .list(), got {type(library).__name__}")
 
 
 def validate_grounding(g: Grounding, n_segments: int) -> Result[Grounding]:
@@ -178,7 +192,8 @@ def validate_plan(plan: Plan, grounding: Grounding, objects: tuple[ObjectSpec, .
     if not plan.task.task_id and not plan.forward:
         return Result.fail("no_feasible_task", plan.task.reason or "the model found no feasible candidate")
     if plan.task.task_id not in candidates:
-        return Result.fail("unknown_task", f"task {plan.task.task_id!r} is not a candidate; offered: {list(candidates)}")
+        return Result.fail("unknown_task",
+                           f"task {plan.task.task_id!r} is not a candidate; offered: {list(candidates)}")
     if not plan.forward:
         return Result.fail("empty_plan", f"task {plan.task.task_id} has no forward steps")
     for name, steps in (("forward", plan.forward), ("reverse", plan.reverse)):

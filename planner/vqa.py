@@ -27,6 +27,9 @@ from radar_mjx.planner.stats import RoundLog, RoundStats
 from radar_mjx.planner.worlds import VqaCheck
 
 
+QUESTION_CACHE_MAX = 4096     # distinct commands remembered (tasks x objects is far fewer)
+
+
 def _label(info: SceneInfo, name: str) -> str:
     return info.objects[info.object_index(name)].label
 
@@ -61,7 +64,8 @@ def _clause(info: SceneInfo, s: Subtask, holds: bool) -> str:
     o = _label(info, s.obj)
     neg = "" if holds else "not "
     if s.skill == "open_lid":
-        return f"the lid of the {o} is {'raised wide open' if holds else 'not open wide; it is flat or only partly raised'}"
+        state = "raised wide open" if holds else "not open wide; it is flat or only partly raised"
+        return f"the lid of the {o} is {state}"
     if s.skill == "close_lid":
         return f"the lid of the {o} is {'lying flat, the box is closed' if holds else 'raised, the box is not closed'}"
     if s.dest == INITIAL:
@@ -139,6 +143,8 @@ async def run_vqa(backend: VlmBackend, checks: Sequence[VqaCheck], log: RoundLog
     question: list[str | None] = [None] * n
     fail: list[str] = [""] * n
     cache = {} if question_cache is None else question_cache
+    if len(cache) > QUESTION_CACHE_MAX:
+        cache.clear()
     todo: dict[str, list[int]] = {}
     for i, c in enumerate(checks):
         if c.command in cache:

@@ -44,7 +44,8 @@ class WorldState:
 class VqaCheck:
     """One world whose last subtask (or whole plan) needs a success verdict.
 
-    command: the instruction to judge, e.g. 'put the red cup into the large container'.
+    command: the instruction to judge, e.g. 'put the red cup into the large container'; checks
+    with the same command share one question (the planner caches command -> question).
     goal: the subtasks (scene object names) whose goals must hold; the scene-oracle answers
     from `predicates.plan_holds(goal)`. One subtask for a per-step check.
     readout: the final state; init: the state when the plan started (for 'back to initial').

@@ -113,6 +113,52 @@ def bank_to_device(bank: dict) -> dict:
 # ----------------------------------------------------------------------------------------------
 
 
+class _Rand:
+    """A block of uniforms and normals drawn with two PRNG calls, handed out in order.
+
+    Each `jax.random` call inlines a threefry hash into the HLO; drawing blocks keeps the
+    generator's program (and its compile time) small. The order of the draws is static.
+    """
+
+    def __init__(self, key: jax.Array, n_uniform: int = 48, n_normal: int = 16):
+        ku, kn = jax.random.split(key)
+        self._u = jax.random.uniform(ku, (n_uniform,))
+        self._z = jax.random.normal(kn, (n_normal,))
+        self._i = self._j = 0
+
+    def uniform(self, lo=0.0, hi=1.0, shape=()):
+        n = int(np.prod(shape))
+        if self._i + n > self._u.shape[0]:
+            raise ValueError("_Rand: out of uniforms; raise n_uniform")
+        v = self._u[self._i:self._i + n].reshape(shape)
+        self._i += n
+        return lo + (jnp.asarray(hi) - lo) * v
+
+    def normal(self, shape=()):
+        n = int(np.prod(shape))
+        if self._j + n > self._z.shape[0]:
+            raise ValueError("_Rand: out of normals; raise n_normal")
+        v = self._z[self._j:self._j + n].reshape(shape)
+        self._j += n
+        return v
+
+    def bernoulli(self, p=0.5, shape=()):
+        return self.uniform(shape=shape) < p
+
+    def randint(self, lo, hi, shape=()):
+        """Integers in [lo, hi) (hi may be traced)."""
+        v = jnp.floor(self.uniform(lo, hi, shape)).astype(jnp.int32)
+        return jnp.clip(v, lo, jnp.asarray(hi) - 1)
+
+    def unit(self):
+        v = self.normal((3,))
+        return v / jnp.maximum(jnp.linalg.norm(v), 1e-9)
+
+    def rotation(self, max_angle):
+        """Rotation about a uniform random axis by an angle uniform in [0, max_angle]."""
+        return geo.so3_exp(self.unit() * self.uniform(0.0, max_angle))
+
+
 def _pose(R, p):
     return geo.make_pose(R, p)
 
@@ -123,13 +169,9 @@ def _rotz(a):
     return jnp.stack([jnp.stack([c, -s, o], -1), jnp.stack([s, c, o], -1), jnp.stack([o, o, l], -1)], -2)
 
 
-def _axis_rot(axis, angle):
-    return geo.so3_exp(axis * angle)
-
-
 def _rotate_about(T, point, axis, angle):
     """Pose T [4, 4] rotated by `angle` about the line through `point` along unit `axis`."""
-    R = _axis_rot(axis, angle)
+    R = geo.so3_exp(axis * angle)
     return _pose(R @ T[:3, :3], R @ (T[:3, 3] - point) + point)
 
 
@@ -142,18 +184,15 @@ def _offset_world(T, d):
     return _pose(T[:3, :3], T[:3, 3] + d)
 
 
+def _up(h):
+    return jnp.stack([jnp.zeros_like(h), jnp.zeros_like(h), h])
+
+
 def _n_steps(T0, T1, cfg: IPConfig):
     d = jnp.linalg.norm(T1[:3, 3] - T0[:3, 3])
     a = geo.rot_angle(T0[:3, :3].T @ T1[:3, :3])
     n = jnp.maximum(jnp.ceil(d / cfg.trans_step_m - 1e-4), jnp.ceil(a / jnp.deg2rad(cfg.rot_step_deg) - 1e-4))
     return jnp.maximum(n, 1).astype(jnp.int32)
-
-
-def _random_rot(key, max_angle):
-    k1, k2 = jax.random.split(key)
-    axis = jax.random.normal(k1, (3,))
-    axis = axis / jnp.linalg.norm(axis)
-    return _axis_rot(axis, jax.random.uniform(k2, (), minval=0.0, maxval=max_angle))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -170,119 +209,110 @@ def _pad(lst, K):
     return lst + [lst[-1]] * (K - len(lst))
 
 
-def _grasp(key, e):
+def _grasp(r: _Rand, e):
     """Top-down grasp pose in the object frame for extents e [3]; returns (pose, TCP height)."""
-    k1, k2, k3, k4, k5 = jax.random.split(key, 5)
     ex, ey, ez = e[0], e[1], e[2]
-    yaw = jnp.where(ex < ey, 0.0, jnp.pi / 2) + jnp.deg2rad(10.0) * jax.random.normal(k1)
-    yaw = yaw + jnp.pi * jax.random.bernoulli(k2)
-    xy = jax.random.uniform(k3, (2,), minval=-0.2, maxval=0.2) * jnp.minimum(ex, ey) / 2
-    z = jnp.maximum(ez - jax.random.uniform(k4, (), minval=0.01, maxval=0.03), ez / 2)
-    return _pose(geo.top_down(yaw), jnp.array([xy[0], xy[1], z])), z
+    yaw = jnp.where(ex < ey, 0.0, jnp.pi / 2) + jnp.deg2rad(10.0) * r.normal()
+    yaw = yaw + jnp.pi * r.bernoulli()
+    xy = r.uniform(-0.2, 0.2, (2,)) * jnp.minimum(ex, ey) / 2
+    z = jnp.maximum(ez - r.uniform(0.01, 0.03), ez / 2)
+    return _pose(geo.top_down(yaw), jnp.stack([xy[0], xy[1], z])), z
 
 
-def _approach(key, T, lo=0.06, hi=0.12):
-    return _offset_local(T, jnp.array([0.0, 0.0, -jax.random.uniform(key, (), minval=lo, maxval=hi)]))
+def _approach(r: _Rand, T, lo=0.06, hi=0.12):
+    return _offset_local(T, _up(-r.uniform(lo, hi)))
 
 
-def _tpl_grasp(key, ext, K):
-    k1, k2, k3 = jax.random.split(key, 3)
-    g, _ = _grasp(k1, ext[0])
-    lift = _offset_world(g, jnp.array([0.0, 0.0, jax.random.uniform(k3, (), minval=0.06, maxval=0.15)]))
-    poses = [_approach(k2, g), g, lift]
+def _tpl_grasp(r: _Rand, ext, K):
+    g, _ = _grasp(r, ext[0])
+    lift = _offset_world(g, _up(r.uniform(0.06, 0.15)))
+    poses = [_approach(r, g), g, lift]
     return _program(_pad([0, 0, 0], K), _pad(poses, K), _pad([1.0, -1.0, -1.0], K), [False] * K, 3, 1.0)
 
 
-def _tpl_pick_place(key, ext, K):
-    ks = jax.random.split(key, 8)
-    g, zg = _grasp(ks[0], ext[0])
-    lift = _offset_world(g, jnp.array([0.0, 0.0, jax.random.uniform(ks[1], (), minval=0.06, maxval=0.15)]))
+def _tpl_pick_place(r: _Rand, ext, K):
+    g, zg = _grasp(r, ext[0])
+    lift = _offset_world(g, _up(r.uniform(0.06, 0.15)))
     e1 = ext[1]
-    yaw = jax.random.uniform(ks[2], (), minval=-jnp.pi, maxval=jnp.pi)
-    on_top = jax.random.bernoulli(ks[3])
-    phi = jax.random.uniform(ks[4], (), minval=-jnp.pi, maxval=jnp.pi)
+    yaw = r.uniform(-jnp.pi, jnp.pi)
+    on_top = r.bernoulli()
+    phi = r.uniform(-jnp.pi, jnp.pi)
     r0 = 0.5 * jnp.linalg.norm(ext[0][:2])
     r1 = 0.5 * jnp.linalg.norm(e1[:2])
-    side = (r0 + r1 + 0.02) * jnp.array([jnp.cos(phi), jnp.sin(phi)])
-    jitter = jax.random.uniform(ks[5], (2,), minval=-0.01, maxval=0.01)
-    xy = jnp.where(on_top, jitter, side)
+    side = (r0 + r1 + 0.02) * jnp.stack([jnp.cos(phi), jnp.sin(phi)])
+    xy = jnp.where(on_top, r.uniform(-0.01, 0.01, (2,)), side)
     z = jnp.where(on_top, e1[2], 0.0) + zg + 0.005
-    place = _pose(geo.top_down(yaw), jnp.array([xy[0], xy[1], z]))
-    pre = _offset_world(place, jnp.array([0.0, 0.0, jax.random.uniform(ks[6], (), minval=0.05, maxval=0.12)]))
-    retreat = _approach(ks[7], place)
-    poses = [_approach(ks[1], g), g, lift, pre, place, retreat]
+    place = _pose(geo.top_down(yaw), jnp.stack([xy[0], xy[1], z]))
+    pre = _offset_world(place, _up(r.uniform(0.05, 0.12)))
+    retreat = _approach(r, place)
+    poses = [_approach(r, g), g, lift, pre, place, retreat]
     return _program(_pad([0, 0, 0, 1, 1, 1], K), _pad(poses, K), _pad([1.0, -1.0, -1.0, -1.0, 1.0, 1.0], K),
                     [False] * K, 6, 1.0)
 
 
-def _tpl_push(key, ext, K):
-    ks = jax.random.split(key, 6)
+def _tpl_push(r: _Rand, ext, K):
     e = ext[0]
-    phi = jax.random.uniform(ks[0], (), minval=-jnp.pi, maxval=jnp.pi)
-    d = jnp.array([jnp.cos(phi), jnp.sin(phi), 0.0])
+    phi = r.uniform(-jnp.pi, jnp.pi)
+    d = jnp.stack([jnp.cos(phi), jnp.sin(phi), 0.0])
     rd = jnp.abs(e[0] / 2 * d[0]) + jnp.abs(e[1] / 2 * d[1])
-    z = jnp.minimum(jax.random.uniform(ks[1], (), minval=0.01, maxval=0.03), 0.8 * e[2])
+    z = jnp.minimum(r.uniform(0.01, 0.03), 0.8 * e[2])
     R = geo.top_down(phi - jnp.pi / 2)  # hand x along the push direction
-    contact = _pose(R, jnp.array([0.0, 0.0, z]) - d * (rd + 0.005))
-    pre = _offset_world(contact, -d * jax.random.uniform(ks[2], (), minval=0.02, maxval=0.05))
-    high = _offset_world(pre, jnp.array([0.0, 0.0, jax.random.uniform(ks[3], (), minval=0.05, maxval=0.12)]))
-    end = _offset_world(contact, d * jax.random.uniform(ks[4], (), minval=0.05, maxval=0.15))
-    retreat = _offset_world(end, jnp.array([0.0, 0.0, jax.random.uniform(ks[5], (), minval=0.05, maxval=0.1)]))
-    g0 = jnp.where(jax.random.bernoulli(ks[5]), 1.0, -1.0)
+    contact = _pose(R, _up(z) - d * (rd + 0.005))
+    pre = _offset_world(contact, -d * r.uniform(0.02, 0.05))
+    high = _offset_world(pre, _up(r.uniform(0.05, 0.12)))
+    end = _offset_world(contact, d * r.uniform(0.05, 0.15))
+    retreat = _offset_world(end, _up(r.uniform(0.05, 0.1)))
+    g0 = jnp.where(r.bernoulli(), 1.0, -1.0)
     poses = [high, pre, contact, end, retreat]
     return _program(_pad([0] * 5, K), _pad(poses, K), _pad([-1.0] * 5, K),
                     _pad([False, False, False, True, False], K), 5, g0)
 
 
-def _tpl_arc(key, ext, K):
-    ks = jax.random.split(key, 6)
+def _tpl_arc(r: _Rand, ext, K):
     e = ext[0]
-    g, _ = _grasp(ks[0], e)
-    vertical = jax.random.bernoulli(ks[1], 0.4)
-    along_x = jax.random.bernoulli(ks[2])
-    sgn = jnp.where(jax.random.bernoulli(ks[3]), 1.0, -1.0)
+    g, _ = _grasp(r, e)
+    vertical = r.bernoulli(0.4)
+    along_x = r.bernoulli()
+    sgn = jnp.where(r.bernoulli(), 1.0, -1.0)
+    zero = jnp.zeros_like(sgn)
     # Horizontal hinge on the top edge at -sgn * half-extent, along x or y; vertical hinge at a corner.
-    hx = jnp.where(along_x, jnp.array([0.0, -sgn * e[1] / 2, e[2]]), jnp.array([-sgn * e[0] / 2, 0.0, e[2]]))
+    hx = jnp.where(along_x, jnp.stack([zero, -sgn * e[1] / 2, e[2]]), jnp.stack([-sgn * e[0] / 2, zero, e[2]]))
     ax_h = jnp.where(along_x, jnp.array([1.0, 0.0, 0.0]), jnp.array([0.0, 1.0, 0.0]))
-    hv = jnp.array([-sgn * e[0] / 2, -e[1] / 2, 0.0])
+    hv = jnp.stack([-sgn * e[0] / 2, -e[1] / 2, zero])
     point = jnp.where(vertical, hv, hx)
     axis = jnp.where(vertical, jnp.array([0.0, 0.0, 1.0]), ax_h)
-    # Grasp near the edge opposite the hinge.
-    gp = jnp.where(along_x, jnp.array([0.0, sgn * 0.3 * e[1], 0.0]), jnp.array([sgn * 0.3 * e[0], 0.0, 0.0]))
+    # Grasp near the edge opposite a horizontal hinge.
+    gp = jnp.where(along_x, jnp.stack([zero, sgn * 0.3 * e[1], zero]), jnp.stack([sgn * 0.3 * e[0], zero, zero]))
     g = _offset_world(g, jnp.where(vertical, jnp.zeros(3), gp))
-    theta = jnp.deg2rad(jax.random.uniform(ks[4], (), minval=30.0, maxval=100.0))
-    # Lift the far edge for horizontal hinges: sign such that the grasp point goes up.
-    lever = g[:3, 3] - point
-    up = jnp.cross(axis, lever)[2]
-    theta = jnp.where(vertical, theta * jnp.where(jax.random.bernoulli(ks[5]), 1.0, -1.0),
-                      theta * jnp.where(up >= 0, 1.0, -1.0))
+    theta = jnp.deg2rad(r.uniform(30.0, 100.0))
+    # Horizontal hinges lift the far edge: sign such that the grasp point goes up.
+    up = jnp.cross(axis, g[:3, 3] - point)[2]
+    theta = jnp.where(vertical, theta * jnp.where(r.bernoulli(), 1.0, -1.0), theta * jnp.where(up >= 0, 1.0, -1.0))
     arcs = [_rotate_about(g, point, axis, theta * f) for f in (1 / 3, 2 / 3, 1.0)]
-    retreat = _approach(ks[5], arcs[-1], 0.05, 0.08)
-    poses = [_approach(ks[0], g), g] + arcs + [retreat]
-    return _program([0] * 6 + [0] * (K - 6), _pad(poses, K), _pad([1.0, -1.0, -1.0, -1.0, 1.0, 1.0], K),
-                    [False] * K, 6, 1.0)
+    retreat = _approach(r, arcs[-1], 0.05, 0.08)
+    poses = [_approach(r, g), g] + arcs + [retreat]
+    return _program([0] * K, _pad(poses, K), _pad([1.0, -1.0, -1.0, -1.0, 1.0, 1.0], K), [False] * K, 6, 1.0)
 
 
-def _tpl_random(key, bank, ids, n_present, K):
-    ks = jax.random.split(key, 8)
-    n = jax.random.randint(ks[0], (), 2, K + 1)
-    obj = jax.random.randint(ks[1], (K,), 0, n_present)
+def _tpl_random(r: _Rand, bank, ids, n_present, K):
+    n = r.randint(2, K + 1)
+    obj = r.randint(0, n_present, (K,))
     S = bank["points"].shape[1]
-    si = jax.random.randint(ks[2], (K,), 0, S)
+    si = r.randint(0, S, (K,))
     p = bank["points"][ids[obj], si]  # [K, 3] object frame
     nrm = bank["normals"][ids[obj], si]
-    p = p + nrm * jax.random.uniform(ks[3], (K, 1), minval=0.0, maxval=0.05)
-    w = jax.random.uniform(ks[4], (K, 1))
+    p = p + nrm * r.uniform(0.0, 0.05, (K, 1))
+    w = r.uniform(shape=(K, 1))
     z = -(w * nrm + (1 - w) * jnp.array([0.0, 0.0, 1.0]))
     z = jnp.where(jnp.linalg.norm(z, axis=-1, keepdims=True) < 1e-3, jnp.array([0.0, 0.0, -1.0]), z)
-    R = geo.frame_from_z(z, jax.random.uniform(ks[5], (K,), minval=-jnp.pi, maxval=jnp.pi))
+    R = geo.frame_from_z(z, r.uniform(-jnp.pi, jnp.pi, (K,)))
     poses = geo.make_pose(R, p)
-    g0 = jnp.where(jax.random.bernoulli(ks[6]), 1.0, -1.0)
-    grips = jnp.where(jax.random.bernoulli(ks[7], 0.5, (K,)), 1.0, -1.0)
-    # Guarantee a toggle among the first n waypoints: flip waypoint r onward if none.
-    r = jax.random.randint(jax.random.fold_in(key, 1), (), 0, n)
+    g0 = jnp.where(r.bernoulli(), 1.0, -1.0)
+    grips = jnp.where(r.bernoulli(0.5, (K,)), 1.0, -1.0)
+    # Guarantee a toggle among the first n waypoints: flip waypoint k onward if there is none.
+    k = r.randint(0, n)
     none = jnp.all(jnp.where(jnp.arange(K) < n, grips == g0, True))
-    grips = jnp.where(none & (jnp.arange(K) >= r), -g0, grips)
+    grips = jnp.where(none & (jnp.arange(K) >= k), -g0, grips)
     return {"ref": obj.astype(jnp.int32), "pose": poses, "grip": grips, "push": jnp.zeros((K,), bool),
             "n": n.astype(jnp.int32), "g0": g0}
 
@@ -291,9 +321,9 @@ def sample_program(key, bank, ids, n_present, kind, pcfg: PseudoConfig):
     """One waypoint program (dict of [K] arrays) of family `kind` (0..4) for objects ids [n_obj]."""
     K = pcfg.max_waypoints
     ext = bank["extents"][ids]
-    ks = jax.random.split(key, 5)
-    progs = [_tpl_grasp(ks[0], ext, K), _tpl_pick_place(ks[1], ext, K), _tpl_push(ks[2], ext, K),
-             _tpl_arc(ks[3], ext, K), _tpl_random(ks[4], bank, ids, n_present, K)]
+    r = _Rand(key, n_uniform=128, n_normal=16)
+    progs = [_tpl_grasp(r, ext, K), _tpl_pick_place(r, ext, K), _tpl_push(r, ext, K),
+             _tpl_arc(r, ext, K), _tpl_random(r, bank, ids, n_present, K)]
     return jax.tree.map(lambda *xs: jnp.stack(xs)[kind], *progs)
 
 
@@ -302,13 +332,12 @@ def sample_program(key, bank, ids, n_present, kind, pcfg: PseudoConfig):
 # ----------------------------------------------------------------------------------------------
 
 
-def _place_objects(key, ext, pcfg: PseudoConfig, tries: int = 8):
+def _place_objects(r: _Rand, ext, pcfg: PseudoConfig, tries: int = 8):
     """Object poses [n_obj, 4, 4] on the table, yaw random, avoiding overlaps (bounding circles)."""
     n = ext.shape[0]
-    k1, k2 = jax.random.split(key)
     lo, hi = jnp.array(pcfg.workspace_lo), jnp.array(pcfg.workspace_hi)
-    cand = jax.random.uniform(k1, (n, tries, 2), minval=lo, maxval=hi)
-    yaw = jax.random.uniform(k2, (n,), minval=-jnp.pi, maxval=jnp.pi)
+    cand = r.uniform(lo, hi, (n, tries, 2))
+    yaw = r.uniform(-jnp.pi, jnp.pi, (n,))
     rad = 0.5 * jnp.linalg.norm(ext[:, :2], axis=-1)
     placed = []
     for i in range(n):
@@ -321,11 +350,9 @@ def _place_objects(key, ext, pcfg: PseudoConfig, tries: int = 8):
     return geo.make_pose(_rotz(yaw), jnp.concatenate([xy, jnp.zeros((n, 1))], -1))
 
 
-def _start_pose(key, pcfg: PseudoConfig):
-    k1, k2, k3 = jax.random.split(key, 3)
-    p = jax.random.uniform(k1, (3,), minval=jnp.array(pcfg.start_lo), maxval=jnp.array(pcfg.start_hi))
-    R = _random_rot(k3, jnp.deg2rad(pcfg.start_tilt_deg)) @ geo.top_down(
-        jax.random.uniform(k2, (), minval=-jnp.pi, maxval=jnp.pi))
+def _start_pose(r: _Rand, pcfg: PseudoConfig):
+    p = r.uniform(jnp.array(pcfg.start_lo), jnp.array(pcfg.start_hi), (3,))
+    R = r.rotation(jnp.deg2rad(pcfg.start_tilt_deg)) @ geo.top_down(r.uniform(-jnp.pi, jnp.pi))
     return _pose(R, p)
 
 
@@ -345,36 +372,27 @@ def make_demo(key, bank, ids, present, prog, cfg: IPConfig, pcfg: PseudoConfig) 
     """
     K = pcfg.max_waypoints
     ext = bank["extents"][ids]
-    k_place, k_start, k_noise = jax.random.split(key, 3)
-    objs = _place_objects(k_place, ext, pcfg)
+    r = _Rand(key, n_uniform=ids.shape[0] * 17 + 8, n_normal=6 * K + 8)
+    objs = _place_objects(r, ext, pcfg)
     objs0 = objs
     rest = objs
-    start = _start_pose(k_start, pcfg)
-    nk = jax.random.split(k_noise, 2)
-    tn = pcfg.wp_noise_m * jax.random.normal(nk[0], (K, 3))
-    rn = jnp.deg2rad(pcfg.wp_noise_deg) * jax.random.normal(nk[1], (K, 3))
-    eye = jnp.eye(4)
+    start = _start_pose(r, pcfg)
+    tn = pcfg.wp_noise_m * r.normal((K, 3))
+    rn = jnp.deg2rad(pcfg.wp_noise_deg) * r.normal((K, 3))
     slots = jnp.arange(ids.shape[0])
-    att, rel = jnp.array(-1, jnp.int32), eye
-    P, g = start, prog["g0"]
-    segs = {k: [] for k in ("T0", "T1", "n", "grip", "att", "rel", "objs")}
 
-    def add(T0, T1, n, grip, a, r, o):
-        for k, v in zip(segs, (T0, T1, n, grip, a, r, o)):
-            segs[k].append(v)
-
-    for i in range(K):
+    def waypoint(carry, i):
+        objs, rest, att, rel, P, g = carry
         valid = i < prog["n"]
         ref = prog["ref"][i]
         W = rest[ref] @ prog["pose"][i] @ geo.make_pose(geo.so3_exp(rn[i]), tn[i])
         push = prog["push"][i] & valid
         a_move = jnp.where(push, ref, att)
         r_move = jnp.where(push, geo.pose_inv(P) @ objs[ref], rel)
-        add(P, W, jnp.where(valid, _n_steps(P, W, cfg), 0), g, a_move, r_move, objs)
-        moved = W @ r_move
-        objs = jnp.where((slots == a_move)[:, None, None] & valid, moved[None], objs)
+        seg_move = (P, W, jnp.where(valid, _n_steps(P, W, cfg), 0), g, a_move, r_move, objs)
+        objs = jnp.where((slots == a_move)[:, None, None] & valid, (W @ r_move)[None], objs)
         rest = jnp.where((slots == ref)[:, None, None] & push, objs, rest)
-        # grip toggle at the waypoint
+        # grip toggle at the waypoint: a close grabs the nearest object within the capture radius
         g_new = jnp.where(valid, prog["grip"][i], g)
         toggled = g_new != g
         closing, opening = toggled & (g_new < 0), toggled & (g_new > 0)
@@ -387,10 +405,14 @@ def make_demo(key, bank, ids, present, prog, cfg: IPConfig, pcfg: PseudoConfig) 
         rest = jnp.where((slots == att)[:, None, None] & released, objs, rest)
         att = jnp.where(grab, cand, jnp.where(opening, -1, att))
         rel = jnp.where(grab, geo.pose_inv(W) @ objs[cand], rel)
-        add(W, W, jnp.where(toggled, 1, 0), g_new, att, rel, objs)
-        P = jnp.where(valid, W, P)
-        g = g_new
-    out = {k: jnp.stack(v) for k, v in segs.items()}
+        seg_toggle = (W, W, jnp.where(toggled, 1, 0), g_new, att, rel, objs)
+        segs = jax.tree.map(lambda a, b: jnp.stack([a, b]), seg_move, seg_toggle)
+        return (objs, rest, att, rel, jnp.where(valid, W, P), g_new), segs
+
+    carry = (objs, rest, jnp.array(-1, jnp.int32), jnp.eye(4), start, prog["g0"])
+    _, segs = jax.lax.scan(waypoint, carry, jnp.arange(K))
+    names = ("T0", "T1", "n", "grip", "att", "rel", "objs")
+    out = {k: v.reshape((2 * K,) + v.shape[2:]) for k, v in zip(names, segs)}
     out["n"] = out["n"].astype(jnp.int32)
     out.update(start=start, g0=prog["g0"], objs0=objs0,
                length=jnp.minimum(1 + jnp.sum(out["n"]), pcfg.t_max).astype(jnp.int32))
@@ -445,16 +467,19 @@ def dense_track(demo: dict, t_max: int):
 def sample_task(key, bank: dict, cfg: IPConfig, pcfg: PseudoConfig) -> dict:
     """One pseudo-task -> one training record (unbatched layout of `sample_batch`)."""
     N, L, P, H, S = cfg.n_demos, cfg.n_waypoints, cfg.n_points, cfg.horizon, pcfg.samples_per_task
-    ks = jax.random.split(key, 10)
     n_obj = pcfg.n_objects
-    ids = jax.random.randint(ks[0], (n_obj,), 0, bank["points"].shape[0])
-    kind = jnp.where(jax.random.uniform(ks[1]) < pcfg.p_template,
-                     jax.random.randint(ks[2], (), 0, N_TEMPLATES), RANDOM)
-    n_present = jax.random.choice(ks[3], jnp.arange(1, n_obj + 1), p=jnp.asarray(pcfg.object_count_probs))
+    k_task, k_prog, k_demo, k_ctx, k_live = jax.random.split(key, 5)
+    r = _Rand(k_task, n_uniform=n_obj + 4, n_normal=1)
+    ids = r.randint(0, bank["points"].shape[0], (n_obj,))
+    kind = jnp.where(r.uniform() < pcfg.p_template, r.randint(0, N_TEMPLATES), RANDOM)
+    cdf = jnp.cumsum(jnp.asarray(pcfg.object_count_probs))
+    n_present = 1 + jnp.sum(r.uniform() > cdf[:-1])
     n_present = jnp.where(kind == 1, jnp.maximum(n_present, 2), n_present)
     present = jnp.arange(n_obj) < n_present
-    prog = sample_program(ks[4], bank, ids, n_present, kind, pcfg)
-    demos = jax.vmap(lambda k: make_demo(k, bank, ids, present, prog, cfg, pcfg))(jax.random.split(ks[5], N + 1))
+    n_ctx = jnp.where(r.uniform() < pcfg.p_one_demo, 1, N)
+    d_mask = jnp.arange(N) < n_ctx
+    prog = sample_program(k_prog, bank, ids, n_present, kind, pcfg)
+    demos = jax.vmap(lambda k: make_demo(k, bank, ids, present, prog, cfg, pcfg))(jax.random.split(k_demo, N + 1))
     ctx_demos = jax.tree.map(lambda x: x[:N], demos)
     live = jax.tree.map(lambda x: x[N], demos)
 
@@ -468,21 +493,17 @@ def sample_task(key, bank: dict, cfg: IPConfig, pcfg: PseudoConfig) -> dict:
             jax.random.split(key, L), objs)
         return geo.to_frame(pts, T), valid, T, g
 
-    d_pts, d_valid, d_T, d_g = jax.vmap(context_one)(ctx_demos, jax.random.split(ks[6], N))
-    n_ctx = jnp.where(jax.random.uniform(ks[7]) < pcfg.p_one_demo, 1, N)
-    d_mask = jnp.arange(N) < n_ctx
+    d_pts, d_valid, d_T, d_g = jax.vmap(context_one)(ctx_demos, jax.random.split(k_ctx, N))
 
     # Live samples.
     def live_one(key):
-        kt, kr, kd, kc, kf = jax.random.split(key, 5)
-        t = jax.random.randint(kt, (), 0, live["length"])
+        k_r, k_c = jax.random.split(key)
+        r = _Rand(k_r, n_uniform=8, n_normal=6)
+        t = r.randint(0, live["length"])
         T_t, g_t, objs, att, rel = state_at(live, t)
-        recover = jax.random.uniform(kr) < pcfg.p_recover
-        kd1, kd2, kd3 = jax.random.split(kd, 3)
-        dirn = jax.random.normal(kd1, (3,))
-        dirn = dirn / jnp.linalg.norm(dirn)
-        delta = geo.make_pose(_random_rot(kd2, jnp.deg2rad(pcfg.recover_max_deg)),
-                              dirn * jax.random.uniform(kd3, (), minval=0.005, maxval=pcfg.recover_max_m))
+        recover = r.uniform() < pcfg.p_recover
+        delta = geo.make_pose(r.rotation(jnp.deg2rad(pcfg.recover_max_deg)),
+                              r.unit() * r.uniform(0.005, pcfg.recover_max_m))
         delta = jnp.where(recover, delta, jnp.eye(4))
         n_r = jnp.where(recover, _n_steps(jnp.eye(4), delta, cfg), 0)
         T_cur = T_t @ delta
@@ -492,14 +513,13 @@ def sample_task(key, bank: dict, cfg: IPConfig, pcfg: PseudoConfig) -> dict:
         back = T_t @ geo.interpolate(jnp.broadcast_to(delta, (H, 4, 4)), jnp.broadcast_to(jnp.eye(4), (H, 4, 4)),
                                      jnp.clip(j / jnp.maximum(n_r, 1), 0.0, 1.0))
         T_ref, g_ref, _, _, _ = jax.vmap(lambda tt: state_at(live, tt))(t + jnp.maximum(j - n_r, 0))
-        in_back = (j <= n_r)[:, None, None]
-        T_tgt = jnp.where(in_back, back, T_ref)
+        T_tgt = jnp.where((j <= n_r)[:, None, None], back, T_ref)
         g_tgt = jnp.where(j <= n_r, g_t, g_ref)
-        pts, valid = render(kc, bank, ids, present, objs, P, pcfg.cameras)
-        g_in = jnp.where(jax.random.uniform(kf) < pcfg.p_flip, -g_t, g_t)
+        pts, valid = render(k_c, bank, ids, present, objs, P, pcfg.cameras)
+        g_in = jnp.where(r.uniform() < pcfg.p_flip, -g_t, g_t)
         return geo.to_frame(pts, T_cur), valid, g_in, geo.relative(T_cur, T_tgt), g_tgt
 
-    c_pts, c_valid, c_g, T_gt, g_gt = jax.vmap(live_one)(jax.random.split(ks[8], S))
+    c_pts, c_valid, c_g, T_gt, g_gt = jax.vmap(live_one)(jax.random.split(k_live, S))
     return {"demo": {"points": d_pts, "valid": d_valid, "T": d_T, "g": d_g, "mask": d_mask},
             "cur": {"points": c_pts, "valid": c_valid, "g": c_g},
             "T_gt": T_gt, "g_gt": g_gt, "kind": kind}
@@ -526,22 +546,24 @@ def sample_occupancy(key, bank: dict, bank_q: dict, n_scenes: int, n_queries: in
     valid [n, P], queries [n, n_queries, 3], occ [n, n_queries] bool.
     """
     def one(key):
-        ks = jax.random.split(key, 7)
+        k_r, k_c, k_q = jax.random.split(key, 3)
         n_obj = pcfg.n_objects
-        ids = jax.random.randint(ks[0], (n_obj,), 0, bank["points"].shape[0])
-        n_present = jax.random.choice(ks[1], jnp.arange(1, n_obj + 1), p=jnp.asarray(pcfg.object_count_probs))
+        r = _Rand(k_r, n_uniform=n_obj * 19 + 8, n_normal=4)
+        ids = r.randint(0, bank["points"].shape[0], (n_obj,))
+        cdf = jnp.cumsum(jnp.asarray(pcfg.object_count_probs))
+        n_present = 1 + jnp.sum(r.uniform() > cdf[:-1])
         present = jnp.arange(n_obj) < n_present
-        objs = _place_objects(ks[2], bank["extents"][ids], pcfg)
-        pts, valid = render(ks[3], bank, ids, present, objs, cfg.n_points, pcfg.cameras)
+        objs = _place_objects(r, bank["extents"][ids], pcfg)
+        pts, valid = render(k_c, bank, ids, present, objs, cfg.n_points, pcfg.cameras)
         centre = jnp.sum(jnp.where(valid[:, None], pts, 0), 0) / jnp.maximum(jnp.sum(valid), 1)
-        frame = geo.make_pose(_random_rot(ks[4], jnp.pi),
-                              centre + jax.random.uniform(ks[5], (3,), minval=-0.15, maxval=0.15))
+        frame = geo.make_pose(r.rotation(jnp.pi), centre + r.uniform(-0.15, 0.15, (3,)))
         # Queries: uniformly from the present objects' query sets.
         Q = bank_q["queries"].shape[1]
-        slot = jax.random.choice(ks[6], n_obj, (n_queries,), p=present / jnp.sum(present))
-        qi = jax.random.randint(jax.random.fold_in(key, 7), (n_queries,), 0, Q)
+        u = jax.random.uniform(k_q, (2, n_queries))
+        slot = jnp.minimum(jnp.floor(u[0] * n_present), n_present - 1).astype(jnp.int32)
+        qi = jnp.minimum(jnp.floor(u[1] * Q), Q - 1).astype(jnp.int32)
         q_local = bank_q["queries"][ids[slot], qi]
-        q = geo.transform(objs[slot], q_local[:, None, :])[:, 0]
+        q = jnp.einsum("nij,nj->ni", objs[slot, :3, :3], q_local) + objs[slot, :3, 3]
         occ = bank_q["occ"][ids[slot], qi]
         return geo.to_frame(pts, frame), valid, geo.to_frame(q, frame), occ
 

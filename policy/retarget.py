@@ -37,6 +37,7 @@ REF_OBJ, REF_DEST, REF_PAIR = 0, 1, 2
 YAW_COARSE = 48          # 7.5 deg grid
 YAW_FINE = 15            # +-7.5 deg at 1 deg
 ICP_ITERS = 3
+YAW_PRIOR = 0.003        # m of chamfer per rad of |yaw|: among near-ties (symmetric objects) prefer small turns
 BIG = 1e3
 
 
@@ -109,7 +110,8 @@ def _chamfer(a, a_ok, b, b_ok):
 def register(src, src_ok, dst, dst_ok):
     """Rigid yaw + translation taking cloud src [N,3] onto dst [M,3] -> T [4,4].
 
-    Centroids are aligned, yaw is searched coarse-to-fine on the symmetric chamfer distance,
+    Centroids are aligned, yaw is searched coarse-to-fine on the symmetric chamfer distance
+    plus a small prior on |yaw| (a cup or cube has equally good yaws; the smallest turn wins),
     then the translation is refined with nearest-neighbour residuals. If either cloud is
     empty the identity is returned (the caller keeps its previous transform).
     """
@@ -117,7 +119,7 @@ def register(src, src_ok, dst, dst_ok):
     s0, d0 = src - cs, dst - cd
 
     def score(yaw):
-        return _chamfer(s0 @ _rotz(yaw).T, src_ok, d0, dst_ok)
+        return _chamfer(s0 @ _rotz(yaw).T, src_ok, d0, dst_ok) + YAW_PRIOR * jnp.abs(yaw)
 
     coarse = jnp.linspace(-jnp.pi, jnp.pi, YAW_COARSE, endpoint=False)
     y0 = coarse[jnp.argmin(jax.vmap(score)(coarse))]
@@ -279,26 +281,32 @@ class RetargetExecutor:
         return self._act(state, jnp.asarray(ee), *self._clouds(cloud, obj_id, dest_id, anchor))
 
 
-def demo_refs(skill: str, grip: np.ndarray, tcp_z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def demo_refs(skill: str, grip: np.ndarray, tcp: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Reference kind [L] and re-estimation flags [L] of a demo's waypoints, by skill.
 
-    pick_place/stack: waypoints up to the grasp follow the object, after it the destination;
-    re-estimate at the start and at the grasp. push: the object/destination pair, re-estimated
-    at every waypoint in free space (TCP >= 5 cm above its lowest point). Lid skills: the box,
-    re-estimated at the start only.
+    tcp: [L, 3] waypoint TCP positions (m). pick_place/stack: waypoints follow the object up
+    to the grasp and the straight lift after it (TCP within 3 cm in xy of the grasp point);
+    the rest follow the destination, re-estimated at the switch (the object is then in the
+    hand, so its offset in the hand is measured there too). push: the object/destination
+    pair, re-estimated at every waypoint in free space (TCP >= 5 cm above its lowest point).
+    Lid skills: the box, estimated once at the start.
     """
     L = len(grip)
+    tcp = np.asarray(tcp, np.float64).reshape(L, -1)
     ref = np.zeros(L, np.int32)
     reest = np.zeros(L, bool)
     reest[0] = True
     closed = np.asarray(grip) < 0.5
-    if skill in ("pick_place", "stack"):
-        first_close = int(np.argmax(closed)) if closed.any() else L - 1
-        ref[first_close + 1:] = REF_DEST
-        # The grasp waypoint itself is the boundary: the transport is planned from there.
-        if first_close + 1 < L:
-            reest[first_close] = True
+    if skill in ("pick_place", "stack") and closed.any():
+        g = int(np.argmax(closed))
+        near = np.linalg.norm(tcp[:, :2] - tcp[g, :2], axis=-1) < 0.03
+        last_obj = g
+        while last_obj + 1 < L and near[last_obj + 1] and closed[last_obj + 1]:
+            last_obj += 1
+        ref[last_obj + 1:] = REF_DEST
+        if last_obj + 1 < L:
+            reest[last_obj] = True
     elif skill == "push":
         ref[:] = REF_PAIR
-        reest |= np.asarray(tcp_z) >= np.min(tcp_z) + 0.05
+        reest |= tcp[:, -1] >= np.min(tcp[:, -1]) + 0.05
     return ref, reest

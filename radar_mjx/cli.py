@@ -24,6 +24,8 @@ VERBS = {
     "tasks": ("radar_mjx.commands.tasks", "TasksConfig"),
     "render": ("radar_mjx.commands.render", "RenderConfig"),
     "experts": ("radar_mjx.commands.experts", "ExpertsConfig"),
+    "generate": ("radar_mjx.commands.generate", "GenerateConfig"),
+    "inspect": ("radar_mjx.commands.inspect", "InspectConfig"),
 }
 
 

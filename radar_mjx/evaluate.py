@@ -38,6 +38,7 @@ class EvalResult:
     subtasks: np.ndarray         # [W, S] bool
     demos: list
     wall_s: float
+    trace: list = dataclasses.field(default_factory=list)   # (subtask, sensordata [W, ns]) per control step if record
 
     def summary(self) -> dict:
         return {"task": self.task, "executor": self.executor, "mask": self.mask, "seed": self.seed,
@@ -57,7 +58,7 @@ def demo_context(lib: Library, demo_id: str, worlds: int, L: int = 16, mask: boo
         sel = np.linspace(0, pts.shape[1] - 1, 128).astype(int)
         wp["obj_pts"], wp["obj_ok"] = pts[:, sel], ok[:, sel]
         wp["dest_pts"], wp["dest_ok"] = pts[:, sel], ok[:, sel]
-    ref, reest = demo_refs(ep.meta["subtask"]["skill"], wp["grip"], wp["T"][:, 2, 3])
+    ref, reest = demo_refs(ep.meta["subtask"]["skill"], wp["grip"], wp["T"][:, :3, 3])
     tile = lambda a: jnp.asarray(np.broadcast_to(a, (worlds,) + a.shape))  # noqa: E731
     return DemoContext(T=tile(wp["T"].astype(np.float32)), grip=tile(wp["grip"].astype(np.float32)),
                        t=tile(wp["t"].astype(np.float32)), ref=tile(ref), reest=tile(reest),
@@ -82,7 +83,8 @@ def _ee(ro) -> jax.Array:
 
 
 def run_executor(task: TaskSpec, *, worlds: int, seed: int = 0, mask: bool = True, library: Library | None = None,
-                 engine: str = "cpu", horizon: int = 8, demo_index: int = 0, plan: str = "forward") -> EvalResult:
+                 engine: str = "cpu", horizon: int = 8, demo_index: int = 0, plan: str = "forward",
+                 record: bool = False) -> EvalResult:
     """Run the retargeting executor on `worlds` seeded worlds of `task` (forward plan)."""
     lib = library or Library.load()
     m, info, _ = scene_lib.build_scene(task.objects)
@@ -123,6 +125,7 @@ def run_executor(task: TaskSpec, *, worlds: int, seed: int = 0, mask: bool = Tru
     steps_plan = task.forward if plan == "forward" else task.reverse
     ok = np.zeros((worlds, len(steps_plan)), bool)
     demos = []
+    trace = []
     for si, sub in enumerate(steps_plan):
         demo_id = pick_demo(lib, task, sub, demo_index)
         demos.append(demo_id)
@@ -159,6 +162,9 @@ def run_executor(task: TaskSpec, *, worlds: int, seed: int = 0, mask: bool = Tru
             for j in range(horizon):
                 q_cmd, ctrl = track(q_cmd, targets[:, j], grips[:, j])
                 sim = eng.step(sim, np.asarray(ctrl), scene_lib.N_SUBSTEPS)
+                if record:
+                    trace.append((si, np.asarray(eng.sensordata(sim)).copy(), np.asarray(targets[:, j]),
+                                  np.asarray(grips[:, j])))
             sd = jnp.asarray(eng.sensordata(sim))
             done = np.asarray(dn)
             if done.all():
@@ -176,4 +182,4 @@ def run_executor(task: TaskSpec, *, worlds: int, seed: int = 0, mask: bool = Tru
     finite = np.asarray(eng.is_finite(sim))
     fwd = ok.all(1) & final & finite
     return EvalResult(task=task.id, executor="retarget", mask=mask, seed=seed, forward=fwd, subtasks=ok,
-                      demos=demos, wall_s=time.perf_counter() - t0)
+                      demos=demos, wall_s=time.perf_counter() - t0, trace=trace)

@@ -26,8 +26,8 @@
         <joint type="slide" axis="0 1 0" range="0 0.04" damping="10" armature="0.2"/>
       </default>
       <default class="pad">
-        <geom type="box" size="0.0095 0.0076 0.0105" contype="4" conaffinity="3" condim="3"
-              friction="1.5 0.005 0.0001" solimp="0.99 0.995 0.01" solref="0.01 1" density="0"
+        <geom type="box" size="0.0095 0.0076 0.0105" contype="4" conaffinity="3" condim="4"
+              friction="1.5 0.002 0.0001" solimp="0.99 0.995 0.01" solref="0.01 1" density="0"
               rgba="0.2 0.2 0.2 1" group="0"/>
       </default>
     </default>

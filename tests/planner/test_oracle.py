@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from conftest import task_worlds
 
-from radar_mjx.envs import predicates as P, tasks
+from radar_mjx.envs import predicates as P
 from radar_mjx.envs.tasks import SKILLS
 from radar_mjx.planner import Planner, PlannerConfig, vqa_checks, world_states
 from radar_mjx.planner.backend import Candidate, PlanRequest
@@ -99,8 +99,9 @@ def test_noise_free_verdicts_equal_ground_truth_on_200_worlds(all_task_worlds):
 def test_error_rates_flip_verdicts_at_the_requested_rate(all_task_worlds):
     """false_positive / false_negative rates show up in the decoded verdicts (2000 checks)."""
     base = []
-    for tw in all_task_worlds.values():
-        base += _checks(tw, [_goal(tw.task, w) for w in range(20)])
+    for tid, tw in all_task_worlds.items():
+        goals = [_goal(tw.task, w) for w in range(20)]
+        base += _checks(tw, goals, [f"{tid} {g}" for g in goals])
     checks = base * 10
     truth = oracle_truth(checks)
     with Planner("scene-oracle", seed=3, false_positive=0.2, false_negative=0.1) as pl:
@@ -182,3 +183,57 @@ def test_scene_candidates_include_subtasks_of_the_scene(tid):
         assert tid in ids and len(ids) >= 2
         o = pl.plan_round(world_states(tw.info, tw.init, [0], tasks=(tid,))).outcomes[0]
         assert [c.task_id for c in o.candidates] == [tid] and o.plan.task_id == tid
+
+
+class _Broken:
+    """A backend whose stages raise or miscount: the planner must count, not crash."""
+
+    name, needs_images = "broken", False
+
+    async def ground(self, reqs):
+        raise RuntimeError("bug in a backend")
+
+    async def plan(self, reqs):
+        return []
+
+    async def vqa_question(self, reqs):
+        return []
+
+    async def vqa_answer(self, reqs):
+        raise RuntimeError("bug")
+
+    async def decode(self, reqs):
+        raise RuntimeError("bug")
+
+    async def aclose(self):
+        pass
+
+
+def test_a_failing_backend_is_counted_not_raised():
+    """Exceptions and wrong reply counts from a backend become per-world reasons."""
+    tw = task_worlds("open_box", 2, walk=False)
+    with Planner(_Broken(), config=PlannerConfig(max_plan_attempts=2)) as pl:
+        rnd = pl.plan_round(world_states(tw.info, tw.init, [0, 1]))
+        v = pl.vqa_round(_checks(tw, [tw.task.forward] * 2))
+    assert all(not o.ok and o.reasons == ("ground: backend_error",) * 2 for o in rnd.outcomes)
+    assert all(not o.received and o.reason == "vqa_question: reply_count" for o in v.outcomes)
+    assert pl.log.summary()["ground"]["errors"] == {"backend_error": 4}
+
+
+def test_plans_retrieve_demos_from_the_shipped_affordance_library(all_task_worlds):
+    """With datasets' Library as the demo source, every task's plan validates and each step's
+    first demo matches its motion (destination kind) and object kind."""
+    library = pytest.importorskip("radar_mjx.datasets.library").Library.load()
+    if not len(library):
+        pytest.skip("no shipped demos")
+    rows = {d.id: d for d in library.list()}
+    with Planner("scene-oracle", library=library, config=NO_EPS) as pl:
+        for tid, tw in all_task_worlds.items():
+            o = pl.plan_round(world_states(tw.info, tw.init, [0], tasks=(tid,))).outcomes[0]
+            assert o.ok, (tid, o.reasons)
+            for s in o.plan.forward + o.plan.reverse:
+                best = rows[s.demo_ids[0]]
+                dest = s.subtask.dest
+                want = "initial" if dest in ("", "initial") else tw.info.objects[tw.info.object_index(dest)].kind
+                assert best.skill == s.subtask.skill and best.dest_kind == want, (tid, s, best)
+                assert best.obj_kind == tw.info.objects[tw.info.object_index(s.subtask.obj)].kind, (tid, s, best)

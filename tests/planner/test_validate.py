@@ -91,7 +91,8 @@ def test_registry_reverse_plans_are_lifo(tid):
     def steps(subs):
         return tuple(Step(s.skill, s.obj, s.dest) for s in subs)
     assert check_lifo(steps(t.forward), steps(t.reverse)).ok
-    assert not check_lifo(steps(t.forward), steps(t.forward)).ok or t.id == "close_open_box"
+    if t.forward != t.reverse:
+        assert check_lifo(steps(t.forward), steps(t.forward)).rejection.code == "not_lifo"
 
 
 @pytest.mark.parametrize("objs,code,needle", [

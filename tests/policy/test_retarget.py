@@ -92,10 +92,14 @@ def test_executor_maps_demo_waypoints_into_the_scene():
 
 
 def test_demo_refs_by_skill():
-    g = np.array([1, 1, 1, 0, 0, 0, 1, 1], float)
-    ref, reest = rt.demo_refs("pick_place", g, np.linspace(0.3, 0.1, 8))
-    assert ref.tolist() == [0, 0, 0, 0, 1, 1, 1, 1] and reest[0] and reest[3]
-    ref, reest = rt.demo_refs("push", np.zeros(5), np.array([0.2, 0.02, 0.02, 0.2, 0.02]))
+    """Grasp + straight lift follow the object, the carry the destination; pushes the pair."""
+    g = np.array([1, 1, 1, 0, 0, 0, 0, 1], float)
+    tcp = np.array([[0.3, 0, .3], [.5, 0, .1], [.5, 0, .02], [.5, 0, .02], [.5, 0, .2], [.5, .2, .2],
+                    [.5, .3, .05], [.5, .3, .05]])
+    ref, reest = rt.demo_refs("pick_place", g, tcp)
+    assert ref.tolist() == [0, 0, 0, 0, 0, 1, 1, 1] and reest.tolist() == [1, 0, 0, 0, 1, 0, 0, 0]
+    z = np.array([0.2, 0.02, 0.02, 0.2, 0.02])
+    ref, reest = rt.demo_refs("push", np.zeros(5), np.stack([z * 0, z * 0, z], -1))
     assert (ref == rt.REF_PAIR).all() and reest.tolist() == [True, False, False, True, False]
-    ref, reest = rt.demo_refs("open_lid", g, np.zeros(8))
+    ref, reest = rt.demo_refs("open_lid", g, np.zeros((8, 3)))
     assert (ref == 0).all() and reest.sum() == 1

@@ -1,0 +1,452 @@
+"""Train IP-S: occupancy pretraining of the encoder (then frozen), then the policy on pseudo-demos.
+
+    python -m radar_mjx.policy.train --ckpt-dir runs/policy --time-budget-s 540 --steps 12000
+
+Resumable and time-boxed, for device calls of at most 10 minutes: every call continues from the
+newest checkpoint in `--ckpt-dir` (phase, step, optimizer state and PRNG key included), stops
+cleanly before `--time-budget-s` (compile time counts) after writing a checkpoint and the
+shipped-weight file, and prints one JSON summary line last. Run the same command again until the
+summary says `"done": true`. Phases: 0 = encoder pretraining (`--pretrain-steps`), 1 = policy
+(`--steps`), 2 = done.
+
+Everything runs on the device inside jitted `lax.scan` chunks of `--steps-per-call` steps: the
+pseudo-demo generator (`pseudo.py`), the frozen encoder, the graph forward/backward in bfloat16
+with float32 master weights, and the hand-written AdamW (`optim.py`). `log.jsonl` in the
+checkpoint folder gets one line per chunk (loss, lr, grad norm, samples/s) and per evaluation
+(held-out pseudo-tasks, K-step denoising with three samplers: translation error in cm and
+rotation error in degrees per horizon step, grip accuracy).
+
+Files written under --ckpt-dir: ckpt_<step>/ (sharded npz, each <= 16 MiB; AdamW moments stored
+in bfloat16), weights.npz (encoder + policy, float32, ~30 MB), log.jsonl.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Literal
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from radar_mjx.policy import checkpoint, config as ipconfig, demos, diffusion, encoder, geometry as geo
+from radar_mjx.policy import meshes, model, optim, pseudo
+
+
+@dataclasses.dataclass
+class TrainConfig:
+    ckpt_dir: str = "runs/policy"
+    """Checkpoint folder; an existing checkpoint there is resumed."""
+    time_budget_s: float = 540.0
+    """Wall-clock budget of this call (s), compile included; stops with a checkpoint before it."""
+    model: Literal["ip_s", "tiny"] = "ip_s"
+    """Model size preset: ip_s (research note 9.1, 7.4M params) or tiny (CPU tests)."""
+    compute_dtype: Literal["bfloat16", "float32"] = "bfloat16"
+    """Matmul dtype (master weights, LayerNorm, softmax and geometry stay float32)."""
+    seed: int = 0
+    """Seed of parameter init and of the data stream."""
+    # --- data ---
+    mesh_bank: str = ""
+    """Mesh-bank npz (default: policy/assets/mesh_bank.npz, built and saved if missing)."""
+    bank_meshes: int = 512
+    """Meshes in a newly built bank."""
+    tasks_per_step: int = 64
+    """Pseudo-tasks per step; the batch is tasks_per_step * samples_per_task samples."""
+    samples_per_task: int = 4
+    """Live samples per task (the context is encoded once for them)."""
+    t_max: int = 256
+    """Pseudo-demo trajectory buffer (steps)."""
+    real_demos: str = ""
+    """Optional demo-set npz (see policy/demos.py) mixed into every batch."""
+    real_frac: float = 0.0
+    """Fraction of each batch's tasks drawn from --real-demos."""
+    # --- encoder pretraining ---
+    pretrain_steps: int = 1500
+    """Occupancy pretraining steps (0 skips pretraining: the encoder stays random and frozen)."""
+    pretrain_batch: int = 64
+    """Scenes per pretraining step."""
+    pretrain_queries: int = 1024
+    """Occupancy queries per scene."""
+    pretrain_lr: float = 1e-3
+    """Pretraining peak learning rate (cosine to pretrain_lr_final)."""
+    pretrain_lr_final: float = 1e-4
+    # --- policy ---
+    steps: int = 12000
+    """Policy steps in total (the cosine schedule ends here)."""
+    lr: float = 1e-4
+    """Peak learning rate after warm-up."""
+    lr_final: float = 1e-5
+    """Learning rate at the end of the cosine."""
+    warmup_steps: int = 500
+    weight_decay: float = 1e-2
+    clip_norm: float = 1.0
+    steps_per_call: int = 25
+    """Steps per jitted chunk (one host round trip, one time check)."""
+    # --- bookkeeping ---
+    ckpt_every_s: float = 240.0
+    """Also checkpoint at least this often (s)."""
+    eval_every: int = 2000
+    """Held-out evaluation every this many policy steps (and at the end of each call)."""
+    eval_tasks: int = 32
+    """Held-out pseudo-tasks per evaluation (times samples_per_task samples)."""
+    denoise_steps: int = 4
+    """K for evaluation."""
+    moments_dtype: Literal["bfloat16", "float32"] = "bfloat16"
+    """Storage dtype of the AdamW moments in checkpoints."""
+    compile_cache_dir: str = ""
+    """Persistent JAX compilation cache folder (empty: off)."""
+
+    def validate(self) -> None:
+        if self.time_budget_s <= 0:
+            raise ValueError(f"--time-budget-s must be > 0, got {self.time_budget_s}")
+        if not 0.0 <= self.real_frac <= 1.0:
+            raise ValueError(f"--real-frac must be in [0, 1], got {self.real_frac}")
+        if self.real_frac > 0 and not self.real_demos:
+            raise ValueError("--real-frac > 0 needs --real-demos PATH")
+        if self.tasks_per_step < 1 or self.samples_per_task < 1 or self.steps_per_call < 1:
+            raise ValueError("--tasks-per-step, --samples-per-task and --steps-per-call must be >= 1")
+
+    def model_config(self) -> ipconfig.IPConfig:
+        base = ipconfig.tiny() if self.model == "tiny" else ipconfig.IPConfig()
+        return dataclasses.replace(base, compute_dtype=self.compute_dtype)
+
+    def pseudo_config(self) -> pseudo.PseudoConfig:
+        return pseudo.PseudoConfig(samples_per_task=self.samples_per_task, t_max=self.t_max)
+
+
+# ----------------------------------------------------------------------------------------------
+# Losses and steps (pure; jitted below)
+# ----------------------------------------------------------------------------------------------
+
+
+def policy_loss(pp: dict, enc: dict, batch: dict, key: jax.Array, cfg: ipconfig.IPConfig):
+    """Mean L1 between predictions and flow labels over a batch of tasks x samples.
+
+    Per sample: k ~ U{0..K-1}, noisy actions (clamped), one forward, labels (diffusion.py).
+    Returns (loss, {"l1_t", "l1_r", "l1_g"}).
+    """
+    params = {"encoder": enc, "policy": pp}
+    B, S = batch["T_gt"].shape[:2]
+
+    def task(tb, key):
+        ctx = model.encode_context(params, tb["demo"], cfg)
+
+        def one(cur, T_gt, g_gt, key):
+            k1, k2 = jax.random.split(key)
+            kd = jax.random.randint(k1, (), 0, cfg.diffusion_steps)
+            Tn, gn = diffusion.add_noise(k2, T_gt, g_gt, kd, cfg)
+            st = model.encode_current(params, ctx, cur, cfg)
+            pred = model.denoise(params, st, Tn, gn, kd, cfg)
+            lab = diffusion.flow_labels(Tn, T_gt, g_gt, cfg)
+            return jnp.mean(jnp.abs(pred - lab), axis=(0, 1))  # [7]
+
+        return jax.vmap(one)(tb["cur"], tb["T_gt"], tb["g_gt"], jax.random.split(key, S))
+
+    errs = jax.vmap(task)(batch, jax.random.split(key, B))  # [B, S, 7]
+    comp = jnp.mean(errs, axis=(0, 1))
+    return jnp.mean(comp), {"l1_t": jnp.mean(comp[:3]), "l1_r": jnp.mean(comp[3:6]), "l1_g": comp[6]}
+
+
+def _strip(batch: dict) -> dict:
+    return {k: v for k, v in batch.items() if k != "kind"}
+
+
+def make_policy_chunk(cfg: ipconfig.IPConfig, pcfg: pseudo.PseudoConfig, tc: TrainConfig, n_real: int):
+    """Jitted chunk: (pp, opt, key, enc, bank, real) -> (pp, opt, key, metrics [n, ...])."""
+    sched = optim.warmup_cosine(tc.lr, tc.warmup_steps, tc.steps, tc.lr_final)
+    _, update = optim.adamw(sched, weight_decay=tc.weight_decay, clip_norm=tc.clip_norm)
+    n_pseudo = tc.tasks_per_step - n_real
+
+    def step(carry, _, enc, bank, real):
+        pp, opt, key = carry
+        key, k_data, k_real, k_loss = jax.random.split(key, 4)
+        batch = _strip(pseudo.sample_batch(k_data, bank, n_pseudo, cfg, pcfg))
+        if n_real:
+            rb = demos.sample_batch(k_real, real, n_real, cfg, samples_per_task=pcfg.samples_per_task,
+                                    p_flip=pcfg.p_flip, p_recover=pcfg.p_recover)
+            batch = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), batch, rb)
+        (loss, aux), grads = jax.value_and_grad(policy_loss, has_aux=True)(pp, enc, batch, k_loss, cfg)
+        pp, opt, stats = update(grads, opt, pp)
+        return (pp, opt, key), {"loss": loss, **aux, **stats}
+
+    @functools.partial(jax.jit, donate_argnums=(0, 1))
+    def chunk(pp, opt, key, enc, bank, real):
+        body = functools.partial(step, enc=enc, bank=bank, real=real)
+        (pp, opt, key), m = jax.lax.scan(body, (pp, opt, key), None, length=tc.steps_per_call)
+        return pp, opt, key, m
+
+    return chunk
+
+
+def make_pretrain_chunk(cfg: ipconfig.IPConfig, pcfg: pseudo.PseudoConfig, tc: TrainConfig):
+    """Jitted chunk of occupancy pretraining on {"encoder", "decoder"}."""
+    sched = optim.warmup_cosine(tc.pretrain_lr, min(100, tc.pretrain_steps // 10), max(tc.pretrain_steps, 1),
+                                tc.pretrain_lr_final)
+    _, update = optim.adamw(sched, weight_decay=1e-4, clip_norm=1.0)
+
+    def loss_fn(ed, batch):
+        return encoder.occupancy_loss(ed["encoder"], ed["decoder"], batch, cfg)
+
+    def step(carry, _, bank, bank_q):
+        ed, opt, key = carry
+        key, k = jax.random.split(key)
+        batch = pseudo.sample_occupancy(k, bank, bank_q, tc.pretrain_batch, tc.pretrain_queries, cfg, pcfg)
+        loss, grads = jax.value_and_grad(loss_fn)(ed, batch)
+        ed, opt, stats = update(grads, opt, ed)
+        return (ed, opt, key), {"loss": loss, **stats}
+
+    @functools.partial(jax.jit, donate_argnums=(0, 1))
+    def chunk(ed, opt, key, bank, bank_q):
+        body = functools.partial(step, bank=bank, bank_q=bank_q)
+        (ed, opt, key), m = jax.lax.scan(body, (ed, opt, key), None, length=tc.steps_per_call)
+        return ed, opt, key, m
+
+    return chunk
+
+
+def make_eval(cfg: ipconfig.IPConfig, num_steps: int):
+    """Jitted held-out evaluation: params, batch, key -> per-sampler errors per horizon step."""
+    samplers = {"ddim_leading": ("ddim", "leading"), "ddim_trailing": ("ddim", "trailing"), "x0": ("x0", "leading")}
+
+    @jax.jit
+    def run(params, batch, key):
+        B, S = batch["T_gt"].shape[:2]
+
+        def task(tb, key):
+            ctx = model.encode_context(params, tb["demo"], cfg)
+
+            def one(cur, key):
+                st = model.encode_current(params, ctx, cur, cfg)
+                return {n: model.sample_actions(params, st, key, cfg, num_steps=num_steps, mode=m, spacing=s)
+                        for n, (m, s) in samplers.items()}
+
+            return jax.vmap(one)(tb["cur"], jax.random.split(key, S))
+
+        preds = jax.vmap(task)(batch, jax.random.split(key, B))
+        out = {}
+        for name, (T_p, g_p) in preds.items():
+            d = geo.relative(batch["T_gt"], T_p)  # [B, S, T, 4, 4]
+            out[name] = {
+                "trans_cm": 100 * jnp.mean(jnp.linalg.norm(d[..., :3, 3], axis=-1), axis=(0, 1)),
+                "rot_deg": jnp.rad2deg(jnp.mean(geo.rot_angle(d[..., :3, :3]), axis=(0, 1))),
+                "grip_acc": jnp.mean((g_p == jnp.where(batch["g_gt"] >= 0, 1.0, -1.0)).astype(jnp.float32), axis=(0, 1)),
+            }
+        return out
+
+    return run
+
+
+# ----------------------------------------------------------------------------------------------
+# The resumable loop (host)
+# ----------------------------------------------------------------------------------------------
+
+
+def _init_state(tc: TrainConfig, cfg: ipconfig.IPConfig) -> dict:
+    k_model, k_dec, k_run = jax.random.split(jax.random.PRNGKey(tc.seed), 3)
+    params = model.init(k_model, cfg)
+    dec = encoder.decoder_init(k_dec, cfg)
+    p_init, _ = optim.adamw(1.0)
+    phase = 0 if tc.pretrain_steps > 0 else 1
+    ed = {"encoder": params["encoder"], "decoder": dec}
+    opt = p_init(ed) if phase == 0 else p_init(params["policy"])
+    return {"phase": phase, "step": 0, "key": k_run, "params": {**params, "decoder": dec}, "opt": opt}
+
+
+def _to_device(tree):
+    return jax.tree.map(jnp.asarray, tree)
+
+
+def _save(tc: TrainConfig, state: dict, cfg, extra: dict) -> Path:
+    meta = {"phase": int(state["phase"]), "model_config": checkpoint.config_to_dict(cfg),
+            "train_config": dataclasses.asdict(tc), **extra}
+    gstep = int(state["phase"]) * 10 ** 7 + int(state["step"])  # folder order: phase, then step
+    cast = {"opt/mu": tc.moments_dtype, "opt/nu": tc.moments_dtype}
+    tree = {"step": np.int64(state["step"]), "phase": np.int64(state["phase"]), "key": state["key"],
+            "params": state["params"], "opt": state["opt"]}
+    return checkpoint.save(tc.ckpt_dir, tree, step=gstep, meta=meta, cast=cast)
+
+
+def _load(path: Path) -> dict:
+    tree, _, _ = checkpoint.load(path)
+    opt = tree["opt"]
+    opt = {"count": jnp.asarray(opt["count"]), "mu": jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), opt["mu"]),
+           "nu": jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), opt["nu"])}
+    return {"phase": int(tree["phase"]), "step": int(tree["step"]), "key": jnp.asarray(tree["key"]),
+            "params": _to_device(tree["params"]), "opt": opt}
+
+
+def _weights_path(tc: TrainConfig) -> Path:
+    return Path(tc.ckpt_dir) / "weights.npz"
+
+
+def train(tc: TrainConfig) -> dict:
+    """Run (or resume) training within tc.time_budget_s; returns a JSON-able summary dict."""
+    t0 = time.time()
+    deadline = t0 + tc.time_budget_s
+    tc.validate()
+    if tc.compile_cache_dir:
+        jax.config.update("jax_compilation_cache_dir", tc.compile_cache_dir)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    cfg = tc.model_config()
+    pcfg = tc.pseudo_config()
+    ckdir = Path(tc.ckpt_dir)
+    ckdir.mkdir(parents=True, exist_ok=True)
+    logf = open(ckdir / "log.jsonl", "a")
+
+    def log(rec):
+        rec = {"t": round(time.time() - t0, 2), **rec}
+        logf.write(json.dumps(rec) + "\n")
+        logf.flush()
+        print(json.dumps(rec), file=sys.stderr, flush=True)
+
+    bank_np = meshes.get(tc.mesh_bank or None, n_meshes=tc.bank_meshes)
+    bank = pseudo.bank_to_device(bank_np)
+    bank_q = {"queries": jnp.asarray(bank_np["queries"], jnp.float32), "occ": jnp.asarray(bank_np["occ"])}
+    n_real = int(round(tc.real_frac * tc.tasks_per_step)) if tc.real_demos else 0
+    real = demos.to_device(demos.load(tc.real_demos)) if n_real else {}
+
+    last = checkpoint.latest(ckdir)
+    state = _load(last) if last else _init_state(tc, cfg)
+    log({"event": "start", "resumed_from": str(last) if last else None, "phase": state["phase"],
+         "step": state["step"], "device": str(jax.devices()[0]), "n_real_tasks": n_real})
+    last_ckpt_t = time.time()
+    ckpt_cost = 10.0
+    stop_reason = "budget"
+    metrics: dict = {}
+    eval_out: dict = {}
+    samples_per_step = tc.tasks_per_step * tc.samples_per_task
+
+    def time_left():
+        return deadline - time.time()
+
+    def checkpoint_now(extra=None):
+        nonlocal last_ckpt_t, ckpt_cost
+        t = time.time()
+        path = _save(tc, state, cfg, extra or {})
+        ckpt_cost = max(ckpt_cost, time.time() - t)
+        last_ckpt_t = time.time()
+        log({"event": "checkpoint", "path": str(path), "phase": state["phase"], "step": state["step"],
+             "save_s": round(time.time() - t, 2)})
+        return path
+
+    # ---- phase 0: occupancy pretraining -----------------------------------------------------
+    if state["phase"] == 0:
+        chunk = make_pretrain_chunk(cfg, pcfg, tc)
+        chunk_s = None
+        while state["step"] < tc.pretrain_steps:
+            if chunk_s is not None and time_left() < chunk_s * 1.5 + ckpt_cost + 5:
+                break
+            t = time.time()
+            ed = {"encoder": state["params"]["encoder"], "decoder": state["params"]["decoder"]}
+            ed, state["opt"], state["key"], m = chunk(ed, state["opt"], state["key"], bank, bank_q)
+            m = jax.device_get(m)
+            state["params"].update(ed)
+            state["step"] += tc.steps_per_call
+            chunk_s = time.time() - t
+            metrics = {"loss": float(np.mean(m["loss"])), "lr": float(m["lr"][-1]),
+                       "grad_norm": float(np.mean(m["grad_norm"]))}
+            log({"event": "pretrain", "step": state["step"], **metrics, "chunk_s": round(chunk_s, 3)})
+            if time.time() - last_ckpt_t > tc.ckpt_every_s:
+                checkpoint_now()
+        if state["step"] >= tc.pretrain_steps:
+            p_init, _ = optim.adamw(1.0)
+            state.update(phase=1, step=0, opt=p_init(state["params"]["policy"]))
+            log({"event": "pretrain_done", "occ_loss": metrics.get("loss")})
+        checkpoint_now()
+
+    # ---- phase 1: policy --------------------------------------------------------------------
+    if state["phase"] == 1 and time_left() > 30:
+        chunk = make_policy_chunk(cfg, pcfg, tc, n_real)
+        evaluate = make_eval(cfg, tc.denoise_steps)
+        eval_batch = _strip(pseudo.sample_batch(jax.random.PRNGKey(10 ** 6 + tc.seed), bank, tc.eval_tasks, cfg, pcfg))
+        eval_key = jax.random.PRNGKey(2 * 10 ** 6 + tc.seed)
+        eval_s = 60.0  # until measured (includes its compile)
+
+        def run_eval():
+            nonlocal eval_out, eval_s
+            t = time.time()
+            params = {"encoder": state["params"]["encoder"], "policy": state["params"]["policy"]}
+            out = jax.device_get(evaluate(params, eval_batch, eval_key))
+            eval_out = {n: {k: [round(float(x), 4) for x in v] for k, v in d.items()} for n, d in out.items()}
+            eval_s = time.time() - t
+            log({"event": "eval", "step": state["step"], "eval_s": round(eval_s, 2), **eval_out})
+
+        chunk_s = None
+        last_eval = state["step"]
+        t_train = 0.0
+        steps_run = 0
+        while state["step"] < tc.steps:
+            if chunk_s is not None and time_left() < chunk_s * 1.5 + ckpt_cost + eval_s + 10:
+                break
+            t = time.time()
+            enc = state["params"]["encoder"]
+            pp, state["opt"], state["key"], m = chunk(state["params"]["policy"], state["opt"], state["key"],
+                                                       enc, bank, real)
+            m = jax.device_get(m)
+            state["params"]["policy"] = pp
+            state["step"] += tc.steps_per_call
+            dt = time.time() - t
+            if chunk_s is not None:  # the first chunk includes the compile
+                t_train += dt
+                steps_run += tc.steps_per_call
+            chunk_s = dt
+            metrics = {k: float(np.mean(v)) for k, v in m.items()}
+            metrics["lr"] = float(m["lr"][-1])
+            sps = samples_per_step * steps_run / t_train if t_train > 0 else None
+            log({"event": "train", "step": state["step"], **{k: round(v, 5) for k, v in metrics.items()},
+                 "chunk_s": round(dt, 3), "samples_per_s": round(sps, 1) if sps else None})
+            if not np.isfinite(metrics["loss"]):
+                stop_reason = "nan"
+                break
+            if state["step"] - last_eval >= tc.eval_every:
+                run_eval()
+                last_eval = state["step"]
+            if time.time() - last_ckpt_t > tc.ckpt_every_s:
+                checkpoint_now()
+        if stop_reason != "nan":
+            if state["step"] >= tc.steps:
+                state["phase"] = 2
+                stop_reason = "done"
+            if time_left() > eval_s + ckpt_cost + 5 or stop_reason == "done":
+                run_eval()
+            checkpoint_now({"eval": eval_out})
+    elif state["phase"] == 2:
+        stop_reason = "done"
+
+    weights = None
+    if state["phase"] >= 1:
+        params = {"encoder": state["params"]["encoder"], "policy": state["params"]["policy"]}
+        meta = {"policy_steps": int(state["step"] if state["phase"] == 1 else tc.steps),
+                "samples_seen": int((state["step"] if state["phase"] == 1 else tc.steps) * samples_per_step),
+                "device": str(jax.devices()[0]), "eval": eval_out, "train_config": dataclasses.asdict(tc)}
+        weights = str(checkpoint.save_weights(_weights_path(tc), params, cfg, meta))
+    summary = {"done": state["phase"] == 2, "phase": state["phase"], "step": state["step"],
+               "stop": stop_reason, "wall_s": round(time.time() - t0, 1), "metrics": metrics,
+               "eval": eval_out, "checkpoint": str(checkpoint.latest(ckdir)), "weights": weights}
+    log({"event": "end", **summary})
+    logf.close()
+    return summary
+
+
+def main(argv: list[str] | None = None) -> int:
+    import tyro
+
+    tc = tyro.cli(TrainConfig, args=argv, description=__doc__)
+    try:
+        tc.validate()
+    except ValueError as e:
+        print(f"train: {e}", file=sys.stderr)
+        return 2
+    summary = train(tc)
+    print(json.dumps(summary))
+    return 0 if summary["stop"] != "nan" else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

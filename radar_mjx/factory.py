@@ -1,0 +1,815 @@
+"""The closed-loop data factory: per-world FSM, lockstep loop, data routing, MCAP episodes.
+
+One *tick* of the factory is one executor chunk of H = 8 control steps for every world:
+
+    device (jit, all worlds of a scene group)          host
+    ---------------------------------------           ----
+    cloud = observe(sim)  (segmented, masked)
+    exec  = begin/act(demo, cloud)   -> H EE targets
+    for H steps: q* = ik(targets); physics(q*, 4);     chunk records -> ring buffer
+                 hold counter of the subtask goal       worlds done -> ONE VQA round (all groups)
+                 + settle window; subtask end flags     worlds in A -> ONE plan round (all groups)
+                                                        fsm.transition(verdicts, plans) -> D/E events
+                                                        storage -> background MCAP writer
+
+Worlds that wait for the VLM hold their pose (masked), the others keep stepping. On the
+`mjx` engine the H control steps are one `lax.scan` inside one jit (observation, executor,
+IK, physics substeps, subtask-end detection); on `cpu` the same functions run around MuJoCo
+C stepping. Worlds of different tasks have different models, so each task is a *group* with
+its own engine; all groups share the planner rounds, the FSM logic and the writer.
+
+Run folder:
+    <out>/config.json         the resolved config
+    <out>/manifest.jsonl      one row per stored episode (written after the file is in place)
+    <out>/episodes/*.mcap     one file per stored trajectory (atomic: temp name, then rename)
+    <out>/planner_stats.json  per-task / per-skill success statistics (steer task proposal)
+    <out>/summary.json        counts, yield, throughput, time by phase
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import dataclasses
+import json
+import os
+import shutil
+import signal
+import threading
+import time
+from typing import Literal
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from radar_mjx import __version__, fsm as fsm_lib
+from radar_mjx.datasets.episode import Episode, Replay, write_episode
+from radar_mjx.datasets.library import Library, demo_waypoints
+from radar_mjx.envs import engines as engines_lib
+from radar_mjx.envs import ik, kinematics, observation, predicates, scene as scene_lib, spawn, tasks as tasks_lib
+from radar_mjx.envs.math import quat_to_mat
+from radar_mjx.envs.tasks import INITIAL
+from radar_mjx.errors import UsageError
+from radar_mjx.planner.rounds import Planner, PlannerConfig
+from radar_mjx.planner.stats import SuccessStats
+from radar_mjx.planner.worlds import vqa_checks, world_states
+from radar_mjx.policy.retarget import DemoContext, RetargetExecutor, _world_act, _world_begin, demo_refs
+
+H = 8                      # executor chunk: control steps per act() call and per factory tick
+L = 16                     # demo waypoints
+PD = 128                   # demo/anchor points per object
+NUM_POINTS = 512           # observed cloud size
+SETTLE_STEPS = 45          # 0.9 s after the executor is done: the goal must hold for the last HOLD_STEPS
+SUBTASK_SLACK_S = 8.0      # a subtask times out this long after its demo's duration
+OUT_OF_BOUNDS = 1.5        # m from the robot base: an object this far is a physics failure
+GNN_WEIGHTS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "policy", "weights",
+                           "ip_small.npz")
+
+
+@dataclasses.dataclass(frozen=True)
+class FactoryConfig:
+    """`radar-mjx generate` options (flags are generated from these fields)."""
+
+    worlds: int = 64
+    """Worlds stepped in lockstep (split evenly over the tasks)."""
+    task: str = "all"
+    """Task id, a comma-separated list, or `all` (a scene group per task)."""
+    episodes: int = 64
+    """Stop after this many stored episodes (0: no limit)."""
+    duration: float = 420.0
+    """Stop after this many seconds of wall time, compile included (0: no limit)."""
+    engine: Literal["auto", "cpu", "mjx"] = "auto"
+    """Physics engine: `auto` = mjx on a GPU/TPU, else cpu."""
+    vlm: Literal["scene-oracle", "openai"] = "scene-oracle"
+    """VLM backend: the embedded scene-oracle, or an OpenAI-compatible server."""
+    vlm_url: str = ""
+    """Base URL of the OpenAI-compatible server (or RADAR_VLM_URL)."""
+    vlm_model: str = ""
+    """Model name on that server (or RADAR_VLM_MODEL)."""
+    vqa_false_positive: float = 0.0
+    """scene-oracle only: rate of wrong 'success' verdicts (label-noise studies)."""
+    vqa_false_negative: float = 0.0
+    """scene-oracle only: rate of wrong 'failure' verdicts."""
+    gate: Literal["none", "ground-truth"] = "none"
+    """`ground-truth`: refuse to store an episode whose held predicate contradicts the verdict."""
+    executor: Literal["auto", "retarget", "gnn"] = "auto"
+    """Cerebellum: `retarget` (demo retargeting) or `gnn` (graph-diffusion policy); auto = best available."""
+    seed: int = 0
+    out: str = ""
+    """Run folder (default: runs/<date>-<time>)."""
+    resume: bool = False
+    """Continue an existing run folder (new episodes are appended)."""
+    overwrite: bool = False
+    """Delete an existing run folder first."""
+    progress: bool = True
+    """Show a progress bar on stderr."""
+
+    def validate(self) -> None:
+        if self.worlds <= 0:
+            raise UsageError(f"--worlds must be a positive integer, got {self.worlds}")
+        if self.episodes < 0 or self.duration < 0:
+            raise UsageError("--episodes and --duration must be >= 0")
+        if self.episodes == 0 and self.duration == 0:
+            raise UsageError("give a bound: --episodes N or --duration SECONDS (both 0 would run forever)")
+        for t in self.task_ids():
+            if t not in tasks_lib.TASKS:
+                raise UsageError(f"--task: unknown task {t!r}; known tasks: {', '.join(tasks_lib.TASK_IDS)}, all")
+        if len(self.task_ids()) > self.worlds:
+            raise UsageError(f"--worlds {self.worlds} is fewer than the {len(self.task_ids())} tasks requested")
+        if self.resume and self.overwrite:
+            raise UsageError("--resume and --overwrite exclude each other")
+        for name in ("vqa_false_positive", "vqa_false_negative"):
+            v = getattr(self, name)
+            if not 0.0 <= v <= 1.0:
+                raise UsageError(f"--{name.replace('_', '-')} must be in [0, 1], got {v}")
+        if self.vlm != "scene-oracle" and (self.vqa_false_positive or self.vqa_false_negative):
+            raise UsageError("--vqa-false-positive/--vqa-false-negative only apply to --vlm scene-oracle")
+        if self.executor == "gnn":
+            if not os.path.exists(GNN_WEIGHTS):
+                raise UsageError("--executor gnn: no trained policy weights are shipped in this build; "
+                                 "use --executor retarget (or train them with `radar-mjx train-policy`)")
+
+    def task_ids(self) -> tuple[str, ...]:
+        return tasks_lib.TASK_IDS if self.task == "all" else tuple(t.strip() for t in self.task.split(",") if t.strip())
+
+
+# --- device side --------------------------------------------------------------------------
+
+def _ee(ro) -> jax.Array:
+    R = quat_to_mat(ro.tcp_quat)
+    top = jnp.concatenate([R, ro.tcp_pos[..., None]], -1)
+    return jnp.concatenate([top, jnp.broadcast_to(jnp.array([0, 0, 0, 1.0], top.dtype), top.shape[:-2] + (1, 4))], -2)
+
+
+class Group:
+    """All worlds of one task: its scene, engine and jit-compiled device functions."""
+
+    def __init__(self, task: tasks_lib.TaskSpec, world_ids: np.ndarray, engine: str, seed: int):
+        self.task = task
+        self.world_ids = np.asarray(world_ids)
+        self.w = len(world_ids)
+        self.m, self.info, self.xml = scene_lib.build_scene(task.objects)
+        self.engine = engines_lib.make_engine(engine, self.m, self.w)
+        self.engine_name = engine
+        self.chain = kinematics.ArmChain.from_model(self.m)
+        self.spec = observation.CloudSpec.from_model(self.m, self.info.object_bodies(), samples_per_object=1024,
+                                                     seed=0)
+        self.k = len(task.objects)
+        self.plan_steps = task.forward + task.reverse     # goal index g: forward 0..nf-1, reverse nf..
+        self.nf = len(task.forward)
+        self.seed = seed
+        self.resets = np.zeros(self.w, np.int64)
+        self.executor = RetargetExecutor(horizon=H)
+        self._build_functions()
+
+    # spawn / reset
+    def spawn_init(self, rows: np.ndarray) -> engines_lib.SimInit:
+        """A SimInit for all W worlds where `rows` get fresh seeded layouts (others: copies)."""
+        keys = jax.vmap(lambda w, r: jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(self.seed), w), r))(
+            jnp.asarray(self.world_ids, jnp.uint32), jnp.asarray(self.resets, jnp.uint32))
+        lay = spawn.sample_layouts(self.task, keys)
+        qpos, mpos, mquat = spawn.initial_state(self.task, self.info, lay)
+        ctrl = np.zeros((self.w, self.m.nu))
+        ctrl[:, :7], ctrl[:, 7] = scene_lib.Q_HOME, scene_lib.GRIPPER_OPEN
+        return engines_lib.SimInit(qpos=qpos, mocap_pos=mpos, mocap_quat=mquat, ctrl=ctrl)
+
+    def _build_functions(self):
+        info, spec, task, chain, w = self.info, self.spec, self.task, self.chain, self.w
+        all_ids = jnp.arange(1, self.k + 1, dtype=jnp.int32)
+        steps = self.plan_steps
+
+        def observe(sd, key):
+            pos, quat = info.body_poses(sd, spec.tracked_bodies)
+            return observation.observe_batch(spec, pos, quat, jax.random.split(key, w), num_points=NUM_POINTS)
+
+        def select(cloud, ids):
+            """Per world: masked cloud with the world's relevant ids [W, K] (0 = unused)."""
+            def one(c, rel, k):
+                return observation.mask_objects(c, rel, k, NUM_POINTS)
+            return jax.vmap(one)(cloud, ids, jax.random.split(jax.random.PRNGKey(0), w))
+
+        def chunk_begin(c, key):
+            """Observation + executor begin/act at the start of a chunk -> (carry, targets, grips, cloud)."""
+            ro = predicates.readout(info, c["sd"])
+            full = observe(c["sd"], key)
+            seen = select(full, c["relevant"])
+            ee = _ee(ro)
+            pts, oid, ok = seen.points, seen.object_id, seen.valid
+            co, co_ok, cd, cd_ok = self.executor._clouds((pts, oid, ok), c["obj_id"], c["dest_id"],
+                                                         (c["anchor_pts"], c["anchor_ok"]))
+            began = jax.vmap(_world_begin)(c["demo"], ee, co, co_ok, cd, cd_ok)
+            ex = jax.tree.map(lambda a, b: jnp.where(c["begin"].reshape((-1,) + (1,) * (a.ndim - 1)), a, b),
+                              began, c["ex"])
+            ex2, tg, gr, done = jax.vmap(lambda s, e, a, b, d, f: _world_act(s, e, a, b, d, f, horizon=H,
+                                                                             dt=scene_lib.CTRL_DT_S))(
+                ex, ee, co, co_ok, cd, cd_ok)
+            run = c["active"] & ~c["exec_done"]
+            ex = jax.tree.map(lambda a, b: jnp.where(run.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), ex2, ex)
+            c = dict(c, ex=ex, begin=jnp.zeros_like(c["begin"]),
+                     exec_done=c["exec_done"] | (run & done))
+            return c, tg, gr, run, full
+
+        def control(c, tg, gr, run):
+            """IK for one control step: ctrl [W, nu] (held pose where the world is not running)."""
+            q, _, _ = ik.solve_batch(chain, c["q_cmd"], tg, iters=8)
+            q = jnp.where(run[:, None], q, c["q_cmd"])
+            g = jnp.where(run, gr, c["grip"])
+            ctrl = jnp.concatenate([q, (g * scene_lib.GRIPPER_OPEN)[:, None]], -1)
+            return dict(c, q_cmd=q, grip=g), ctrl
+
+        def post(c, sd):
+            """Goal hold counter and settle window after one control step."""
+            ro = predicates.readout(info, sd)
+            holds = jnp.stack([predicates.subtask_holds(task, info, s, ro, c["init_ro"]) for s in steps], -1)
+            mine = jnp.take_along_axis(holds, c["goal"][:, None], 1)[:, 0] & predicates.settled(info, ro)
+            working = c["active"]
+            hold = jnp.where(working, predicates.hold_update(c["hold"], mine), c["hold"])
+            settle = jnp.where(working & c["exec_done"], c["settle"] + 1, c["settle"])
+            nsub = jnp.where(working, c["nsub"] + 1, c["nsub"])
+            ended = working & ((settle >= SETTLE_STEPS) | (nsub >= c["max_steps"]))
+            return dict(c, sd=sd, hold=hold, settle=settle, nsub=nsub, ended=c["ended"] | ended,
+                        active=working & ~ended)
+
+        self._chunk_begin = jax.jit(chunk_begin)
+        self._control = jax.jit(control)
+        self._post = jax.jit(post)
+        self._observe = jax.jit(observe)
+        self._readout = jax.jit(lambda sd: predicates.readout(info, sd))
+
+        if self.engine_name == "mjx":
+            from mujoco import mjx
+
+            mx = self.engine.mjx_model
+
+            def physics(d, ctrl):
+                def one(d, u):
+                    d = d.replace(ctrl=u)
+                    return jax.lax.fori_loop(0, scene_lib.N_SUBSTEPS, lambda _, d: mjx.step(mx, d), d)
+                return jax.vmap(one)(d, ctrl)
+
+            def fused(c, sim, key):
+                c, tg, gr, run, full = chunk_begin(c, key)
+
+                def body(carry, j):
+                    c, sim = carry
+                    c, ctrl = control(c, tg[:, j], gr[:, j], run)
+                    sim = physics(sim, ctrl)
+                    c = post(c, sim.sensordata)
+                    return (c, sim), (sim.sensordata, ctrl)
+
+                (c, sim), (sds, ctrls) = jax.lax.scan(body, (c, sim), jnp.arange(H))
+                return c, sim, sds, ctrls, tg, gr, full
+
+            self._fused = jax.jit(fused, donate_argnums=(1,))
+
+    def initial_carry(self, sd) -> dict:
+        w = self.w
+        ro = self._readout(sd)
+        z = jnp.zeros(w, jnp.int32)
+        f = jnp.zeros(w, bool)
+        demo = DemoContext(T=jnp.tile(jnp.eye(4), (w, L, 1, 1)), grip=jnp.ones((w, L)), t=jnp.tile(jnp.arange(L, dtype=jnp.float32), (w, 1)),
+                           ref=jnp.zeros((w, L), jnp.int32), reest=jnp.zeros((w, L), bool),
+                           obj_pts=jnp.zeros((w, L, PD, 3)), obj_ok=jnp.zeros((w, L, PD), bool),
+                           dest_pts=jnp.zeros((w, L, PD, 3)), dest_ok=jnp.zeros((w, L, PD), bool))
+        ex = jax.vmap(_world_begin)(demo, _ee(ro), demo.obj_pts[:, 0], demo.obj_ok[:, 0], demo.dest_pts[:, 0],
+                                    demo.dest_ok[:, 0])
+        return {"sd": jnp.asarray(sd), "ex": ex, "demo": demo, "q_cmd": jnp.tile(jnp.asarray(scene_lib.Q_HOME), (w, 1)),
+                "grip": jnp.ones(w), "active": f, "begin": f, "exec_done": f, "ended": f, "settle": z, "hold": z,
+                "nsub": z, "max_steps": jnp.full(w, 10**6, jnp.int32), "goal": z,
+                "obj_id": z, "dest_id": z, "relevant": jnp.zeros((w, self.k), jnp.int32),
+                "anchor_pts": jnp.zeros((w, PD, 3)), "anchor_ok": jnp.zeros((w, PD), bool), "init_ro": ro}
+
+    def tick(self, c: dict, sim, key):
+        """One chunk of H control steps for every world. Returns (carry, sim, records)."""
+        if self.engine_name == "mjx":
+            c, sim, sds, ctrls, tg, gr, full = self._fused(c, sim, key)
+            rec = {"sd": sds, "ctrl": ctrls, "target": jnp.moveaxis(tg, 1, 0), "grip": jnp.moveaxis(gr, 1, 0),
+                   "points": full.points.astype(jnp.float16), "ids": full.object_id.astype(jnp.int16)}
+            return c, sim, jax.tree.map(np.asarray, rec)
+        c, tg, gr, run, full = self._chunk_begin(c, key)
+        sds, ctrls = [], []
+        for j in range(H):
+            c, ctrl = self._control(c, tg[:, j], gr[:, j], run)
+            ctrl_np = np.asarray(ctrl, np.float64)
+            sim = self.engine.step(sim, ctrl_np, scene_lib.N_SUBSTEPS)
+            sd = np.asarray(self.engine.sensordata(sim))
+            c = self._post(c, jnp.asarray(sd))
+            sds.append(sd.copy())
+            ctrls.append(ctrl_np)
+        rec = {"sd": np.stack(sds), "ctrl": np.stack(ctrls), "target": np.moveaxis(np.asarray(tg), 1, 0),
+               "grip": np.moveaxis(np.asarray(gr), 1, 0), "points": np.asarray(full.points, np.float16),
+               "ids": np.asarray(full.object_id, np.int16)}
+        return c, sim, rec
+
+
+# --- host side ----------------------------------------------------------------------------
+
+@dataclasses.dataclass
+class Pending:
+    """A recording in progress for one world (host): chunk range, subtask verdicts, replay."""
+
+    kind: str                      # forward | reverse
+    start_chunk: int
+    states: list                   # full physics state at each chunk boundary
+    verdicts: list = dataclasses.field(default_factory=list)       # per subtask: (question, answer, verdict)
+    truths: list = dataclasses.field(default_factory=list)         # per subtask held predicate
+    texts: list = dataclasses.field(default_factory=list)
+    skills: list = dataclasses.field(default_factory=list)
+    relevant: set = dataclasses.field(default_factory=set)
+    fsm_path: list = dataclasses.field(default_factory=list)
+    loop: int = 0
+
+
+class Writer:
+    """Background episode writer: builds Episodes, writes MCAP atomically, appends the manifest."""
+
+    def __init__(self, run_dir: str, start_index: int):
+        self.run_dir = run_dir
+        self.pool = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="radar-writer")
+        self.lock = threading.Lock()
+        self.next_index = start_index
+        self.futures: list[concurrent.futures.Future] = []
+        self.bytes = 0
+        self.write_s = 0.0
+        os.makedirs(os.path.join(run_dir, "episodes"), exist_ok=True)
+
+    def submit(self, build) -> int:
+        with self.lock:
+            idx = self.next_index
+            self.next_index += 1
+        self.futures.append(self.pool.submit(self._write, idx, build))
+        return idx
+
+    def _write(self, idx: int, build):
+        t0 = time.perf_counter()
+        ep, row = build(idx)
+        rel = os.path.join("episodes", f"episode_{idx:06d}.mcap")
+        res = write_episode(os.path.join(self.run_dir, rel), ep)
+        row = dict(row, episode_index=idx, file=rel, num_steps=ep.num_steps, message_counts=res.message_counts,
+                   bytes=res.num_bytes, sha256=res.sha256)
+        with self.lock:
+            with open(os.path.join(self.run_dir, "manifest.jsonl"), "a") as f:
+                f.write(json.dumps(row) + "\n")
+                f.flush()
+                os.fsync(f.fileno())
+            self.bytes += res.num_bytes
+            self.write_s += time.perf_counter() - t0
+        return row
+
+    def drain(self) -> list[dict]:
+        rows = [f.result() for f in self.futures]
+        self.futures = []
+        return rows
+
+    def close(self):
+        self.drain()
+        self.pool.shutdown(wait=True)
+
+
+def _objects_meta(task):
+    return [{"id": k + 1, "name": o.name, "kind": o.kind, "shape": o.shape, "label": o.label}
+            for k, o in enumerate(task.objects)]
+
+
+class Factory:
+    """Runs the RADAR loop on all groups until a stop condition (see module docstring)."""
+
+    def __init__(self, cfg: FactoryConfig, run_dir: str, log=print):
+        self.cfg = cfg
+        self.run_dir = run_dir
+        self.log = log
+        self.engine = engines_lib.default_engine_name() if cfg.engine == "auto" else cfg.engine
+        self.library = Library.load()
+        if not len(self.library):
+            raise RuntimeError(f"the affordance library at {self.library.root} is empty")
+        ids = cfg.task_ids()
+        split = np.array_split(np.arange(cfg.worlds), len(ids))
+        self.groups = [Group(tasks_lib.get_task(t), s, self.engine, cfg.seed) for t, s in zip(ids, split)]
+        kw = {}
+        if cfg.vlm == "scene-oracle":
+            kw = dict(seed=cfg.seed, false_positive=cfg.vqa_false_positive, false_negative=cfg.vqa_false_negative)
+        else:
+            kw = {k: v for k, v in (("base_url", cfg.vlm_url), ("model", cfg.vlm_model)) if v}
+        stats_path = os.path.join(run_dir, "planner_stats.json")
+        stats = SuccessStats.load(stats_path) if os.path.exists(stats_path) else None
+        self.planner = Planner(cfg.vlm, library=self.library, stats=stats, config=PlannerConfig(seed=cfg.seed), **kw)
+        start = 0
+        man = os.path.join(run_dir, "manifest.jsonl")
+        if os.path.exists(man):
+            with open(man) as f:
+                start = sum(1 for line in f if line.strip())
+        self.writer = Writer(run_dir, start)
+        self._demo_cache: dict[str, dict] = {}
+        self.stop = False
+        self.timing = {"physics_and_control": 0.0, "planner": 0.0, "host_routing": 0.0, "compile_first_tick": 0.0}
+        self.counts = {"D": 0, "E": 0, "discarded_forward": 0, "stored": 0, "gated": 0, "vqa_checks": 0,
+                       "plan_requests": 0, "respawns": 0}
+        self.control_steps = 0
+
+    # demo contexts ---------------------------------------------------------------------------
+    def _demo_arrays(self, demo_id: str) -> dict:
+        if demo_id not in self._demo_cache:
+            ep = self.library.episode(demo_id)
+            wp = demo_waypoints(ep, L=L, points_per_object=PD)
+            ref, reest = demo_refs(ep.meta["subtask"]["skill"], wp["grip"], wp["T"][:, :3, 3])
+            self._demo_cache[demo_id] = {
+                "T": wp["T"].astype(np.float32), "grip": wp["grip"].astype(np.float32), "t": wp["t"].astype(np.float32),
+                "ref": ref, "reest": reest, "obj_pts": wp["obj_pts"], "obj_ok": wp["obj_ok"],
+                "dest_pts": wp["dest_pts"], "dest_ok": wp["dest_ok"]}
+        return self._demo_cache[demo_id]
+
+    # run ---------------------------------------------------------------------------------------
+    def run(self) -> dict:
+        cfg = self.cfg
+        t_start = time.perf_counter()
+        key = jax.random.PRNGKey(cfg.seed)
+        state = []
+        for g in self.groups:
+            init = g.spawn_init(np.arange(g.w))
+            sim = g.engine.reset(init)
+            ctrl0 = init.ctrl if g.engine_name == "cpu" else jnp.asarray(init.ctrl)
+            for _ in range(10):
+                sim = g.engine.step(sim, ctrl0, scene_lib.N_SUBSTEPS)
+            c = g.initial_carry(jnp.asarray(g.engine.sensordata(sim)))
+            state.append({"c": c, "sim": sim, "fsm": fsm_lib.init(g.w), "chunks": {}, "chunk": 0,
+                          "pending": [None] * g.w, "plans": [None] * g.w, "rejects": np.zeros(g.w, int),
+                          "fwd_ok": [], "rev_ok": []})
+        bar = None
+        if cfg.progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=cfg.episodes or None, unit="ep", dynamic_ncols=True, desc="generate", disable=None,
+                       mininterval=1.0)
+        prev_int = signal.getsignal(signal.SIGINT)
+
+        def on_sigint(signum, frame):  # finish the files being written, keep the manifest consistent
+            self.stop = True
+        signal.signal(signal.SIGINT, on_sigint)
+        first = True
+        try:
+            while not self.stop:
+                t0 = time.perf_counter()
+                for gi, (g, s) in enumerate(zip(self.groups, state)):
+                    key, k = jax.random.split(key)
+                    s["c"], s["sim"], rec = g.tick(s["c"], s["sim"], k)
+                    s["chunks"][s["chunk"]] = rec
+                    s["chunk"] += 1
+                    s["boundary_state"] = g.engine.full_state(s["sim"])
+                    for wi, p in enumerate(s["pending"]):
+                        if p is not None:
+                            p.states.append(s["boundary_state"][wi].copy())
+                self.control_steps += H
+                dt = time.perf_counter() - t0
+                if first:
+                    self.timing["compile_first_tick"] = dt
+                    first = False
+                else:
+                    self.timing["physics_and_control"] += dt
+                self._host_round(state)
+                stored = self.counts["stored"]
+                if bar is not None:
+                    bar.n = min(stored, bar.total) if bar.total else stored
+                    ph = np.concatenate([np.asarray(s["fsm"].phase) for s in state])
+                    fo = sum(sum(s["fwd_ok"]) for s in state), sum(len(s["fwd_ok"]) for s in state)
+                    ro_ = sum(sum(s["rev_ok"]) for s in state), sum(len(s["rev_ok"]) for s in state)
+                    el = time.perf_counter() - t_start
+                    bar.set_postfix_str(
+                        f"D={self.counts['D']} E={self.counts['E']} A/B/C={int((ph == 0).sum())}/{int((ph == 1).sum())}/"
+                        f"{int((ph == 2).sum())} fwd={fo[0]}/{fo[1]} rev={ro_[0]}/{ro_[1]} "
+                        f"steps/s={self.control_steps * cfg.worlds * scene_lib.N_SUBSTEPS / el:,.0f}")
+                    bar.refresh()
+                if cfg.episodes and stored >= cfg.episodes:
+                    break
+                if cfg.duration and time.perf_counter() - t_start >= cfg.duration:
+                    break
+        finally:
+            signal.signal(signal.SIGINT, prev_int)
+            rows = self.writer.drain()
+            self.writer.close()
+            self.planner.save_stats(os.path.join(self.run_dir, "planner_stats.json"))
+            self.planner.close()
+            if bar is not None:
+                bar.close()
+        wall = time.perf_counter() - t_start
+        summary = self._summary(state, wall, interrupted=self.stop)
+        with open(os.path.join(self.run_dir, "summary.json.tmp"), "w") as f:
+            json.dump(summary, f, indent=1)
+        os.replace(os.path.join(self.run_dir, "summary.json.tmp"), os.path.join(self.run_dir, "summary.json"))
+        del rows
+        return summary
+
+    # host round --------------------------------------------------------------------------------
+    def _host_round(self, state):
+        t0 = time.perf_counter()
+        checks, plan_states, owners_v, owners_p = [], [], [], []
+        for gi, (g, s) in enumerate(zip(self.groups, state)):
+            c = s["c"]
+            ended = np.asarray(c["ended"])
+            phase = np.asarray(s["fsm"].phase)
+            ro = g._readout(c["sd"])
+            blow = ~np.asarray(g.engine.is_finite(s["sim"])) | np.any(
+                np.linalg.norm(np.asarray(ro.obj_pos)[..., :2], axis=-1) > OUT_OF_BOUNDS, -1)
+            s["blow"] = blow
+            need_v = np.nonzero(ended & (phase > 0) & ~blow)[0]
+            if len(need_v):
+                steps = [g.plan_steps[int(x)] for x in np.asarray(c["goal"])[need_v]]
+                texts = [tasks_lib.subtask_text(g.task, st) for st in steps]
+                checks += vqa_checks(g.info, ro, c["init_ro"], g.world_ids[need_v].tolist(), texts,
+                                     [(st,) for st in steps], rows=need_v.tolist())
+                owners_v += [(gi, int(w)) for w in need_v]
+            need_p = np.nonzero((phase == fsm_lib.A_PLAN) & ~blow)[0]
+            if len(need_p):
+                plan_states += world_states(g.info, ro, g.world_ids[need_p].tolist(), rows=need_p.tolist(),
+                                            tasks=(g.task.id,))
+                owners_p += [(gi, int(w)) for w in need_p]
+        t1 = time.perf_counter()
+        vqa = self.planner.vqa_round(checks).outcomes if checks else ()
+        plans = self.planner.plan_round(plan_states).outcomes if plan_states else ()
+        self.counts["vqa_checks"] += len(checks)
+        self.counts["plan_requests"] += len(plan_states)
+        for gi, (g, s) in enumerate(zip(self.groups, state)):
+            self._route(g, s, [(w, v) for (gj, w), v in zip(owners_v, vqa) if gj == gi],
+                        [(w, p) for (gj, w), p in zip(owners_p, plans) if gj == gi])
+        t_plan = time.perf_counter() - t1
+        self.timing["planner"] += t_plan
+        self.timing["host_routing"] += time.perf_counter() - t0 - t_plan
+
+    def _route(self, g: Group, s: dict, verdicts, plans):
+        w = g.w
+        c = s["c"]
+        done = np.zeros(w, bool)
+        ok = np.zeros(w, bool)
+        got = np.zeros(w, bool)
+        truth = np.asarray(c["hold"]) >= predicates.HOLD_STEPS
+        for wi, v in verdicts:
+            done[wi], ok[wi], got[wi] = True, v.verdict, v.received
+            p = s["pending"][wi]
+            if p is not None:
+                p.verdicts.append({"question": v.question, "answer": v.answer, "verdict": bool(v.verdict),
+                                   "received": bool(v.received)})
+                p.truths.append(bool(truth[wi]))
+        ready = np.zeros(w, bool)
+        rejected = np.zeros(w, bool)
+        nf = np.asarray(s["fsm"].n_forward).copy()
+        nr = np.asarray(s["fsm"].n_reverse).copy()
+        for wi, o in plans:
+            if o.ok and o.plan is not None:
+                ready[wi] = True
+                s["plans"][wi] = o.plan
+                nf[wi], nr[wi] = len(o.plan.forward), len(o.plan.reverse)
+                s["rejects"][wi] = 0
+            else:
+                rejected[wi] = True
+                s["rejects"][wi] += 1
+        phase_before = np.asarray(s["fsm"].phase).copy()
+        sub_before = np.asarray(s["fsm"].subtask).copy()
+        s["fsm"], ev = fsm_lib.transition(
+            s["fsm"], plan_ready=jnp.asarray(ready), plan_rejected=jnp.asarray(rejected), n_forward=jnp.asarray(nf),
+            n_reverse=jnp.asarray(nr), subtask_done=jnp.asarray(done), verdict=jnp.asarray(ok),
+            verdict_received=jnp.asarray(got), blowup=jnp.asarray(s["blow"]))
+        ev = jax.tree.map(np.asarray, ev)
+        phase = np.asarray(s["fsm"].phase)
+        sub = np.asarray(s["fsm"].subtask)
+        loop = np.asarray(s["fsm"].loop)
+        chunk_now = s["chunk"]
+        # Outcome statistics and storage.
+        for wi in np.nonzero(done)[0]:
+            if phase_before[wi] == fsm_lib.B_FORWARD and (not ok[wi] or sub_before[wi] == nf[wi] - 1):
+                s["fwd_ok"].append(bool(ok[wi] and got[wi]))
+                self.planner.record_forward(g.task.id, bool(ok[wi] and got[wi]))
+            if phase_before[wi] == fsm_lib.C_REVERSE and (not ok[wi] or sub_before[wi] == nr[wi] - 1):
+                s["rev_ok"].append(bool(ok[wi] and got[wi]))
+                self.planner.record_reverse(g.task.id, bool(ok[wi] and got[wi]))
+        for wi in range(w):
+            p = s["pending"][wi]
+            if ev.store_forward[wi] and s.get("fwd_done", {}).get(wi) is not None:
+                fp, end = s["fwd_done"].pop(wi)
+                fp.fsm_path += ["C", "D" if ev.store_reverse[wi] else "E"]
+                self._store(g, s, wi, (fp, end))
+            if ev.store_reverse[wi] and p is not None and p.kind == "reverse":
+                p.fsm_path += ["D"]
+                self._store(g, s, wi, (p, chunk_now))
+                s["pending"][wi] = None
+            if ev.store_forward[wi] and not ev.store_reverse[wi]:
+                self.counts["E"] += 1
+                s["pending"][wi] = None
+            if ev.store_reverse[wi]:
+                self.counts["D"] += 1
+            if ev.discard_forward[wi]:
+                self.counts["discarded_forward"] += 1
+                s["pending"][wi] = None
+                s.setdefault("fwd_done", {}).pop(wi, None)
+            if phase[wi] == fsm_lib.A_PLAN:
+                s.setdefault("fwd_start_chunk", {}).pop(wi, None)
+        # Forward finished -> park it until the reverse decides D or E.
+        for wi in range(w):
+            if phase_before[wi] == fsm_lib.B_FORWARD and phase[wi] == fsm_lib.C_REVERSE:
+                p = s["pending"][wi]
+                s.setdefault("fwd_done", {})[wi] = (p, chunk_now)
+                s["pending"][wi] = None
+        # Physics blow-ups and exhausted scenes: respawn.
+        respawn = s["blow"] | (s["rejects"] >= 2)
+        if respawn.any():
+            rows = np.nonzero(respawn)[0]
+            g.resets[rows] += 1
+            self.counts["respawns"] += int(len(rows))
+            s["sim"] = g.engine.reset_where(s["sim"], respawn, g.spawn_init(rows))
+            s["rejects"][rows] = 0
+            s["c"] = dict(s["c"], sd=jnp.asarray(g.engine.sensordata(s["sim"])))
+        # New subtasks: configure the executor of those worlds.
+        starts = np.nonzero(ev.new_subtask & ~respawn)[0]
+        c = s["c"]
+        upd = {k: np.asarray(v).copy() for k, v in c.items() if k in (
+            "active", "begin", "exec_done", "ended", "settle", "hold", "nsub", "max_steps", "goal", "obj_id",
+            "dest_id", "relevant")}
+        ended_now = np.asarray(c["ended"]).copy()
+        upd["ended"] = ended_now & ~done  # consumed verdicts
+        demo_rows = {}
+        ro = g._readout(c["sd"]) if len(starts) else None
+        init_ro = c["init_ro"]
+        anchor_pts, anchor_ok = np.asarray(c["anchor_pts"]).copy(), np.asarray(c["anchor_ok"]).copy()
+        new_forward = []
+        for wi in starts:
+            plan = s["plans"][wi]
+            steps = plan.forward if phase[wi] == fsm_lib.B_FORWARD else plan.reverse
+            step = steps[int(sub[wi])]
+            st = step.subtask
+            names = [o.name for o in g.task.objects]
+            obj_id = names.index(st.obj) + 1
+            dest_id = 0 if st.dest in (INITIAL, "") else names.index(st.dest) + 1
+            goal = list(g.plan_steps).index(st) if st in g.plan_steps else 0
+            demo_id = step.demo_ids[0] if step.demo_ids else self.library.retrieve(
+                st.skill, g.task.object(st.obj).kind, "initial" if dest_id == 0 else g.task.object(st.dest).kind)[0].id
+            arr = self._demo_arrays(demo_id)
+            demo_rows[wi] = arr
+            rel = np.zeros(g.k, np.int32)
+            mask = list(step.mask) or [obj_id] + ([dest_id] if dest_id else [])
+            rel[:len(mask)] = mask
+            upd["relevant"][wi] = rel
+            upd["obj_id"][wi], upd["dest_id"][wi], upd["goal"][wi] = obj_id, dest_id, goal
+            upd["active"][wi], upd["begin"][wi], upd["exec_done"][wi] = True, True, False
+            upd["settle"][wi] = upd["hold"][wi] = upd["nsub"][wi] = 0
+            upd["max_steps"][wi] = int((arr["t"][-1] + SUBTASK_SLACK_S) / scene_lib.CTRL_DT_S)
+            kind = "forward" if phase[wi] == fsm_lib.B_FORWARD else "reverse"
+            if int(sub[wi]) == 0:
+                if kind == "forward":
+                    new_forward.append(wi)
+                path = (["A", "B"] if phase_before[wi] == fsm_lib.A_PLAN else ["B"]) if kind == "forward" else ["C"]
+                s["pending"][wi] = Pending(kind=kind, start_chunk=s["chunk"], states=[s["boundary_state"][wi].copy()],
+                                           fsm_path=path, loop=int(loop[wi]))
+            p = s["pending"][wi]
+            p.texts.append(step.text)
+            p.skills.append(st.skill)
+            p.relevant |= set(int(x) for x in mask)
+        if len(starts):
+            dem = c["demo"]
+            fields = {}
+            for f in dataclasses.fields(DemoContext):
+                a = np.asarray(getattr(dem, f.name)).copy()
+                for wi, arr in demo_rows.items():
+                    a[wi] = arr[f.name]
+                fields[f.name] = jnp.asarray(a)
+            c = dict(c, demo=DemoContext(**fields))
+            if new_forward:
+                # Plan start: goals 'back to initial' refer to this state; anchors are the object clouds now.
+                nfw = np.zeros(w, bool)
+                nfw[new_forward] = True
+                init_ro = jax.tree.map(lambda a, b: jnp.where(jnp.asarray(nfw).reshape((-1,) + (1,) * (a.ndim - 1)), a, b),
+                                       ro, init_ro)
+            # Anchors for back-to-initial steps: the object's cloud at plan start, from the chunk records.
+            for wi in starts:
+                if upd["dest_id"][wi] == 0:
+                    p = self._forward_start_cloud(s, wi)
+                    if p is not None:
+                        pts, ids = p
+                        sel = np.nonzero(ids == upd["obj_id"][wi])[0][:PD]
+                        anchor_pts[wi] = 0
+                        anchor_ok[wi] = False
+                        anchor_pts[wi, :len(sel)] = pts[sel]
+                        anchor_ok[wi, :len(sel)] = True
+        c = dict(c, **{k: jnp.asarray(v) for k, v in upd.items()}, init_ro=init_ro,
+                 anchor_pts=jnp.asarray(anchor_pts), anchor_ok=jnp.asarray(anchor_ok))
+        s["c"] = c
+        # Remember where each world's forward plan started (for anchors) and drop old chunks.
+        for wi in new_forward:
+            s.setdefault("fwd_start_chunk", {})[wi] = s["chunk"]
+        keep = [p.start_chunk for p in s["pending"] if p is not None]
+        keep += [p.start_chunk for p, _ in s.get("fwd_done", {}).values()]
+        keep += list(s.get("fwd_start_chunk", {}).values())
+        low = min(keep) if keep else s["chunk"]
+        for k in [k for k in s["chunks"] if k < low]:
+            del s["chunks"][k]
+
+    def _forward_start_cloud(self, s, wi):
+        c0 = s.get("fwd_start_chunk", {}).get(wi)
+        if c0 is None or c0 not in s["chunks"]:
+            return None
+        rec = s["chunks"][c0]
+        return rec["points"][wi].astype(np.float32), rec["ids"][wi]
+
+    def _store(self, g: Group, s: dict, wi: int, item):
+        p, end_chunk = item
+        truth = all(p.truths) if p.truths else False
+        verdict = all(v["verdict"] for v in p.verdicts) if p.verdicts else False
+        if self.cfg.gate == "ground-truth" and verdict and not truth:
+            self.counts["gated"] += 1
+            return
+        chunks = [s["chunks"][k] for k in range(p.start_chunk, end_chunk) if k in s["chunks"]]
+        if not chunks:
+            return
+        sd = np.concatenate([ch["sd"][:, wi] for ch in chunks])
+        ctrl = np.concatenate([ch["ctrl"][:, wi] for ch in chunks])
+        tgt = np.concatenate([ch["target"][:, wi] for ch in chunks])
+        grip = np.concatenate([ch["grip"][:, wi] for ch in chunks])
+        pts = np.stack([ch["points"][wi] for ch in chunks])
+        ids = np.stack([ch["ids"][wi] for ch in chunks]).astype(np.int32)
+        states = [st for st in p.states if st is not None]
+        world = int(g.world_ids[wi])
+        self.counts["stored"] += 1
+        info, task, cfg = g.info, g.task, self.cfg
+        xml, nstate_spec = g.xml, engines_lib.FULLPHYSICS
+        mpos, mquat = (np.asarray(a)[wi] for a in g.engine.mocap(s["sim"]))
+        fsm_path = list(p.fsm_path)
+        meta_common = {
+            "kind": p.kind, "task": task.id, "skills": p.skills, "text": "; ".join(p.texts), "world": world,
+            "seed": cfg.seed, "loop_index": p.loop,
+            "fsm_path": fsm_path, "engine": g.engine_name,
+            "versions": {"radar_mjx": __version__, "mujoco": mujoco.__version__, "jax": jax.__version__},
+            "vqa": {"question": p.verdicts[-1]["question"] if p.verdicts else "",
+                    "answer": p.verdicts[-1]["answer"] if p.verdicts else "", "verdict": verdict},
+            "subtask_vqa": p.verdicts, "subtask_ground_truth": p.truths, "ground_truth": truth,
+            "objects": _objects_meta(task), "relevant_ids": sorted(p.relevant), "executor": "retarget",
+            "vlm": cfg.vlm,
+        }
+
+        def build(idx):
+            n = len(sd)
+            ee = np.tile(np.eye(4), (n, 1, 1))
+            ee[:, :3, :3] = np.asarray(quat_to_mat(jnp.asarray(info.sensor(sd, "tcp_quat"))))
+            ee[:, :3, 3] = info.sensor(sd, "tcp_pos")
+            q = np.concatenate([info.sensor(sd, f"q_{j}") for j in scene_lib.ARM_JOINTS + scene_lib.FINGER_JOINTS], -1)
+            bp, bq = info.body_poses(sd, info.tracked_bodies())
+            k = H
+            st = np.stack(states[: n // k + 1]) if states else None
+            replay = None
+            if st is not None and len(st) == n // k + 1:
+                replay = Replay(ctrl=ctrl, states=st, state_every_k=k, state_spec=nstate_spec,
+                                substeps=scene_lib.N_SUBSTEPS, mocap_pos=mpos, mocap_quat=mquat)
+            meta = dict(meta_common, episode_index=idx)
+            ep = Episode(meta=meta, time_s=np.arange(n) * scene_lib.CTRL_DT_S, ee_pose=ee,
+                         gripper=info.sensor(sd, "q_finger_joint1")[:, 0] + info.sensor(sd, "q_finger_joint2")[:, 0],
+                         grip_cmd=grip.astype(np.float64), joint_pos=q,
+                         joint_names=scene_lib.ARM_JOINTS + scene_lib.FINGER_JOINTS, body_pos=bp, body_quat=bq,
+                         body_names=info.tracked_bodies(), points=pts, point_ids=ids,
+                         points_step=np.arange(len(pts), dtype=np.int64) * H, action_ee=tgt.astype(np.float64),
+                         action_grip=grip.astype(np.float64), replay=replay, scene_xml=xml)
+            row = {"task": task.id, "world": world, "seed": cfg.seed, "kind": p.kind, "loop_index": meta["loop_index"],
+                   "fsm_path": fsm_path, "verdict": verdict, "ground_truth": truth, "skills": p.skills,
+                   "vqa_received": all(v["received"] for v in p.verdicts)}
+            return ep, row
+
+        self.writer.submit(build)
+
+    def _summary(self, state, wall: float, interrupted: bool) -> dict:
+        fsms = [s["fsm"] for s in state]
+        failures = np.concatenate([np.asarray(f.failures) for f in fsms]).sum(0)
+        fo = sum(sum(s["fwd_ok"]) for s in state), sum(len(s["fwd_ok"]) for s in state)
+        ro = sum(sum(s["rev_ok"]) for s in state), sum(len(s["rev_ok"]) for s in state)
+        steps = self.control_steps * self.cfg.worlds
+        return {
+            "run": self.run_dir, "worlds": self.cfg.worlds, "tasks": [g.task.id for g in self.groups],
+            "engine": self.engine, "vlm": self.cfg.vlm, "executor": "retarget", "seed": self.cfg.seed,
+            "episodes_stored": self.counts["stored"], "dual_storage_D": self.counts["D"],
+            "single_storage_E": self.counts["E"], "discarded_forward": self.counts["discarded_forward"],
+            "gated": self.counts["gated"], "respawns": self.counts["respawns"],
+            "forward_success": round(fo[0] / fo[1], 4) if fo[1] else None, "forward_attempts": fo[1],
+            "reverse_success": round(ro[0] / ro[1], 4) if ro[1] else None, "reverse_attempts": ro[1],
+            "failures": {c: int(n) for c, n in zip(fsm_lib.CAUSES, failures)},
+            "control_steps_per_world": self.control_steps, "physics_steps": steps * scene_lib.N_SUBSTEPS,
+            "wall_s": round(wall, 2), "physics_steps_per_s": round(steps * scene_lib.N_SUBSTEPS / wall, 1),
+            "episodes_per_s": round(self.counts["stored"] / wall, 4),
+            "transitions_per_s": round(steps / wall, 1),
+            "time_by_phase_s": {k: round(v, 2) for k, v in self.timing.items()} | {"writing": round(self.writer.write_s, 2)},
+            "planner": self.planner.summary() if hasattr(self.planner, "summary") else {},
+            "vqa_checks": self.counts["vqa_checks"], "plan_requests": self.counts["plan_requests"],
+            "bytes_written": self.writer.bytes, "interrupted": interrupted,
+        }
+
+
+def prepare_run_dir(cfg: FactoryConfig) -> str:
+    """Resolve and create the run folder; refuse an existing one unless --resume/--overwrite."""
+    out = cfg.out or os.path.join("runs", time.strftime("%Y%m%d-%H%M%S"))
+    out = os.path.abspath(out)
+    if os.path.exists(out) and os.listdir(out):
+        if cfg.overwrite:
+            shutil.rmtree(out)
+        elif not cfg.resume:
+            raise UsageError(f"run folder {out} already exists; pass --resume to continue it or --overwrite to replace it")
+    elif cfg.resume:
+        raise UsageError(f"--resume: run folder {out} does not exist")
+    os.makedirs(out, exist_ok=True)
+    with open(os.path.join(out, "config.json.tmp"), "w") as f:
+        json.dump(dataclasses.asdict(cfg) | {"out": out, "version": __version__}, f, indent=1)
+    os.replace(os.path.join(out, "config.json.tmp"), os.path.join(out, "config.json"))
+    return out

@@ -89,7 +89,7 @@ def _info_from(path: str, demo_id: str, rel: str) -> DemoInfo:
     sub = _check_demo_meta(path, meta)
     objs = {o["id"]: o for o in meta["objects"]}
     o = objs[sub["obj_id"]]
-    d = objs.get(sub["dest_id"], {"kind": "initial"})
+    d = objs.get(sub["dest_id"], {"kind": "initial" if sub["dest"] == "initial" else ""})
     return DemoInfo(id=demo_id, skill=sub["skill"], task=meta["task"], obj=sub["obj"], obj_kind=o["kind"],
                     obj_shape=o["shape"], dest=sub["dest"], dest_kind=d["kind"], text=meta["text"], file=rel,
                     num_steps=int(info["num_steps"]), sha256=_sha256(path))

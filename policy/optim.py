@@ -25,12 +25,17 @@ import jax.numpy as jnp
 DECAYED_LEAVES = ("w", "e")
 
 
-def warmup_cosine(peak: float, warmup_steps: int, total_steps: int, final: float) -> Callable:
-    """lr(step): linear 0 -> peak over warmup_steps, then cosine peak -> final at total_steps (flat after)."""
+def warmup_cosine(peak, warmup_steps, total_steps, final) -> Callable:
+    """lr(step): linear 0 -> peak over warmup_steps, then cosine peak -> final at total_steps (flat after).
+
+    The arguments may be traced scalars (so a jitted step need not recompile when they change).
+    """
     def lr(step):
         s = jnp.asarray(step, jnp.float32)
-        warm = peak * jnp.minimum(1.0, (s + 1.0) / max(warmup_steps, 1))
-        frac = jnp.clip((s - warmup_steps) / max(total_steps - warmup_steps, 1), 0.0, 1.0)
+        w = jnp.maximum(jnp.asarray(warmup_steps, jnp.float32), 1.0)
+        span = jnp.maximum(jnp.asarray(total_steps, jnp.float32) - warmup_steps, 1.0)
+        warm = peak * jnp.minimum(1.0, (s + 1.0) / w)
+        frac = jnp.clip((s - warmup_steps) / span, 0.0, 1.0)
         cos = final + 0.5 * (peak - final) * (1.0 + jnp.cos(jnp.pi * frac))
         return jnp.where(s < warmup_steps, warm, cos)
     return lr
@@ -59,7 +64,8 @@ def _check_structure(a, b, what: str) -> None:
 def adamw(schedule: Callable | float, *, b1: float = 0.9, b2: float = 0.999, eps: float = 1e-8,
           weight_decay: float = 1e-2, clip_norm: float | None = 1.0,
           decay_mask: Callable | None = default_decay_mask):
-    """(init, update) of AdamW; schedule is lr(step) or a constant. See the module docstring."""
+    """(init, update) of AdamW; schedule is lr(step) or a constant; clip_norm None = no clipping.
+    weight_decay and clip_norm may be traced scalars. See the module docstring."""
     lr_fn = schedule if callable(schedule) else (lambda _: jnp.asarray(schedule, jnp.float32))
 
     def init(params):
@@ -70,7 +76,7 @@ def adamw(schedule: Callable | float, *, b1: float = 0.9, b2: float = 0.999, eps
         _check_structure(params, grads, "gradient")
         _check_structure(params, state["mu"], "first-moment")
         gn = global_norm(grads)
-        scale = jnp.minimum(1.0, clip_norm / (gn + 1e-6)) if clip_norm else 1.0
+        scale = 1.0 if clip_norm is None else jnp.minimum(1.0, clip_norm / (gn + 1e-6))
         grads = jax.tree.map(lambda g: g.astype(jnp.float32) * scale, grads)
         t = state["count"] + 1
         lr = lr_fn(state["count"])

@@ -34,8 +34,9 @@ import numpy as np
 from radar_mjx.envs.math import so3_exp, so3_log
 
 REF_OBJ, REF_DEST, REF_PAIR = 0, 1, 2
-YAW_COARSE = 48          # 7.5 deg grid
-YAW_FINE = 15            # +-7.5 deg at 1 deg
+YAW_COARSE = 36          # 10 deg grid, on COARSE_POINTS of each cloud
+YAW_FINE = 11            # +-5 deg at 1 deg, on all points
+COARSE_POINTS = 48
 ICP_ITERS = 3
 YAW_PRIOR = 0.003        # m of chamfer per rad of |yaw|: among near-ties (symmetric objects) prefer small turns
 BIG = 1e3
@@ -94,9 +95,9 @@ def _centroid(p, ok):
 
 
 def _nn_dist(a, a_ok, b, b_ok):
-    """For every point of a [N,3]: distance to the nearest valid point of b [M,3] -> [N]."""
-    d2 = jnp.sum((a[:, None, :] - b[None, :, :]) ** 2, -1)
-    d2 = jnp.where(b_ok[None, :], d2, BIG)
+    """For every point of a [N,3]: distance to the nearest valid point of b [M,3] -> ([N], index [N])."""
+    d2 = jnp.sum(a * a, -1)[:, None] + jnp.sum(b * b, -1)[None, :] - 2.0 * a @ b.T
+    d2 = jnp.where(b_ok[None, :], jnp.maximum(d2, 0.0), BIG)
     return jnp.sqrt(jnp.min(d2, -1) + 1e-12), jnp.argmin(d2, -1)
 
 
@@ -121,8 +122,12 @@ def register(src, src_ok, dst, dst_ok):
     def score(yaw):
         return _chamfer(s0 @ _rotz(yaw).T, src_ok, d0, dst_ok) + YAW_PRIOR * jnp.abs(yaw)
 
+    def coarse_score(yaw):
+        n = COARSE_POINTS
+        return _chamfer(s0[:n] @ _rotz(yaw).T, src_ok[:n], d0[:n], dst_ok[:n]) + YAW_PRIOR * jnp.abs(yaw)
+
     coarse = jnp.linspace(-jnp.pi, jnp.pi, YAW_COARSE, endpoint=False)
-    y0 = coarse[jnp.argmin(jax.vmap(score)(coarse))]
+    y0 = coarse[jnp.argmin(jax.vmap(coarse_score)(coarse))]
     fine = y0 + jnp.deg2rad(jnp.arange(YAW_FINE) - YAW_FINE // 2)
     yaw = fine[jnp.argmin(jax.vmap(score)(fine))]
     R = _rotz(yaw)
@@ -163,14 +168,20 @@ def _select_cloud(points, ids, valid, obj_id, n):
     return points[take], m[take]
 
 
-def _estimate(demo: DemoContext, k, cur_obj, cur_obj_ok, cur_dest, cur_dest_ok):
-    """Transforms [3,4,4] (obj, dest, pair) from demo waypoint k to the current clouds."""
-    Do, Do_ok = demo.obj_pts[k], demo.obj_ok[k]
-    Dd, Dd_ok = demo.dest_pts[k], demo.dest_ok[k]
-    T_obj = register(Do, Do_ok, cur_obj, cur_obj_ok)
-    T_dest = register(Dd, Dd_ok, cur_dest, cur_dest_ok)
-    T_pair = pair_transform(Do, Do_ok, Dd, Dd_ok, cur_obj, cur_obj_ok, cur_dest, cur_dest_ok)
-    return jnp.stack([T_obj, T_dest, T_pair])
+def _estimate(demo: DemoContext, k, ref_next, cur_obj, cur_obj_ok, cur_dest, cur_dest_ok):
+    """Transforms [3,4,4] (obj, dest, pair) from demo waypoint k to the current clouds.
+
+    Only the reference used next (`ref_next`) is registered (one cloud registration per
+    world); the other rows are identity and are not used by the caller.
+    """
+    to_dest = ref_next == REF_DEST
+    pick = lambda a, b: jnp.where(to_dest, a, b)  # noqa: E731
+    T_reg = register(pick(demo.dest_pts[k], demo.obj_pts[k]), pick(demo.dest_ok[k], demo.obj_ok[k]),
+                     pick(cur_dest, cur_obj), pick(cur_dest_ok, cur_obj_ok))
+    T_pair = pair_transform(demo.obj_pts[k], demo.obj_ok[k], demo.dest_pts[k], demo.dest_ok[k],
+                            cur_obj, cur_obj_ok, cur_dest, cur_dest_ok)
+    eye = jnp.eye(4)
+    return jnp.stack([jnp.where(to_dest, eye, T_reg), jnp.where(to_dest, T_reg, eye), T_pair])
 
 
 def _interp_pose(Ta, Tb, s):
@@ -189,27 +200,37 @@ def _mapped(state_T_ref, hand_fix, demo: DemoContext, i):
 
 
 def _world_begin(demo: DemoContext, ee, cur_obj, cur_obj_ok, cur_dest, cur_dest_ok):
-    T_ref = _estimate(demo, 0, cur_obj, cur_obj_ok, cur_dest, cur_dest_ok)
+    T_ref = _estimate(demo, 0, demo.ref[0], cur_obj, cur_obj_ok, cur_dest, cur_dest_ok)
     return RetargetState(demo=demo, T_ref=T_ref, hand_fix=jnp.zeros(3), clock=jnp.zeros(()),
                          last=jnp.zeros((), jnp.int32))
 
 
-def _world_act(st: RetargetState, ee, cur_obj, cur_obj_ok, cur_dest, cur_dest_ok, horizon: int, dt: float):
+def _world_need(st: RetargetState, dt: float):
+    """(need [] bool, k [] int): must waypoint k's transform be re-estimated in this call?"""
     demo = st.demo
     L = demo.t.shape[0]
-    # Which waypoint segment are we in? seg i = (i-1 -> i).
-    i_next = jnp.clip(jnp.sum(demo.t <= st.clock), 1, L - 1)
-    k_start = i_next - 1
-    # Re-estimate when we stand at a re-estimation waypoint we have not handled yet.
-    at_wp = jnp.abs(st.clock - demo.t[k_start]) < 0.5 * dt
-    need = demo.reest[k_start] & (k_start > st.last) & at_wp
-    T_new = _estimate(demo, k_start, cur_obj, cur_obj_ok, cur_dest, cur_dest_ok)
+    k = jnp.clip(jnp.sum(demo.t <= st.clock), 1, L - 1) - 1
+    at_wp = jnp.abs(st.clock - demo.t[k]) < 0.5 * dt
+    return demo.reest[k] & (k > st.last) & at_wp, k
+
+
+def _world_act(st: RetargetState, ee, cur_obj, cur_obj_ok, cur_dest, cur_dest_ok, horizon: int, dt: float,
+               T_new=None):
+    """One act() of one world. T_new [3,4,4]: transforms estimated at this call's waypoint (as
+    `_estimate` gives them); computed here if None (the batched callers compute it only when
+    some world needs it)."""
+    demo = st.demo
+    L = demo.t.shape[0]
+    need, k_start = _world_need(st, dt)
+    ref_next = demo.ref[jnp.minimum(k_start + 1, L - 1)]
+    if T_new is None:
+        T_new = _estimate(demo, k_start, ref_next, cur_obj, cur_obj_ok, cur_dest, cur_dest_ok)
     # Only the reference used next is refreshed (the others keep their last estimate).
-    use = jax.nn.one_hot(demo.ref[jnp.minimum(k_start + 1, L - 1)], 3, dtype=bool)
+    use = jax.nn.one_hot(ref_next, 3, dtype=bool)
     T_ref = jnp.where((need & use)[:, None, None], T_new, st.T_ref)
     # In-hand correction at the grasp -> transport boundary: object offset from the TCP,
     # now versus in the demo (rotated into the scene).
-    to_dest = (demo.ref[k_start] != REF_DEST) & (demo.ref[jnp.minimum(k_start + 1, L - 1)] == REF_DEST)
+    to_dest = (demo.ref[k_start] != REF_DEST) & (ref_next == REF_DEST)
     c_now = _centroid(cur_obj, cur_obj_ok)
     c_demo = _centroid(demo.obj_pts[k_start], demo.obj_ok[k_start])
     off_now = c_now - ee[:3, 3]
@@ -243,6 +264,28 @@ def _world_act(st: RetargetState, ee, cur_obj, cur_obj_ok, cur_dest, cur_dest_ok
     return st, Ts, g, done
 
 
+def batched_begin(mask, state, demo, ee, co, co_ok, cd, cd_ok):
+    """Begin the worlds in `mask` [W] (others keep `state`); registers clouds only if any begins."""
+    def go(_):
+        new = jax.vmap(_world_begin)(demo, ee, co, co_ok, cd, cd_ok)
+        return jax.tree.map(lambda a, b: jnp.where(mask.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), new, state)
+    return jax.lax.cond(jnp.any(mask), go, lambda _: state, None)
+
+
+def batched_act(state, ee, co, co_ok, cd, cd_ok, horizon: int, dt: float):
+    """act() for all worlds; the cloud registrations run only if some world re-estimates now."""
+    need, k = jax.vmap(lambda s: _world_need(s, dt))(state)
+    L = state.demo.t.shape[1]
+    ref_next = jnp.take_along_axis(state.demo.ref, jnp.minimum(k + 1, L - 1)[:, None], 1)[:, 0]
+    w = need.shape[0]
+    T_new = jax.lax.cond(
+        jnp.any(need),
+        lambda _: jax.vmap(_estimate)(state.demo, k, ref_next, co, co_ok, cd, cd_ok),
+        lambda _: jnp.tile(jnp.eye(4), (w, 3, 1, 1)), None)
+    return jax.vmap(lambda s, e, a, b, c, d, t: _world_act(s, e, a, b, c, d, horizon, dt, t))(
+        state, ee, co, co_ok, cd, cd_ok, T_new)
+
+
 class RetargetExecutor:
     """Batched, jit-compiled demo retargeting (see module docstring).
 
@@ -259,7 +302,7 @@ class RetargetExecutor:
         self.dt = ctrl_dt
         self.n = points_per_object
         self._begin = jax.jit(jax.vmap(_world_begin))
-        self._act = jax.jit(jax.vmap(functools.partial(_world_act, horizon=horizon, dt=ctrl_dt)))
+        self._act = jax.jit(functools.partial(batched_act, horizon=horizon, dt=ctrl_dt))
 
     def _clouds(self, cloud, obj_id, dest_id, anchor):
         pts, ids, valid = cloud

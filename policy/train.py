@@ -91,16 +91,18 @@ class TrainConfig:
     # --- bookkeeping ---
     ckpt_every_s: float = 240.0
     """Also checkpoint at least this often (s)."""
-    eval_every: int = 2000
-    """Held-out evaluation every this many policy steps (and at the end of each call)."""
+    eval_every: int = 4000
+    """Held-out evaluation every this many policy steps, and when training is done."""
     eval_tasks: int = 32
-    """Held-out pseudo-tasks per evaluation (times samples_per_task samples)."""
+    """Held-out pseudo-tasks per evaluation (times samples_per_task samples); 0 turns evaluation off."""
     denoise_steps: int = 4
     """K for evaluation."""
     moments_dtype: Literal["bfloat16", "float32"] = "bfloat16"
     """Storage dtype of the AdamW moments in checkpoints."""
     compile_cache_dir: str = ""
     """Persistent JAX compilation cache folder (empty: off)."""
+    overfit_one_batch: bool = False
+    """Debugging: train on one fixed batch (same data, k and noise every step)."""
 
     def validate(self) -> None:
         if self.time_budget_s <= 0:
@@ -157,15 +159,31 @@ def _strip(batch: dict) -> dict:
     return {k: v for k, v in batch.items() if k != "kind"}
 
 
-def make_policy_chunk(cfg: ipconfig.IPConfig, pcfg: pseudo.PseudoConfig, tc: TrainConfig, n_real: int):
-    """Jitted chunk: (pp, opt, key, enc, bank, real) -> (pp, opt, key, metrics [n, ...])."""
-    sched = optim.warmup_cosine(tc.lr, tc.warmup_steps, tc.steps, tc.lr_final)
-    _, update = optim.adamw(sched, weight_decay=tc.weight_decay, clip_norm=tc.clip_norm)
-    n_pseudo = tc.tasks_per_step - n_real
+def _policy_hparams(tc: TrainConfig) -> dict:
+    """Schedule and optimizer settings as traced scalars (changing them does not recompile)."""
+    f = lambda v: jnp.asarray(v, jnp.float32)  # noqa: E731
+    return {"lr": f(tc.lr), "warmup": f(tc.warmup_steps), "total": f(tc.steps), "lr_final": f(tc.lr_final),
+            "wd": f(tc.weight_decay), "clip": f(tc.clip_norm), "fixed": jnp.asarray(tc.overfit_one_batch)}
 
-    def step(carry, _, enc, bank, real):
+
+def make_policy_chunk(cfg: ipconfig.IPConfig, pcfg: pseudo.PseudoConfig, tc: TrainConfig, n_real: int):
+    """Jitted chunk: (pp, opt, key, enc, bank, real, hparams) -> (pp, opt, key, metrics [n, ...]).
+    Depends only on shapes (cached), so repeated `train` calls in one process compile once."""
+    return _policy_chunk(cfg, pcfg, tc.tasks_per_step, tc.steps_per_call, n_real)
+
+
+@functools.lru_cache(maxsize=8)
+def _policy_chunk(cfg, pcfg, tasks_per_step, steps_per_call, n_real):
+    n_pseudo = tasks_per_step - n_real
+
+    def step(carry, _, enc, bank, real, hp):
         pp, opt, key = carry
+        sched = optim.warmup_cosine(hp["lr"], hp["warmup"], hp["total"], hp["lr_final"])
+        _, update = optim.adamw(sched, weight_decay=hp["wd"], clip_norm=hp["clip"])
         key, k_data, k_real, k_loss = jax.random.split(key, 4)
+        # overfit_one_batch: the same data and noise every step (a debugging mode).
+        fixed = jax.random.PRNGKey(0)
+        k_data, k_real, k_loss = (jnp.where(hp["fixed"], fixed, k) for k in (k_data, k_real, k_loss))
         batch = _strip(pseudo.sample_batch(k_data, bank, n_pseudo, cfg, pcfg))
         if n_real:
             rb = demos.sample_batch(k_real, real, n_real, cfg, samples_per_task=pcfg.samples_per_task,
@@ -176,40 +194,50 @@ def make_policy_chunk(cfg: ipconfig.IPConfig, pcfg: pseudo.PseudoConfig, tc: Tra
         return (pp, opt, key), {"loss": loss, **aux, **stats}
 
     @functools.partial(jax.jit, donate_argnums=(0, 1))
-    def chunk(pp, opt, key, enc, bank, real):
-        body = functools.partial(step, enc=enc, bank=bank, real=real)
-        (pp, opt, key), m = jax.lax.scan(body, (pp, opt, key), None, length=tc.steps_per_call)
+    def chunk(pp, opt, key, enc, bank, real, hp):
+        body = functools.partial(step, enc=enc, bank=bank, real=real, hp=hp)
+        (pp, opt, key), m = jax.lax.scan(body, (pp, opt, key), None, length=steps_per_call)
         return pp, opt, key, m
 
     return chunk
 
 
-def make_pretrain_chunk(cfg: ipconfig.IPConfig, pcfg: pseudo.PseudoConfig, tc: TrainConfig):
-    """Jitted chunk of occupancy pretraining on {"encoder", "decoder"}."""
-    sched = optim.warmup_cosine(tc.pretrain_lr, min(100, tc.pretrain_steps // 10), max(tc.pretrain_steps, 1),
-                                tc.pretrain_lr_final)
-    _, update = optim.adamw(sched, weight_decay=1e-4, clip_norm=1.0)
+def _pretrain_hparams(tc: TrainConfig) -> dict:
+    f = lambda v: jnp.asarray(v, jnp.float32)  # noqa: E731
+    return {"lr": f(tc.pretrain_lr), "warmup": f(min(100, tc.pretrain_steps // 10)),
+            "total": f(max(tc.pretrain_steps, 1)), "lr_final": f(tc.pretrain_lr_final)}
 
+
+def make_pretrain_chunk(cfg: ipconfig.IPConfig, pcfg: pseudo.PseudoConfig, tc: TrainConfig):
+    """Jitted chunk of occupancy pretraining on {"encoder", "decoder"} (cached like the policy chunk)."""
+    return _pretrain_chunk(cfg, pcfg, tc.pretrain_batch, tc.pretrain_queries, tc.steps_per_call)
+
+
+@functools.lru_cache(maxsize=8)
+def _pretrain_chunk(cfg, pcfg, batch_size, n_queries, steps_per_call):
     def loss_fn(ed, batch):
         return encoder.occupancy_loss(ed["encoder"], ed["decoder"], batch, cfg)
 
-    def step(carry, _, bank, bank_q):
+    def step(carry, _, bank, bank_q, hp):
         ed, opt, key = carry
+        sched = optim.warmup_cosine(hp["lr"], hp["warmup"], hp["total"], hp["lr_final"])
+        _, update = optim.adamw(sched, weight_decay=1e-4, clip_norm=1.0)
         key, k = jax.random.split(key)
-        batch = pseudo.sample_occupancy(k, bank, bank_q, tc.pretrain_batch, tc.pretrain_queries, cfg, pcfg)
+        batch = pseudo.sample_occupancy(k, bank, bank_q, batch_size, n_queries, cfg, pcfg)
         loss, grads = jax.value_and_grad(loss_fn)(ed, batch)
         ed, opt, stats = update(grads, opt, ed)
         return (ed, opt, key), {"loss": loss, **stats}
 
     @functools.partial(jax.jit, donate_argnums=(0, 1))
-    def chunk(ed, opt, key, bank, bank_q):
-        body = functools.partial(step, bank=bank, bank_q=bank_q)
-        (ed, opt, key), m = jax.lax.scan(body, (ed, opt, key), None, length=tc.steps_per_call)
+    def chunk(ed, opt, key, bank, bank_q, hp):
+        body = functools.partial(step, bank=bank, bank_q=bank_q, hp=hp)
+        (ed, opt, key), m = jax.lax.scan(body, (ed, opt, key), None, length=steps_per_call)
         return ed, opt, key, m
 
     return chunk
 
 
+@functools.lru_cache(maxsize=4)
 def make_eval(cfg: ipconfig.IPConfig, num_steps: int):
     """Jitted held-out evaluation: params, batch, key -> per-sampler errors per horizon step."""
     samplers = {"ddim_leading": ("ddim", "leading"), "ddim_trailing": ("ddim", "trailing"), "x0": ("x0", "leading")}
@@ -338,13 +366,14 @@ def train(tc: TrainConfig) -> dict:
     # ---- phase 0: occupancy pretraining -----------------------------------------------------
     if state["phase"] == 0:
         chunk = make_pretrain_chunk(cfg, pcfg, tc)
+        hp = _pretrain_hparams(tc)
         chunk_s = None
         while state["step"] < tc.pretrain_steps:
             if chunk_s is not None and time_left() < chunk_s * 1.5 + ckpt_cost + 5:
                 break
             t = time.time()
             ed = {"encoder": state["params"]["encoder"], "decoder": state["params"]["decoder"]}
-            ed, state["opt"], state["key"], m = chunk(ed, state["opt"], state["key"], bank, bank_q)
+            ed, state["opt"], state["key"], m = chunk(ed, state["opt"], state["key"], bank, bank_q, hp)
             m = jax.device_get(m)
             state["params"].update(ed)
             state["step"] += tc.steps_per_call
@@ -363,13 +392,19 @@ def train(tc: TrainConfig) -> dict:
     # ---- phase 1: policy --------------------------------------------------------------------
     if state["phase"] == 1 and time_left() > 30:
         chunk = make_policy_chunk(cfg, pcfg, tc, n_real)
+        hp = _policy_hparams(tc)
         evaluate = make_eval(cfg, tc.denoise_steps)
-        eval_batch = _strip(pseudo.sample_batch(jax.random.PRNGKey(10 ** 6 + tc.seed), bank, tc.eval_tasks, cfg, pcfg))
+        if tc.eval_tasks > 0:
+            eval_batch = _strip(pseudo.sample_batch(jax.random.PRNGKey(10 ** 6 + tc.seed), bank, tc.eval_tasks,
+                                                    cfg, pcfg))
         eval_key = jax.random.PRNGKey(2 * 10 ** 6 + tc.seed)
-        eval_s = 60.0  # until measured (includes its compile)
+        eval_s = 60.0 if tc.eval_tasks > 0 else 0.0  # until measured (includes its compile)
 
         def run_eval():
-            nonlocal eval_out, eval_s
+            nonlocal eval_out, eval_s, last_eval
+            last_eval = state["step"]
+            if tc.eval_tasks <= 0:
+                return
             t = time.time()
             params = {"encoder": state["params"]["encoder"], "policy": state["params"]["policy"]}
             out = jax.device_get(evaluate(params, eval_batch, eval_key))
@@ -387,7 +422,7 @@ def train(tc: TrainConfig) -> dict:
             t = time.time()
             enc = state["params"]["encoder"]
             pp, state["opt"], state["key"], m = chunk(state["params"]["policy"], state["opt"], state["key"],
-                                                       enc, bank, real)
+                                                       enc, bank, real, hp)
             m = jax.device_get(m)
             state["params"]["policy"] = pp
             state["step"] += tc.steps_per_call
@@ -397,23 +432,22 @@ def train(tc: TrainConfig) -> dict:
                 steps_run += tc.steps_per_call
             chunk_s = dt
             metrics = {k: float(np.mean(v)) for k, v in m.items()}
-            metrics["lr"] = float(m["lr"][-1])
+            metrics.update(lr=float(m["lr"][-1]), loss_first=float(m["loss"][0]), loss_last=float(m["loss"][-1]))
             sps = samples_per_step * steps_run / t_train if t_train > 0 else None
-            log({"event": "train", "step": state["step"], **{k: round(v, 5) for k, v in metrics.items()},
+            log({"event": "train", "step": state["step"], **{k: float(f"{v:.5g}") for k, v in metrics.items()},
                  "chunk_s": round(dt, 3), "samples_per_s": round(sps, 1) if sps else None})
             if not np.isfinite(metrics["loss"]):
                 stop_reason = "nan"
                 break
             if state["step"] - last_eval >= tc.eval_every:
                 run_eval()
-                last_eval = state["step"]
             if time.time() - last_ckpt_t > tc.ckpt_every_s:
                 checkpoint_now()
         if stop_reason != "nan":
             if state["step"] >= tc.steps:
                 state["phase"] = 2
                 stop_reason = "done"
-            if time_left() > eval_s + ckpt_cost + 5 or stop_reason == "done":
+            if stop_reason == "done" and last_eval != state["step"]:
                 run_eval()
             checkpoint_now({"eval": eval_out})
     elif state["phase"] == 2:

@@ -26,6 +26,7 @@ VERBS = {
     "experts": ("radar_mjx.commands.experts", "ExpertsConfig"),
     "generate": ("radar_mjx.commands.generate", "GenerateConfig"),
     "inspect": ("radar_mjx.commands.inspect", "InspectConfig"),
+    "library": ("radar_mjx.commands.library", "LibraryConfig"),
 }
 
 

@@ -54,7 +54,8 @@ from radar_mjx.errors import UsageError
 from radar_mjx.planner.rounds import Planner, PlannerConfig
 from radar_mjx.planner.stats import SuccessStats
 from radar_mjx.planner.worlds import vqa_checks, world_states
-from radar_mjx.policy.retarget import DemoContext, RetargetExecutor, _world_act, _world_begin, demo_refs
+from radar_mjx.policy.retarget import (DemoContext, RetargetExecutor, _world_begin, batched_act, batched_begin,
+                                      demo_refs)
 
 H = 8                      # executor chunk: control steps per act() call and per factory tick
 L = 16                     # demo waypoints
@@ -198,12 +199,8 @@ class Group:
             pts, oid, ok = seen.points, seen.object_id, seen.valid
             co, co_ok, cd, cd_ok = self.executor._clouds((pts, oid, ok), c["obj_id"], c["dest_id"],
                                                          (c["anchor_pts"], c["anchor_ok"]))
-            began = jax.vmap(_world_begin)(c["demo"], ee, co, co_ok, cd, cd_ok)
-            ex = jax.tree.map(lambda a, b: jnp.where(c["begin"].reshape((-1,) + (1,) * (a.ndim - 1)), a, b),
-                              began, c["ex"])
-            ex2, tg, gr, done = jax.vmap(lambda s, e, a, b, d, f: _world_act(s, e, a, b, d, f, horizon=H,
-                                                                             dt=scene_lib.CTRL_DT_S))(
-                ex, ee, co, co_ok, cd, cd_ok)
+            ex = batched_begin(c["begin"], c["ex"], c["demo"], ee, co, co_ok, cd, cd_ok)
+            ex2, tg, gr, done = batched_act(ex, ee, co, co_ok, cd, cd_ok, horizon=H, dt=scene_lib.CTRL_DT_S)
             run = c["active"] & ~c["exec_done"]
             ex = jax.tree.map(lambda a, b: jnp.where(run.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), ex2, ex)
             c = dict(c, ex=ex, begin=jnp.zeros_like(c["begin"]),

@@ -341,6 +341,8 @@ def train(tc: TrainConfig) -> dict:
 
     last = checkpoint.latest(ckdir)
     state = _load(last) if last else _init_state(tc, cfg)
+    if state["phase"] == 2 and state["step"] < tc.steps:  # a finished run asked for more steps
+        state["phase"] = 1
     log({"event": "start", "resumed_from": str(last) if last else None, "phase": state["phase"],
          "step": state["step"], "device": str(jax.devices()[0]), "n_real_tasks": n_real})
     last_ckpt_t = time.time()

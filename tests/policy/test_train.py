@@ -54,9 +54,6 @@ def test_resume_continues_the_step_count(tmp_path, bank_path):
     assert int(tree["step"]) == 50 and int(tree["opt"]["count"]) == 50 and meta["phase"] == 2
     # More steps requested: the finished run is reopened at step 50 and continues to 100.
     tc2 = _tc(tmp_path, bank_path, steps=100, pretrain_steps=25)
-    ck_tree, _, _ = checkpoint.load(ck)
-    ck_tree["phase"] = np.int64(1)  # as if the first call had stopped on its time budget
-    checkpoint.save(tmp_path, ck_tree, step=10 ** 7 + 50, meta=meta)
     out2 = train.train(tc2)
     assert out2["step"] == 100 and out2["done"]
     starts = [r for r in _log(tmp_path) if r.get("event") == "start"]

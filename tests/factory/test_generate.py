@@ -1,0 +1,140 @@
+"""`radar-mjx generate` end to end on the cpu engine: files, manifest, determinism, Ctrl-C.
+
+Small on purpose (2 worlds of one task): the 64-world default run is measured in
+benchmarks/RESULTS.md, not here.
+"""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+from mcap.reader import make_reader
+
+from radar_mjx import cli
+from radar_mjx.datasets.episode import read_episode
+
+ARGS = ["--worlds", "2", "--task", "container_block", "--episodes", "2", "--duration", "240", "--no-progress"]
+
+
+def _manifest(run):
+    with open(os.path.join(run, "manifest.jsonl")) as f:
+        return [json.loads(line) for line in f if line.strip()]
+
+
+@pytest.fixture(scope="module")
+def run_a(tmp_path_factory):
+    out = str(tmp_path_factory.mktemp("runs") / "a")
+    assert cli.main(["generate", *ARGS, "--out", out]) == 0
+    return out
+
+
+def test_generate_stores_dual_episodes(run_a):
+    """Both worlds complete forward + reverse: D storage, two files each, manifest rows match."""
+    rows = _manifest(run_a)
+    assert len(rows) >= 2
+    assert {r["kind"] for r in rows} == {"forward", "reverse"}
+    assert all(r["fsm_path"][-1] in ("D", "E") for r in rows)
+    files = sorted(os.listdir(os.path.join(run_a, "episodes")))
+    assert files == sorted(os.path.basename(r["file"]) for r in rows)
+    for name in ("config.json", "summary.json", "planner_stats.json"):
+        assert os.path.exists(os.path.join(run_a, name))
+
+
+def test_every_file_reads_back_with_crcs_and_counts_match_manifest(run_a):
+    for r in _manifest(run_a):
+        path = os.path.join(run_a, r["file"])
+        counts = {}
+        with open(path, "rb") as f:
+            for _, ch, _ in make_reader(f, validate_crcs=True).iter_messages():
+                counts[ch.topic] = counts.get(ch.topic, 0) + 1
+        assert counts == r["message_counts"]
+        ep = read_episode(path)
+        assert ep.meta["vqa"]["verdict"] == r["verdict"] and ep.meta["ground_truth"] == r["ground_truth"]
+        assert ep.replay is not None and ep.replay.states.shape[0] == ep.num_steps // ep.replay.state_every_k + 1
+        assert ep.scene_xml and ep.points.shape[1] == 512
+
+
+def test_rerun_mcap_check_passes(run_a):
+    rerun = os.path.join(os.path.dirname(sys.executable), "rerun")
+    if not os.path.exists(rerun):
+        pytest.skip("rerun CLI not installed")
+    for r in _manifest(run_a):
+        res = subprocess.run([rerun, "mcap", "check", os.path.join(run_a, r["file"])], capture_output=True, text=True)
+        assert res.returncode == 0, res.stdout + res.stderr
+
+
+def test_same_seed_same_manifest(run_a, tmp_path):
+    """Seeded and deterministic: a second run gives the same manifest (file hashes included)."""
+    out = str(tmp_path / "b")
+    assert cli.main(["generate", *ARGS, "--out", out]) == 0
+    strip = lambda rows: [{k: v for k, v in r.items()} for r in rows]  # noqa: E731
+    assert strip(_manifest(out)) == strip(_manifest(run_a))
+
+
+def test_existing_run_folder_is_refused(run_a, capsys):
+    assert cli.main(["generate", *ARGS, "--out", run_a]) == 2
+    assert "already exists" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("args,msg", [(["--worlds", "0"], "--worlds must be a positive"),
+                                      (["--task", "nope"], "unknown task"),
+                                      (["--episodes", "0", "--duration", "0"], "give a bound")])
+def test_bad_flags_exit_2_and_write_nothing(tmp_path, capsys, args, msg):
+    out = tmp_path / "never"
+    assert cli.main(["generate", *args, "--out", str(out)]) == 2
+    assert msg in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_sigint_leaves_manifest_consistent_with_files(tmp_path):
+    """Ctrl-C finishes the files being written; every manifest row has its file and vice versa."""
+    out = str(tmp_path / "int")
+    proc = subprocess.Popen([sys.executable, "-m", "radar_mjx.cli", "generate", "--worlds", "2", "--task",
+                             "container_block", "--episodes", "0", "--duration", "300", "--no-progress",
+                             "--out", out], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 240
+    man = os.path.join(out, "manifest.jsonl")
+    while time.time() < deadline and not (os.path.exists(man) and os.path.getsize(man) > 0):
+        time.sleep(1)
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 0, stderr[-2000:]
+    summary = json.loads(stdout.strip().splitlines()[-1])
+    assert summary["interrupted"] is True
+    rows = _manifest(out)
+    files = sorted(f for f in os.listdir(os.path.join(out, "episodes")))
+    assert files == sorted(os.path.basename(r["file"]) for r in rows)   # no partial or unlisted file
+    for r in rows:
+        read_episode(os.path.join(out, r["file"]))
+
+
+def test_physics_blowup_resets_world_and_counts_cause(tmp_path, monkeypatch):
+    """A world reported non-finite is reset, its episode discarded, the cause counted; the run goes on."""
+    from radar_mjx import factory
+
+    cfg = factory.FactoryConfig(worlds=2, task="container_block", episodes=2, duration=240, progress=False,
+                                out=str(tmp_path / "blow"))
+    cfg.validate()
+    run_dir = factory.prepare_run_dir(cfg)
+    fac = factory.Factory(cfg, run_dir)
+    eng = fac.groups[0].engine
+    real = eng.is_finite
+    calls = {"n": 0}
+
+    def flaky(sim):
+        calls["n"] += 1
+        ok = real(sim).copy()
+        if calls["n"] == 30:          # mid-forward for world 0
+            ok[0] = False
+        return ok
+
+    monkeypatch.setattr(eng, "is_finite", flaky)
+    s = fac.run()
+    assert s["failures"]["physics_blowup"] == 1 and s["respawns"] >= 1
+    assert s["discarded_forward"] >= 1
+    rows = _manifest(run_dir)
+    assert len(rows) >= 2

@@ -37,7 +37,7 @@ REF_OBJ, REF_DEST, REF_PAIR = 0, 1, 2
 YAW_COARSE = 36          # 10 deg grid, on COARSE_POINTS of each cloud
 YAW_FINE = 11            # +-5 deg at 1 deg, on all points
 COARSE_POINTS = 48
-ICP_ITERS = 3
+ICP_ITERS = 8
 YAW_PRIOR = 0.003        # m of chamfer per rad of |yaw|: among near-ties (symmetric objects) prefer small turns
 BIG = 1e3
 

@@ -12,9 +12,11 @@ targets T_t^-1 T_{t+j} (j = 1..T, padded with the final pose) and grips g_{t+j}.
 Program families (`p_template` of the tasks use the templates, equally often; the rest are random):
   0 grasp        pre-grasp (open), top-down grasp (close), lift
   1 pick-place   pre-grasp, grasp, lift, above the target object, place on / beside it (open), retreat
-  2 push         closed gripper above, pre-push, contact, push 5-15 cm (object carried), retreat
-  3 arc          pre-grasp, grasp, three waypoints on a 30-100 deg arc about a horizontal or
-                 vertical hinge at the object's edge (the object turns with it), release, retreat
+  2 push         closed gripper above, pre-push, contact, push 5-15 cm (a pure translation; the
+                 object is carried), retreat
+  3 arc          pre-grasp, grasp, three waypoints on an arc about a horizontal (30-80 deg, lifting
+                 the far edge) or vertical (+-30-100 deg) hinge at the object's edge (the object
+                 turns with it), release, retreat upwards
   4 random       2-6 waypoints at surface points pushed out along the normal, approach between
                  -normal and straight down, random roll, random grips with >= 1 toggle
 Augmentations: `p_recover` of the live samples start from a perturbed pose (<= 4 cm, 15 deg) and
@@ -284,12 +286,12 @@ def _tpl_arc(r: _Rand, ext, K):
     # Grasp near the edge opposite a horizontal hinge.
     gp = jnp.where(along_x, jnp.stack([zero, sgn * 0.3 * e[1], zero]), jnp.stack([sgn * 0.3 * e[0], zero, zero]))
     g = _offset_world(g, jnp.where(vertical, jnp.zeros(3), gp))
-    theta = jnp.deg2rad(r.uniform(30.0, 100.0))
+    theta = jnp.deg2rad(jnp.where(vertical, r.uniform(30.0, 100.0), r.uniform(30.0, 80.0)))
     # Horizontal hinges lift the far edge: sign such that the grasp point goes up.
     up = jnp.cross(axis, g[:3, 3] - point)[2]
     theta = jnp.where(vertical, theta * jnp.where(r.bernoulli(), 1.0, -1.0), theta * jnp.where(up >= 0, 1.0, -1.0))
     arcs = [_rotate_about(g, point, axis, theta * f) for f in (1 / 3, 2 / 3, 1.0)]
-    retreat = _approach(r, arcs[-1], 0.05, 0.08)
+    retreat = _offset_world(arcs[-1], _up(r.uniform(0.05, 0.08)))
     poses = [_approach(r, g), g] + arcs + [retreat]
     return _program([0] * K, _pad(poses, K), _pad([1.0, -1.0, -1.0, -1.0, 1.0, 1.0], K), [False] * K, 6, 1.0)
 
@@ -387,6 +389,8 @@ def make_demo(key, bank, ids, present, prog, cfg: IPConfig, pcfg: PseudoConfig) 
         ref = prog["ref"][i]
         W = rest[ref] @ prog["pose"][i] @ geo.make_pose(geo.so3_exp(rn[i]), tn[i])
         push = prog["push"][i] & valid
+        flat = W[:3, 3].at[2].set(P[2, 3])
+        W = jnp.where(push, geo.make_pose(P[:3, :3], flat), W)  # pushes slide on the table: no turn, no lift
         a_move = jnp.where(push, ref, att)
         r_move = jnp.where(push, geo.pose_inv(P) @ objs[ref], rel)
         seg_move = (P, W, jnp.where(valid, _n_steps(P, W, cfg), 0), g, a_move, r_move, objs)

@@ -146,11 +146,16 @@ def register(src, src_ok, dst, dst_ok):
     return jnp.where(valid, T, jnp.eye(4))
 
 
-def pair_transform(obj_src, obj_src_ok, dest_src, dest_src_ok, obj_dst, obj_dst_ok, dest_dst, dest_dst_ok):
-    """Transform [4,4] that moves the demo object centroid onto the current one and turns the
-    demo object->destination direction (xy) onto the current one (for pushes)."""
+def pair_transform(obj_src, obj_src_ok, dest_src, dest_src_ok, obj_dst, obj_dst_ok, dest_dst, dest_dst_ok,
+                   T_obj=None):
+    """Transform [4,4] that moves the demo object onto the current one and turns the demo
+    object->destination direction (xy) onto the current one (for pushes). With T_obj (the
+    object's cloud registration) the object's position comes from it rather than from the
+    partial-view centroid, which shifts with the object's yaw."""
     a0, b0 = _centroid(obj_src, obj_src_ok), _centroid(dest_src, dest_src_ok)
     a1, b1 = _centroid(obj_dst, obj_dst_ok), _centroid(dest_dst, dest_dst_ok)
+    if T_obj is not None:
+        a1 = T_obj[:3, :3] @ a0 + T_obj[:3, 3]
     yaw0 = jnp.arctan2(b0[1] - a0[1], b0[0] - a0[0])
     yaw1 = jnp.arctan2(b1[1] - a1[1], b1[0] - a1[0])
     R = _rotz(yaw1 - yaw0)
@@ -175,12 +180,12 @@ def _estimate(demo: DemoContext, k, ref_next, cur_obj, cur_obj_ok, cur_dest, cur
     world); the other rows are identity and are not used by the caller.
     """
     to_dest = ref_next == REF_DEST
+    eye = jnp.eye(4)
     pick = lambda a, b: jnp.where(to_dest, a, b)  # noqa: E731
     T_reg = register(pick(demo.dest_pts[k], demo.obj_pts[k]), pick(demo.dest_ok[k], demo.obj_ok[k]),
                      pick(cur_dest, cur_obj), pick(cur_dest_ok, cur_obj_ok))
     T_pair = pair_transform(demo.obj_pts[k], demo.obj_ok[k], demo.dest_pts[k], demo.dest_ok[k],
-                            cur_obj, cur_obj_ok, cur_dest, cur_dest_ok)
-    eye = jnp.eye(4)
+                            cur_obj, cur_obj_ok, cur_dest, cur_dest_ok, T_obj=jnp.where(to_dest, eye, T_reg))
     return jnp.stack([jnp.where(to_dest, eye, T_reg), jnp.where(to_dest, T_reg, eye), T_pair])
 
 

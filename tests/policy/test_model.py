@@ -3,6 +3,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from radar_mjx.policy import config, graph, model
 
@@ -36,21 +37,32 @@ def _one(tiny_batch, i=0, s=0):
     return task, cur
 
 
-def test_masked_demo_does_not_reach_the_output(tiny_params, tiny_cfg, tiny_batch):
+@pytest.fixture(scope="module")
+def apply_fn(tiny_params, tiny_cfg):
+    """One compiled full forward shared by the tests below."""
+    return jax.jit(lambda b: model.apply(tiny_params, b, cfg=tiny_cfg))
+
+
+def test_masked_demo_does_not_reach_the_output(apply_fn, tiny_batch):
     """With demo_mask = [True, False], changing the second demo changes nothing; unmasked, it does."""
     task, cur = _one(tiny_batch)
     demo = dict(task["demo"], mask=jnp.array([True, False]))
     other = dict(demo, points=demo["points"].at[1].multiply(-1.0), g=demo["g"].at[1].set(-demo["g"][1]))
-    Tn, gn = task["T_gt"][0], task["g_gt"][0]
 
     def run(d):
-        b = {"demo": d, "cur": cur, "T_noisy": Tn, "g_noisy": gn, "k": jnp.array(10)}
-        return model.apply(tiny_params, b, cfg=tiny_cfg)
+        return apply_fn({"demo": d, "cur": cur, "T_noisy": task["T_gt"][0], "g_noisy": task["g_gt"][0],
+                         "k": jnp.array(10)})
 
-    f = jax.jit(run)
-    np.testing.assert_allclose(f(demo), f(other), atol=1e-5)
+    np.testing.assert_allclose(run(demo), run(other), atol=1e-5)
     both = dict(demo, mask=jnp.array([True, True]))
-    assert float(jnp.max(jnp.abs(f(both) - f(dict(other, mask=both["mask"]))))) > 1e-4
+    assert float(jnp.max(jnp.abs(run(both) - run(dict(other, mask=both["mask"]))))) > 1e-4
+
+
+def test_diffusion_step_k_reaches_the_output(apply_fn, tiny_batch):
+    """The k embedding is really fed (fixing the official quirk): k = 5 and k = 90 differ."""
+    task, cur = _one(tiny_batch)
+    b = {"demo": task["demo"], "cur": cur, "T_noisy": task["T_gt"][0], "g_noisy": task["g_gt"][0]}
+    assert float(jnp.max(jnp.abs(apply_fn(dict(b, k=jnp.array(5))) - apply_fn(dict(b, k=jnp.array(90)))))) > 1e-4
 
 
 def test_attention_mask_and_constant_edge_bias(tiny_cfg):
@@ -68,9 +80,3 @@ def test_attention_mask_and_constant_edge_bias(tiny_cfg):
     np.testing.assert_allclose(out[1], v[0].reshape(-1) + 1.0, atol=1e-5)
 
 
-def test_diffusion_step_k_reaches_the_output(tiny_params, tiny_cfg, tiny_batch):
-    """The k embedding is really fed (fixing the official quirk): k = 5 and k = 90 differ."""
-    task, cur = _one(tiny_batch)
-    b = {"demo": task["demo"], "cur": cur, "T_noisy": task["T_gt"][0], "g_noisy": task["g_gt"][0]}
-    f = jax.jit(lambda k: model.apply(tiny_params, dict(b, k=k), cfg=tiny_cfg))
-    assert float(jnp.max(jnp.abs(f(jnp.array(5)) - f(jnp.array(90))))) > 1e-4

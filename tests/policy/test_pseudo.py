@@ -55,13 +55,20 @@ def test_demo_clouds_are_in_the_ee_frame(tiny_batch):
 
 
 def test_final_pose_padding(tiny_bank, tiny_cfg, tiny_pcfg):
-    """At the last step of a demo every target is the current pose (identity) with the final grip."""
-    prog = pseudo.sample_program(jax.random.PRNGKey(3), tiny_bank, jnp.array([0, 1, 2]), 2, 1, tiny_pcfg)
-    demo = pseudo.make_demo(jax.random.PRNGKey(4), tiny_bank, jnp.array([0, 1, 2]), jnp.array([True, True, False]),
-                            prog, tiny_cfg, tiny_pcfg)
-    n = int(demo["length"])
-    T_last, g_last, _, _, _ = pseudo.state_at(demo, jnp.array(n - 1))
-    T_after, g_after, _, _, _ = pseudo.state_at(demo, jnp.array(n + 5))
+    """Past the last step of a demo the state stays at the final pose and grip (target padding)."""
+    ids, present = jnp.array([0, 1, 2]), jnp.array([True, True, False])
+
+    @jax.jit
+    def run(key):
+        prog = pseudo.sample_program(key, tiny_bank, ids, 2, 1, tiny_pcfg)
+        demo = pseudo.make_demo(jax.random.fold_in(key, 1), tiny_bank, ids, present, prog, tiny_cfg, tiny_pcfg)
+        n = demo["length"]
+        last = pseudo.state_at(demo, n - 1)[:2]
+        after = pseudo.state_at(demo, n + 5)[:2]
+        return n, last, after
+
+    n, (T_last, g_last), (T_after, g_after) = run(jax.random.PRNGKey(3))
+    assert 1 < int(n) <= tiny_pcfg.t_max
     np.testing.assert_allclose(T_after, T_last, atol=1e-6)
     assert float(g_after) == float(g_last)
 

@@ -1,0 +1,111 @@
+"""Factory throughput against raw physics of the same scene, world count and engine, in one run.
+
+    python benchmarks/factory.py --task container_block --worlds 64 --duration 120 --engine cpu
+    python benchmarks/factory.py --task container_block --worlds 1024,4096 --duration 240 --engine mjx   # GPU
+
+For each world count W:
+1. raw physics: the scene's engine steps W worlds holding a pose (4 substeps per control step),
+   after a warm-up, clock read after `block_until_ready`;
+2. the factory (`radar-mjx generate` machinery: scene-oracle VLM, retargeting executor, MCAP
+   writer) runs for `--duration` s on the same scene, W and engine. Its first tick (which
+   compiles) is excluded: steady physics steps/s = W * 4 * control steps after the first tick
+   / (wall - first tick).
+Reports both rates and their ratio, validated episodes and transitions (control steps of stored
+episodes) per second, and time by phase (physics+control, planner, host routing, writing).
+Writes JSON with the machine, devices and versions.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import sys
+import tempfile
+import time
+
+
+def raw_physics(task_id: str, engine_name: str, w: int, steps: int, seed: int) -> float:
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from radar_mjx.envs import engines, scene, spawn, tasks
+
+    t = tasks.get_task(task_id)
+    m, info, _ = scene.build_scene(t.objects)
+    eng = engines.make_engine(engine_name, m, w)
+    qpos, mpos, mquat = spawn.initial_state(t, info, spawn.sample_layouts(t, spawn.world_keys(seed, w)))
+    ctrl = np.zeros((w, m.nu))
+    ctrl[:, :7], ctrl[:, 7] = scene.Q_HOME, scene.GRIPPER_OPEN
+    sim = eng.reset(engines.SimInit(qpos=qpos, mocap_pos=mpos, mocap_quat=mquat, ctrl=ctrl))
+    u = jnp.asarray(ctrl) if engine_name == "mjx" else ctrl
+    for _ in range(3):
+        sim = eng.step(sim, u, scene.N_SUBSTEPS)
+    jax.block_until_ready(eng.qpos(sim))
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        sim = eng.step(sim, u, scene.N_SUBSTEPS)
+    jax.block_until_ready(eng.qpos(sim))
+    return w * scene.N_SUBSTEPS * steps / (time.perf_counter() - t0)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--task", default="container_block")
+    ap.add_argument("--worlds", default="64")
+    ap.add_argument("--engine", default="cpu", choices=["cpu", "mjx"])
+    ap.add_argument("--duration", type=float, default=120.0)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", default="benchmarks/results/factory.json")
+    args = ap.parse_args()
+
+    import jax
+    import mujoco
+
+    from radar_mjx.envs import scene
+    from radar_mjx.factory import Factory, FactoryConfig, prepare_run_dir
+
+    rows = []
+    out = {"benchmark": "factory", "task": args.task, "engine": args.engine, "machine": platform.node(),
+           "cpu_count": os.cpu_count(), "jax": jax.__version__, "jax_backend": jax.default_backend(),
+           "devices": [str(d) for d in jax.devices()], "mujoco": mujoco.__version__,
+           "python": sys.version.split()[0], "rows": rows}
+    for w in [int(x) for x in args.worlds.split(",")]:
+        raw = raw_physics(args.task, args.engine, w, 100, args.seed)
+        with tempfile.TemporaryDirectory() as tmp:
+            cfg = FactoryConfig(worlds=w, task=args.task, episodes=0, duration=args.duration, engine=args.engine,
+                                seed=args.seed, out=os.path.join(tmp, "run"), progress=False)
+            cfg.validate()
+            run_dir = prepare_run_dir(cfg)
+            fac = Factory(cfg, run_dir, log=lambda *a: None)
+            rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+            s = fac.run()
+            with open(os.path.join(run_dir, "manifest.jsonl")) as f:
+                stored_steps = sum(json.loads(line)["num_steps"] for line in f if line.strip())
+        first = s["time_by_phase_s"]["compile_first_tick"]
+        steady_wall = s["wall_s"] - first
+        steady_ctrl = (s["control_steps_per_world"] - 8) * w
+        fac_sps = steady_ctrl * scene.N_SUBSTEPS / steady_wall
+        row = {"worlds": w, "raw_physics_steps_per_s": round(raw, 1), "factory_physics_steps_per_s": round(fac_sps, 1),
+               "factory_over_raw": round(fac_sps / raw, 4), "first_tick_s": round(first, 2),
+               "wall_s": s["wall_s"], "episodes_stored": s["episodes_stored"],
+               "validated_episodes_per_s": round(s["episodes_stored"] / steady_wall, 4),
+               "validated_transitions_per_s": round(stored_steps / steady_wall, 1),
+               "D": s["dual_storage_D"], "E": s["single_storage_E"], "time_by_phase_s": s["time_by_phase_s"],
+               "host_max_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+               "host_rss_growth_mb": round((resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - rss0) / 1024, 1)}
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+        os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
+        with open(args.out + ".tmp", "w") as f:
+            json.dump(out, f, indent=1)
+        os.replace(args.out + ".tmp", args.out)
+    print(json.dumps({"out": args.out, "rows": len(rows)}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

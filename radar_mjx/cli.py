@@ -27,6 +27,7 @@ VERBS = {
     "generate": ("radar_mjx.commands.generate", "GenerateConfig"),
     "inspect": ("radar_mjx.commands.inspect", "InspectConfig"),
     "library": ("radar_mjx.commands.library", "LibraryConfig"),
+    "view": ("radar_mjx.commands.view", "ViewConfig"),
 }
 
 

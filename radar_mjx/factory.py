@@ -105,6 +105,10 @@ class FactoryConfig:
     """Delete an existing run folder first."""
     progress: bool = True
     """Show a progress bar on stderr."""
+    rerun: str = ""
+    """Also write a rerun recording (.rrd) of the stored episodes of `rerun_worlds`."""
+    rerun_worlds: str = "0,1"
+    """Comma-separated world indices for --rerun."""
 
     def validate(self) -> None:
         if self.worlds <= 0:
@@ -118,6 +122,8 @@ class FactoryConfig:
                 raise UsageError(f"--task: unknown task {t!r}; known tasks: {', '.join(tasks_lib.TASK_IDS)}, all")
         if len(self.task_ids()) > self.worlds:
             raise UsageError(f"--worlds {self.worlds} is fewer than the {len(self.task_ids())} tasks requested")
+        if self.rerun and not self.rerun.endswith(".rrd"):
+            raise UsageError(f"--rerun must name an .rrd file, got {self.rerun!r}")
         if self.resume and self.overwrite:
             raise UsageError("--resume and --overwrite exclude each other")
         for name in ("vqa_false_positive", "vqa_false_negative"):

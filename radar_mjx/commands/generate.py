@@ -22,7 +22,14 @@ def run(cfg: GenerateConfig) -> dict:
     run_dir = prepare_run_dir(cfg)
     fac = Factory(cfg, run_dir, log=lambda *a: print(*a, file=sys.stderr))
     s = fac.run()
+    if cfg.rerun:
+        from radar_mjx.commands.view import ViewConfig, run as view
+
+        try:
+            s["rerun"] = view(ViewConfig(run=run_dir, out=cfg.rerun, worlds=cfg.rerun_worlds))["rrd"]
+        except Exception as e:  # the dataset is complete either way; say why the recording is missing
+            print(f"radar-mjx generate: --rerun not written: {e}", file=sys.stderr)
     keys = ("run", "worlds", "tasks", "engine", "episodes_stored", "dual_storage_D", "single_storage_E",
             "discarded_forward", "forward_success", "reverse_success", "physics_steps_per_s", "episodes_per_s",
-            "wall_s", "interrupted")
-    return {k: s[k] for k in keys}
+            "wall_s", "interrupted", "rerun")
+    return {k: s[k] for k in keys if k in s}

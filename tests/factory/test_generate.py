@@ -138,3 +138,14 @@ def test_physics_blowup_resets_world_and_counts_cause(tmp_path, monkeypatch):
     assert s["discarded_forward"] >= 1
     rows = _manifest(run_dir)
     assert len(rows) >= 2
+
+
+def test_view_writes_rrd(run_a, tmp_path):
+    """`radar-mjx view RUN` writes a rerun recording of the stored episodes (headless)."""
+    out = tmp_path / "run.rrd"
+    assert cli.main(["view", run_a, "--out", str(out), "--max-episodes", "1"]) == 0
+    assert out.exists() and out.stat().st_size > 1000
+    rerun = os.path.join(os.path.dirname(sys.executable), "rerun")
+    if os.path.exists(rerun):
+        res = subprocess.run([rerun, "rrd", "verify", str(out)], capture_output=True, text=True)
+        assert res.returncode == 0, res.stdout + res.stderr

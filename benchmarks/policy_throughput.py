@@ -15,6 +15,7 @@ benchmarks/results/policy_throughput.json).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import platform
 import statistics
@@ -57,8 +58,6 @@ def _params(weights: str | None):
 
 
 def bench(params, cfg: IPConfig, W: int, dtype: str, iters: int, num_steps: int) -> dict:
-    import dataclasses
-
     cfg = dataclasses.replace(cfg, compute_dtype=dtype)
     ex = executor.GNNExecutor(params=params, cfg=cfg, num_steps=num_steps)
     ctx, obs = _inputs(cfg, W)

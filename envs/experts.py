@@ -10,7 +10,7 @@ Grasps are physical (friction between the finger pads and the object; no welding
 Skills and their phases (each phase is re-planned from the state it starts in, which makes
 pushing closed-loop):
   pick_place(o, dest) / stack(o, bottom): 1 phase  approach, grasp, lift, carry, place, release
-  push(o, dest):                           2 phases push most of the way, re-aim, finish
+  push(o, dest):                           3 phases push half way, re-aim, push to 85 %, re-aim, finish
   open_lid(box) / close_lid(box):          1 phase  pinch the knob, follow the hinge arc, release
 All arrays carry a leading world axis W; yaw angles are unwrapped next to the current yaw.
 """
@@ -61,8 +61,11 @@ class Program:
 jax.tree_util.register_dataclass(Program, data_fields=["pos", "yaw", "grip", "dur"], meta_fields=[])
 
 
+PUSH_FRACTIONS = (0.5, 0.85, 1.0)   # a push is re-aimed from the block's new pose twice on the way
+
+
 def n_phases(sub: Subtask) -> int:
-    return 2 if sub.skill == "push" else 1
+    return len(PUSH_FRACTIONS) if sub.skill == "push" else 1
 
 
 def _near_yaw(yaw, ref, period):
@@ -155,7 +158,7 @@ def push(info: SceneInfo, sub: Subtask, ro: Readout, init: Readout, start_pos, s
     # Pushing face is the pads' x face: hand x = (-sin yaw, cos yaw) = n.
     yaw = _near_yaw(jnp.arctan2(-n[:, 0], n[:, 1]), start_yaw, math.pi)
     contact = objs.CUBE_HALF + PAD_HALF_X
-    frac = 0.65 if phase == 0 else 1.0
+    frac = PUSH_FRACTIONS[phase]
     behind = _z(p - (contact + 0.035) * n, PUSH_Z)
     end = _z(p + frac * d - contact * n, PUSH_Z)
     back = _z(p + frac * d - (contact + 0.04) * n, PUSH_Z)

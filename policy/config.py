@@ -103,9 +103,10 @@ class IPConfig:
 
 
 def tiny(**overrides) -> IPConfig:
-    """A small config for CPU tests (same structure, tiny widths and clouds)."""
+    """A small config for CPU tests: the same structure with tiny widths and clouds, and one layer per
+    sub-network (pass layers=2 to exercise the multi-layer caching paths)."""
     base = dict(n_waypoints=4, n_points=64, sa1_centroids=16, scene_nodes=8, sa1_msg=(16, 16),
                 sa1_out=(16, 16), sa2_msg=(16, 16), sa2_out=(16, 16), pe_freqs=4, occ_hidden=16,
-                occ_blocks=1, hidden=32, heads=2, layers=2, emb_dim=8, grip_dim=4, k_dim=8)
+                occ_blocks=1, hidden=32, heads=2, layers=1, emb_dim=8, grip_dim=4, k_dim=8)
     base.update(overrides)
     return IPConfig(**base)

@@ -148,16 +148,23 @@ class GNNExecutor:
 
     def begin(self, demo_context, worlds) -> None:
         """Cache the demo encodings. worlds: int W (every world gets this context), or a bool mask [W]
-        (only those worlds' caches are replaced; needs a previous `begin`). The context may carry a
-        leading world axis [W, ...] or be shared by all worlds."""
+        or an array of world indices (only those worlds' caches are replaced; needs a previous
+        `begin`). The context may carry a leading world axis [W, ...] or be shared by all worlds."""
         ctx = _ctx_dict(demo_context)
         if isinstance(worlds, (int, np.integer)):
             W, mask = int(worlds), None
         else:
-            mask = jnp.asarray(worlds, bool)
-            W = int(mask.shape[0])
-            if self.cache is None or self.worlds != W:
+            if self.cache is None:
                 raise ValueError("begin(ctx, mask) replaces some worlds' caches; call begin(ctx, W) first")
+            sel = np.asarray(worlds)
+            if sel.dtype != bool:  # world indices
+                m = np.zeros(self.worlds, bool)
+                m[sel.astype(np.int64)] = True
+                sel = m
+            mask = jnp.asarray(sel, bool)
+            W = int(mask.shape[0])
+            if self.worlds != W:
+                raise ValueError(f"mask has {W} worlds, the cached context {self.worlds}")
         if ctx["points"].ndim == 4:  # shared context: add the world axis
             ctx = jax.tree.map(lambda x: jnp.broadcast_to(x, (W,) + x.shape), ctx)
         elif ctx["points"].shape[0] != W:

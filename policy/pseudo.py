@@ -427,7 +427,7 @@ def state_at(demo: dict, t: jax.Array):
     """(T_WE [4, 4], grip [], object poses [n_obj, 4, 4], attached slot [], rel [4, 4]) at step t."""
     t = jnp.clip(t, 0, demo["length"] - 1)
     c = jnp.cumsum(demo["n"])
-    s = jnp.clip(jnp.searchsorted(c, t, side="left"), 0, c.shape[0] - 1)
+    s = jnp.clip(jnp.searchsorted(c, t, side="left", method="compare_all"), 0, c.shape[0] - 1)
     m = t - (c[s] - demo["n"][s])
     u = m / jnp.maximum(demo["n"][s], 1)
     T = geo.interpolate(demo["T0"][s], demo["T1"][s], u.astype(jnp.float32))

@@ -16,8 +16,9 @@ checkpoint folder gets one line per chunk (loss, lr, grad norm, samples/s) and p
 (held-out pseudo-tasks, K-step denoising with three samplers: translation error in cm and
 rotation error in degrees per horizon step, grip accuracy).
 
-Files written under --ckpt-dir: ckpt_<step>/ (sharded npz, each <= 16 MiB; AdamW moments stored
-in bfloat16), weights.npz (encoder + policy, float32, ~30 MB), log.jsonl.
+Files: <ckpt-dir>/ckpt_<phase*10^7+step>/ (sharded npz, each <= 16 MiB; params float32, AdamW
+moments bfloat16: ~59 MB for IP-S, under a 64 MiB carry), <ckpt-dir>/log.jsonl, and the shipped
+weights <ckpt-dir>_weights.npz beside the folder (encoder + policy, float32, ~30 MB).
 """
 
 from __future__ import annotations
@@ -67,7 +68,7 @@ class TrainConfig:
     real_frac: float = 0.0
     """Fraction of each batch's tasks drawn from --real-demos."""
     # --- encoder pretraining ---
-    pretrain_steps: int = 1500
+    pretrain_steps: int = 4000
     """Occupancy pretraining steps (0 skips pretraining: the encoder stays random and frozen)."""
     pretrain_batch: int = 64
     """Scenes per pretraining step."""
@@ -98,7 +99,11 @@ class TrainConfig:
     denoise_steps: int = 4
     """K for evaluation."""
     moments_dtype: Literal["bfloat16", "float32"] = "bfloat16"
-    """Storage dtype of the AdamW moments in checkpoints."""
+    """Storage dtype of the AdamW moments in checkpoints (bfloat16: a 7.4M-param checkpoint is ~59 MB)."""
+    keep_checkpoints: int = 1
+    """Checkpoints kept in --ckpt-dir (writes are atomic, so one is safe)."""
+    weights_out: str = ""
+    """Shipped-weight file written at every stop (default: <ckpt-dir>_weights.npz, beside the folder)."""
     compile_cache_dir: str = ""
     """Persistent JAX compilation cache folder (empty: off)."""
     overfit_one_batch: bool = False
@@ -297,7 +302,7 @@ def _save(tc: TrainConfig, state: dict, cfg, extra: dict) -> Path:
     cast = {"opt/mu": tc.moments_dtype, "opt/nu": tc.moments_dtype}
     tree = {"step": np.int64(state["step"]), "phase": np.int64(state["phase"]), "key": state["key"],
             "params": state["params"], "opt": state["opt"]}
-    return checkpoint.save(tc.ckpt_dir, tree, step=gstep, meta=meta, cast=cast)
+    return checkpoint.save(tc.ckpt_dir, tree, step=gstep, meta=meta, cast=cast, keep=tc.keep_checkpoints)
 
 
 def _load(path: Path) -> dict:
@@ -310,7 +315,10 @@ def _load(path: Path) -> dict:
 
 
 def _weights_path(tc: TrainConfig) -> Path:
-    return Path(tc.ckpt_dir) / "weights.npz"
+    if tc.weights_out:
+        return Path(tc.weights_out)
+    d = Path(tc.ckpt_dir)
+    return d.parent / f"{d.name}_weights.npz"
 
 
 def train(tc: TrainConfig) -> dict:
@@ -348,6 +356,7 @@ def train(tc: TrainConfig) -> dict:
     last_ckpt_t = time.time()
     ckpt_cost = 10.0
     stop_reason = "budget"
+    steps_per_s = None
     metrics: dict = {}
     eval_out: dict = {}
     samples_per_step = tc.tasks_per_step * tc.samples_per_task
@@ -388,6 +397,7 @@ def train(tc: TrainConfig) -> dict:
         if state["step"] >= tc.pretrain_steps:
             p_init, _ = optim.adamw(1.0)
             state.update(phase=1, step=0, opt=p_init(state["params"]["policy"]))
+            state["params"] = {k: v for k, v in state["params"].items() if k != "decoder"}  # not needed now
             log({"event": "pretrain_done", "occ_loss": metrics.get("loss")})
         checkpoint_now()
 
@@ -436,6 +446,7 @@ def train(tc: TrainConfig) -> dict:
             metrics = {k: float(np.mean(v)) for k, v in m.items()}
             metrics.update(lr=float(m["lr"][-1]), loss_first=float(m["loss"][0]), loss_last=float(m["loss"][-1]))
             sps = samples_per_step * steps_run / t_train if t_train > 0 else None
+            steps_per_s = round(steps_run / t_train, 3) if t_train > 0 else None
             log({"event": "train", "step": state["step"], **{k: float(f"{v:.5g}") for k, v in metrics.items()},
                  "chunk_s": round(dt, 3), "samples_per_s": round(sps, 1) if sps else None})
             if not np.isfinite(metrics["loss"]):
@@ -463,7 +474,8 @@ def train(tc: TrainConfig) -> dict:
                 "device": str(jax.devices()[0]), "eval": eval_out, "train_config": dataclasses.asdict(tc)}
         weights = str(checkpoint.save_weights(_weights_path(tc), params, cfg, meta))
     summary = {"done": state["phase"] == 2, "phase": state["phase"], "step": state["step"],
-               "stop": stop_reason, "wall_s": round(time.time() - t0, 1), "metrics": metrics,
+               "stop": stop_reason, "wall_s": round(time.time() - t0, 1), "steps_per_s": steps_per_s,
+               "samples_per_s": round(steps_per_s * samples_per_step, 1) if steps_per_s else None, "metrics": metrics,
                "eval": eval_out, "checkpoint": str(checkpoint.latest(ckdir)), "weights": weights}
     log({"event": "end", **summary})
     logf.close()

@@ -58,7 +58,7 @@ from radar_mjx.policy.retarget import (DemoContext, RetargetExecutor, _world_beg
                                       demo_refs)
 
 H = 8                      # executor chunk: control steps per act() call and per factory tick
-L = 16                     # demo waypoints
+L = 20                     # demo waypoints
 PD = 128                   # demo/anchor points per object
 NUM_POINTS = 512           # observed cloud size
 SETTLE_STEPS = 45          # 0.9 s after the executor is done: the goal must hold for the last HOLD_STEPS

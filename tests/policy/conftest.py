@@ -28,7 +28,14 @@ from radar_mjx.policy import config, meshes, model, pseudo  # noqa: E402
 
 @pytest.fixture(scope="session")
 def tiny_cfg():
+    """One layer per sub-network (compiles fastest)."""
     return config.tiny()
+
+
+@pytest.fixture(scope="session")
+def tiny2_cfg():
+    """Two layers per sub-network: exercises the cross-layer caching of phi's cond and psi's rel_cond."""
+    return config.tiny(layers=2)
 
 
 @pytest.fixture(scope="session")
@@ -49,6 +56,11 @@ def tiny_pcfg():
 @pytest.fixture(scope="session")
 def tiny_params(tiny_cfg):
     return model.init(jax.random.PRNGKey(0), tiny_cfg)
+
+
+@pytest.fixture(scope="session")
+def tiny2_params(tiny2_cfg):
+    return model.init(jax.random.PRNGKey(0), tiny2_cfg)
 
 
 @pytest.fixture(scope="session")

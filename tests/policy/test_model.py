@@ -38,9 +38,9 @@ def _one(tiny_batch, i=0, s=0):
 
 
 @pytest.fixture(scope="module")
-def apply_fn(tiny_params, tiny_cfg):
-    """One compiled full forward shared by the tests below."""
-    return jax.jit(lambda b: model.apply(tiny_params, b, cfg=tiny_cfg))
+def apply_fn(tiny2_params, tiny2_cfg):
+    """One compiled full forward (two layers per sub-network) shared by the tests below."""
+    return jax.jit(lambda b: model.apply(tiny2_params, b, cfg=tiny2_cfg))
 
 
 def test_masked_demo_does_not_reach_the_output(apply_fn, tiny_batch):

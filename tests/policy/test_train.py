@@ -33,11 +33,11 @@ def _log(ckpt_dir):
 
 
 def test_overfit_one_batch_loss_falls_tenfold(tmp_path, bank_path):
-    """Tiny config, one fixed batch (same data, k and noise): the L1 loss falls at least 10x in 300 steps."""
-    tc = _tc(tmp_path, bank_path, steps=300, lr=3e-3, lr_final=1e-3, warmup_steps=10, weight_decay=0.0,
+    """Tiny config, one fixed batch (same data, k and noise): the L1 loss falls at least 10x in 200 steps."""
+    tc = _tc(tmp_path, bank_path, steps=200, lr=3e-3, lr_final=1e-3, warmup_steps=10, weight_decay=0.0,
              overfit_one_batch=True)
     out = train.train(tc)
-    assert out["done"] and out["step"] == 300
+    assert out["done"] and out["step"] == 200
     rows = [r for r in _log(tmp_path) if r.get("event") == "train"]
     first, last = rows[0]["loss_first"], rows[-1]["loss_last"]
     assert last < first / 10, (first, last)
@@ -60,8 +60,9 @@ def test_resume_continues_the_step_count(tmp_path, bank_path):
     assert starts[-1]["phase"] == 1 and starts[-1]["step"] == 50
     tree2, _, _ = checkpoint.load(checkpoint.latest(tmp_path))
     assert int(tree2["opt"]["count"]) == 100
-    assert (tmp_path / "weights.npz").exists()
-    params, cfg_d, wmeta = checkpoint.load_weights(tmp_path / "weights.npz")
+    wpath = tmp_path.parent / f"{tmp_path.name}_weights.npz"
+    assert out2["weights"] == str(wpath)
+    params, cfg_d, wmeta = checkpoint.load_weights(wpath)
     assert set(params) == {"encoder", "policy"} and cfg_d["hidden"] == 32 and wmeta["policy_steps"] == 100
 
 

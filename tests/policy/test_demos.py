@@ -1,0 +1,47 @@
+"""Contract tests for policy/demos.py: re-spacing and sampling real demos into training records."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from radar_mjx.policy import demos, geometry as geo
+
+
+def _line_demo_set(tiny_cfg, D=3, Tn=40):
+    """D straight 1 cm/step demos of one task, grip closing half-way, a fixed 'object' cloud."""
+    P = tiny_cfg.n_points
+    rng = np.random.default_rng(0)
+    poses = np.tile(np.eye(4, dtype=np.float32), (D, Tn, 1, 1))
+    poses[:, :, 0, 3] = 0.3 + 0.01 * np.arange(Tn)
+    poses[:, :, 2, 3] = 0.2
+    grips = np.where(np.arange(Tn) < Tn // 2, 1.0, -1.0).astype(np.float32)[None].repeat(D, 0)
+    pts = rng.uniform(0.4, 0.5, (D, 1, P, 3)).astype(np.float32).repeat(Tn, 1)
+    return {"points": pts, "valid": np.ones((D, Tn, P), bool), "poses": poses, "grips": grips,
+            "length": np.array([Tn, Tn - 5, Tn], np.int32), "task": np.zeros(D, np.int32)}
+
+
+def test_respace_keeps_steps_within_one_spacing():
+    """A 2 mm/step recording is thinned to <= 1 cm steps, keeping the grip change and the end."""
+    n = 101
+    poses = np.tile(np.eye(4), (n, 1, 1))
+    poses[:, 0, 3] = 0.002 * np.arange(n)
+    grips = np.where(np.arange(n) < 50, 1.0, -1.0)
+    idx = demos.respace_indices(poses, grips)
+    steps = np.diff(poses[idx, 0, 3])
+    assert idx[0] == 0 and idx[-1] == n - 1 and {49, 50} <= set(idx.tolist())
+    assert np.all(steps <= 0.01 + 1e-9) and np.median(steps) > 0.009
+
+
+def test_sample_batch_layout_and_targets(tiny_cfg):
+    """Real-demo records have the pseudo layout; targets are T_t^-1 T_t+j clipped at the demo end."""
+    real = demos.to_device(_line_demo_set(tiny_cfg))
+    b = jax.jit(lambda k: demos.sample_batch(k, real, 2, tiny_cfg, samples_per_task=2, p_recover=0.0,
+                                             p_flip=0.0))(jax.random.PRNGKey(0))
+    N, L, P, T = tiny_cfg.n_demos, tiny_cfg.n_waypoints, tiny_cfg.n_points, tiny_cfg.horizon
+    assert b["demo"]["points"].shape == (2, N, L, P, 3) and b["cur"]["points"].shape == (2, 2, P, 3)
+    assert b["T_gt"].shape == (2, 2, T, 4, 4) and bool(jnp.all(b["demo"]["mask"]))
+    dx = np.asarray(b["T_gt"][..., 0, 3])  # straight line along x: j cm until the end of the demo
+    assert np.all(dx >= -1e-6) and np.all(dx <= 0.01 * np.arange(1, T + 1) + 1e-6)
+    assert np.all(np.diff(dx, axis=-1) >= -1e-6)
+    np.testing.assert_allclose(b["T_gt"][..., :3, :3], np.broadcast_to(np.eye(3), b["T_gt"].shape[:-2] + (3, 3)),
+                               atol=1e-6)

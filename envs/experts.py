@@ -10,7 +10,7 @@ Grasps are physical (friction between the finger pads and the object; no welding
 Skills and their phases (each phase is re-planned from the state it starts in, which makes
 pushing closed-loop):
   pick_place(o, dest) / stack(o, bottom): 1 phase  approach, grasp, lift, carry, place, release
-  push(o, dest):                           3 phases push half way, re-aim, push to 85 %, re-aim, finish
+  push(o, dest):                           2 phases push 65 % of the way, re-aim, finish
   open_lid(box) / close_lid(box):          1 phase  pinch the knob, follow the hinge arc, release
 All arrays carry a leading world axis W; yaw angles are unwrapped next to the current yaw.
 """
@@ -61,7 +61,7 @@ class Program:
 jax.tree_util.register_dataclass(Program, data_fields=["pos", "yaw", "grip", "dur"], meta_fields=[])
 
 
-PUSH_FRACTIONS = (0.5, 0.85, 1.0)   # a push is re-aimed from the block's new pose twice on the way
+PUSH_FRACTIONS = (0.65, 1.0)   # a push is re-aimed from the block's new pose once on the way
 
 
 def n_phases(sub: Subtask) -> int:

@@ -12,8 +12,9 @@ TransformerConv with edge features (Shi et al. 2020), per head h:
 Edge-feature folding (exact): with u_i = W5^T q_i (per head, [E]),
     q_i . W5 e_ij = u_i . e_ij   and   sum_j alpha_ij W5 e_ij = W5 (sum_j alpha_ij e_ij),
 so the [edges, D] tensor W5 e is never built; only the raw [dst, src, E] features are.
-Edge features come in two layouts: per pair `[..., Nq, Nk, E]` (spatial edges) or independent of
-the destination node `[..., Nk, E]` (temporal edges depend on the two blocks' poses and the
+Edge features come in two layouts: per pair `[..., Nq, Nk, E]` (spatial edges; the demo and
+rel_cond temporal edges, which also carry the dst keypoint's own displacement) or independent of
+the destination node `[..., Nk, E]` (time_action edges depend on the two blocks' poses and the
 source keypoint only), which saves a factor Nq of memory.
 
 Block: x = HeteroConv(x); x = x + MLP_type(x), MLP = Lin-LN-GELU-Lin-LN-GELU; no pre-norm.
@@ -142,13 +143,13 @@ def sigma_init(key, cfg: IPConfig) -> dict:
 
 def phi_init(key, cfg: IPConfig) -> dict:
     es, et = _edge_dims(cfg)
-    types = {"ss": (es, False), "sg": (es, False), "demo": (et, False), "cond": (None, True)}
+    types = {"ss": (es, False), "sg": (es, False), "demo": (et + es, False), "cond": (None, True)}
     return {f"layer{i}": _layer_init(k, cfg, types) for i, k in enumerate(jax.random.split(key, cfg.layers))}
 
 
 def psi_init(key, cfg: IPConfig) -> dict:
     es, et = _edge_dims(cfg)
-    types = {"ss": (es, False), "sg": (es, False), "ta": (et, False), "rc": (et, False)}
+    types = {"ss": (es, False), "sg": (es, False), "ta": (et, False), "rc": (et + es, False)}
     return {f"layer{i}": _layer_init(k, cfg, types) for i, k in enumerate(jax.random.split(key, cfg.layers))}
 
 
@@ -179,7 +180,7 @@ def phi_context(p: dict, S: jax.Array, G: jax.Array, e_ss: jax.Array, e_sg: jax.
     """Per-episode context: the `cond` keys/values of every phi layer, [layers, N*L*6, H, dh] each.
 
     Demo blocks S [N, L, M, D], G [N, L, 6, D] (sigma outputs), spatial edges e_ss [N, L, M, M, E],
-    e_sg [N, L, 6, M, E], temporal demo edges e_demo [N, L-1, 6, Et] (src t+1 -> dst t). The
+    e_sg [N, L, 6, M, E], temporal demo edges e_demo [N, L-1, 6 (dst), 6 (src), Et] (src t+1 -> dst t). The
     demo nodes' phi updates are computed only as far as a later layer's cond K/V needs them.
     """
     N, L = G.shape[:2]
@@ -191,7 +192,7 @@ def phi_context(p: dict, S: jax.Array, G: jax.Array, e_ss: jax.Array, e_sg: jax.
         vs.append(v)
         if i == cfg.layers - 1:
             break
-        demo = attention(pl["demo"], G[:, :-1], G[:, 1:], cfg, e=e_demo, e_per_dst=False)  # dst t
+        demo = attention(pl["demo"], G[:, :-1], G[:, 1:], cfg, e=e_demo)  # dst t
         demo = jnp.concatenate([demo, jnp.zeros_like(demo[:, :1])], 1)  # t = L-1 has no incoming
         G2 = _skip(pl["skip_g"], G, cfg) + attention(pl["sg"], G, S, cfg, e=e_sg) + demo
         if i + 1 < cfg.layers - 1:  # scene states are needed only by a later gripper update
@@ -235,7 +236,7 @@ def psi(p: dict, S: jax.Array, G: jax.Array, e_ss: jax.Array, e_sg: jax.Array, e
 
     S [T, M, D], G [T, 6, D] (sigma outputs), spatial e_ss [T, M, M, E], e_sg [T, 6, M, E];
     time_action edges e_ta [T(dst), T*6(src), Et] with ta_mask [T, 1, T*6] (not the same step);
-    rel_cond edges e_rc [T, 6(src), Et] from the current gripper, K/V rc_k, rc_v [layers, 6, H, dh].
+    rel_cond edges e_rc [T, 6 (dst), 6 (src), Et] from the current gripper, K/V rc_k, rc_v [layers, 6, H, dh].
     """
     T = G.shape[0]
     for i in range(cfg.layers):
@@ -246,7 +247,7 @@ def psi(p: dict, S: jax.Array, G: jax.Array, e_ss: jax.Array, e_sg: jax.Array, e
         rv = jnp.broadcast_to(rc_v[i], (T,) + rc_v.shape[1:])
         G2 = (_skip(pl["skip_g"], G, cfg) + attention(pl["sg"], G, S, cfg, e=e_sg)
               + attend(pl["ta"], G, tk, tv, cfg, e=e_ta, e_per_dst=False, mask=ta_mask)
-              + attend(pl["rc"], G, rk, rv, cfg, e=e_rc, e_per_dst=False))
+              + attend(pl["rc"], G, rk, rv, cfg, e=e_rc))
         if i < cfg.layers - 1:
             S = _mlp_res(pl["mlp_s"], _skip(pl["skip_s"], S, cfg) + attention(pl["ss"], S, S, cfg, e=e_ss), cfg)
         G = _mlp_res(pl["mlp_g"], G2, cfg)

@@ -20,7 +20,8 @@ Linear(1->16)(grip) | PE(keypoint) 63], embedding row = keypoint + 6 * (0 for de
 j + 1 for action j); the sinusoidal embedding of the diffusion step k goes through a Linear and
 is added to the action gripper inputs (fixing the official quirk 4a).
 Edge features: spatial PE(p_dst - p_src) (63); temporal, for T_ij = T_src^-1 T_dst,
-[PE(t_ij), PE(R_ij p_src - p_src)] (126); `cond` edges carry one learned constant.
+[PE(t_ij), PE(R_ij p_src - p_src)] (126) on time_action edges, plus PE(R_ij p_dst - p_dst) (189)
+on the demo and rel_cond edges (see `temporal_edges`); `cond` edges carry one learned constant.
 
 Every function works on one world and is vmapped outside. Parameters: {"encoder": ...,
 "policy": ...}; the encoder is frozen (its outputs are wrapped in stop_gradient).
@@ -116,14 +117,27 @@ def gg_edges(cfg: IPConfig) -> jax.Array:
     return _pe(kp[:, None, :] - kp[None, :, :], cfg)
 
 
-def temporal_edges(T_src: jax.Array, T_dst: jax.Array, cfg: IPConfig) -> jax.Array:
-    """Temporal edge features [..., 6 (src keypoint), 2E]: T_ij = T_src^-1 T_dst,
-    [PE(t_ij), PE(R_ij p_src - p_src)] (independent of the dst keypoint)."""
+def temporal_edges(T_src: jax.Array, T_dst: jax.Array, cfg: IPConfig, *, own_dst: bool = False) -> jax.Array:
+    """Temporal edge features for T_ij = T_src^-1 T_dst (the dst EE pose in the src EE frame).
+
+    own_dst=False: [..., 6 (src kp), 2E] = [PE(t_ij), PE(R_ij p_src - p_src)] (the official attribute,
+    independent of the dst keypoint). own_dst=True: [..., 6 (dst kp), 6 (src kp), 3E], the same plus
+    PE(R_ij p_dst - p_dst), the dst keypoint's own displacement, so that each keypoint node reads
+    its rotation flow without having to single out its partner by attention (a departure from
+    the official graph: on a pure-denoising probe it cut the rotation-label L1 from 0.15 to 0.04).
+    """
     T_ij = geo.relative(T_src, T_dst)
     kp = _kp()
     rot = jnp.einsum("...ij,kj->...ki", T_ij[..., :3, :3], kp) - kp  # [..., 6, 3]
     tr = jnp.broadcast_to(T_ij[..., None, :3, 3], rot.shape)
-    return jnp.concatenate([_pe(tr, cfg), _pe(rot, cfg)], -1)
+    e = jnp.concatenate([_pe(tr, cfg), _pe(rot, cfg)], -1)  # [..., 6, 2E]
+    if not own_dst:
+        return e
+    n = cfg.n_kp
+    lead = e.shape[:-2]
+    pe_rot = _pe(rot, cfg)
+    return jnp.concatenate([jnp.broadcast_to(e[..., None, :, :], lead + (n, n, e.shape[-1])),
+                            jnp.broadcast_to(pe_rot[..., :, None, :], lead + (n, n, pe_rot.shape[-1]))], -1)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -145,7 +159,7 @@ def encode_context(params: dict, demo: dict, cfg: IPConfig) -> dict:
     e_ss, e_sg = spatial_edges(pos, cfg)
     S, G = graph.sigma(pp["sigma"], S, G, e_ss, e_sg, gg_edges(cfg), cfg)
     T = demo["T"].astype(jnp.float32)
-    e_demo = temporal_edges(T[:, 1:], T[:, :-1], cfg)  # src t+1 -> dst t (official direction)
+    e_demo = temporal_edges(T[:, 1:], T[:, :-1], cfg, own_dst=True)  # src t+1 -> dst t (official direction)
     k, v = graph.phi_context(pp["phi"], S, G, e_ss, e_sg, e_demo, cfg)
     N, L = demo["g"].shape
     mask = jnp.repeat(demo["mask"].astype(bool), L * cfg.n_kp)
@@ -187,7 +201,7 @@ def denoise(params: dict, state: dict, T_noisy: jax.Array, g_noisy: jax.Array, k
     e_ta = e_ta.reshape(H, H * cfg.n_kp, -1)
     ta_mask = jnp.repeat(~jnp.eye(H, dtype=bool), cfg.n_kp, axis=1)[:, None, :]  # [T, 1, T*6]
     eye = jnp.broadcast_to(jnp.eye(4, dtype=jnp.float32), Tn.shape)
-    e_rc = temporal_edges(eye, Tn, cfg)  # [T, 6, 2E]: T_ij = T_EA[j]
+    e_rc = temporal_edges(eye, Tn, cfg, own_dst=True)  # [T, 6, 6, 3E]: T_ij = T_EA[j]
     G = graph.psi(pp["psi"], S, G, e_ss, e_sg, e_ta, ta_mask, e_rc, state["rc_k"], state["rc_v"], cfg)
     out = [layers.mlp(pp[h], G, dtype=cfg.dtype) for h in ("head_t", "head_r", "head_g")]
     return jnp.concatenate(out, -1).astype(jnp.float32)

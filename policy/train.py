@@ -106,6 +106,9 @@ class TrainConfig:
     """Shipped-weight file written at every stop (default: <ckpt-dir>_weights.npz, beside the folder)."""
     compile_cache_dir: str = ""
     """Persistent JAX compilation cache folder (empty: off)."""
+    compile_reserve_s: float = 180.0
+    """A phase (or the evaluation) is not started with less time left than this: its first chunk
+    compiles (~1.5-3 min on an H100 without a cache hit)."""
     overfit_one_batch: bool = False
     """Debugging: train on one fixed batch (same data, k and noise every step)."""
 
@@ -375,7 +378,9 @@ def train(tc: TrainConfig) -> dict:
         return path
 
     # ---- phase 0: occupancy pretraining -----------------------------------------------------
-    if state["phase"] == 0:
+    if state["phase"] == 0 and time_left() < tc.compile_reserve_s:
+        stop_reason = "budget"
+    elif state["phase"] == 0:
         chunk = make_pretrain_chunk(cfg, pcfg, tc)
         hp = _pretrain_hparams(tc)
         chunk_s = None
@@ -402,7 +407,7 @@ def train(tc: TrainConfig) -> dict:
         checkpoint_now()
 
     # ---- phase 1: policy --------------------------------------------------------------------
-    if state["phase"] == 1 and time_left() > 30:
+    if state["phase"] == 1 and time_left() > tc.compile_reserve_s:
         chunk = make_policy_chunk(cfg, pcfg, tc, n_real)
         hp = _policy_hparams(tc)
         evaluate = make_eval(cfg, tc.denoise_steps)
@@ -410,7 +415,7 @@ def train(tc: TrainConfig) -> dict:
             eval_batch = _strip(pseudo.sample_batch(jax.random.PRNGKey(10 ** 6 + tc.seed), bank, tc.eval_tasks,
                                                     cfg, pcfg))
         eval_key = jax.random.PRNGKey(2 * 10 ** 6 + tc.seed)
-        eval_s = 60.0 if tc.eval_tasks > 0 else 0.0  # until measured (includes its compile)
+        eval_s = tc.compile_reserve_s / 2 if tc.eval_tasks > 0 else 0.0  # until measured (incl. compile)
 
         def run_eval():
             nonlocal eval_out, eval_s, last_eval

@@ -47,7 +47,7 @@ class EvalResult:
                 "wall_s": round(self.wall_s, 1)}
 
 
-def demo_context(lib: Library, demo_id: str, worlds: int, L: int = 20, mask: bool = True) -> DemoContext:
+def demo_context(lib: Library, demo_id: str, worlds: int, L: int = 16, mask: bool = True) -> DemoContext:
     """A library demo as a DemoContext tiled over `worlds` (mask=False: whole-scene clouds)."""
     ep = lib.episode(demo_id)
     wp = demo_waypoints(ep, L=L, points_per_object=128)

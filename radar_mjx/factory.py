@@ -58,7 +58,7 @@ from radar_mjx.policy.retarget import (DemoContext, RetargetExecutor, _world_beg
                                       demo_refs)
 
 H = 8                      # executor chunk: control steps per act() call and per factory tick
-L = 20                     # demo waypoints
+L = 16                     # demo waypoints
 PD = 128                   # demo/anchor points per object
 NUM_POINTS = 512           # observed cloud size
 SETTLE_STEPS = 45          # 0.9 s after the executor is done: the goal must hold for the last HOLD_STEPS
@@ -264,7 +264,7 @@ class Group:
                 (c, sim), (sds, ctrls) = jax.lax.scan(body, (c, sim), jnp.arange(H))
                 return c, sim, sds, ctrls, tg, gr, full
 
-            self._fused = jax.jit(fused, donate_argnums=(1,))
+            self._fused = jax.jit(fused)
 
     def initial_carry(self, sd) -> dict:
         w = self.w

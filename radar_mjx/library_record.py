@@ -66,7 +66,7 @@ def _demo(task, info, spec, xml, rec, plan_name, si, w, seed, cfg, init_sd) -> E
     ee[:, :3, :3] = np.asarray(quat_to_mat(jnp.asarray(tcp_q)))
     ee[:, :3, 3] = tcp_p
     grip_cmd = rec["grip"][steps, w].astype(np.float64)
-    wp = extract_waypoints(ee, grip_cmd, 20)
+    wp = extract_waypoints(ee, grip_cmd, 16)
     cloud_steps = np.unique(np.concatenate([np.arange(0, n, cfg.cloud_every), wp]))
     bp, bq = info.body_poses(sd, spec.tracked_bodies)
     keys = jax.random.split(jax.random.PRNGKey(seed * 1000 + w), len(cloud_steps))

@@ -9,7 +9,7 @@ from radar_mjx.policy import config, graph, model
 
 
 def test_param_tree_shapes_at_the_spec_size():
-    """IP-S sizes (research note 9.1): D = 256, 8 heads, 191-d node inputs, 63/126-d edges, ~7.4M."""
+    """IP-S sizes (research note 9.1): D = 256, 8 heads, 191-d node inputs, 63/126/189-d edges, ~7.4M."""
     cfg = config.IPConfig()
     shapes = jax.eval_shape(lambda k: model.init(k, cfg), jax.random.PRNGKey(0))
     s = jax.tree.map(lambda x: x.shape, shapes)
@@ -22,7 +22,8 @@ def test_param_tree_shapes_at_the_spec_size():
     assert set(pol["phi"]["layer0"]) == {"ss", "sg", "demo", "cond", "skip_s", "skip_g", "mlp_s", "mlp_g"}
     assert set(pol["psi"]["layer0"]) == {"ss", "sg", "ta", "rc", "skip_s", "skip_g", "mlp_s", "mlp_g"}
     assert pol["sigma"]["layer0"]["ss"]["e"] == (63, 256)
-    assert pol["phi"]["layer1"]["demo"]["e"] == (126, 256)
+    assert pol["phi"]["layer1"]["demo"]["e"] == (189, 256) and pol["psi"]["layer0"]["rc"]["e"] == (189, 256)
+    assert pol["psi"]["layer0"]["ta"]["e"] == (126, 256)
     assert "e" not in pol["phi"]["layer0"]["cond"] and pol["phi"]["layer0"]["cond"]["c"] == (256,)
     assert pol["head_t"]["l1"]["w"] == (256 // 2, 3) and pol["head_g"]["l1"]["w"] == (128, 1)
     n_pol = sum(int(np.prod(x)) for x in jax.tree.leaves(s["policy"], is_leaf=lambda x: isinstance(x, tuple)))

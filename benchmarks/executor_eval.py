@@ -14,17 +14,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import sys
 import time
 
-
-def _write(path: str, obj: dict) -> None:
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    with open(path + ".tmp", "w") as f:
-        json.dump(obj, f, indent=1)
-    os.replace(path + ".tmp", path)
+from _common import environment, write_json
 
 
 def main() -> int:
@@ -40,9 +33,6 @@ def main() -> int:
     if args.rollouts <= 0:
         ap.error("--rollouts must be positive")
 
-    import jax
-    import mujoco
-
     from radar_mjx import evaluate
     from radar_mjx.datasets.library import Library
     from radar_mjx.envs import tasks
@@ -56,8 +46,7 @@ def main() -> int:
         runs += [(t, False) for t in ("container_cup", "container_block", "push_block") if t in ids]
     rows = []
     out = {"benchmark": "executor_eval", "executor": "retarget", "rollouts": args.rollouts, "seed": args.seed,
-           "engine": "cpu", "machine": platform.node(), "cpu_count": os.cpu_count(), "jax": jax.__version__,
-           "mujoco": mujoco.__version__, "python": sys.version.split()[0], "library_size": len(lib), "rows": rows}
+           "engine": "cpu", **environment(), "library_size": len(lib), "rows": rows}
     print("| task | masking | forward success | per subtask | demo(s) | wall s |", flush=True)
     print("|---|---|---|---|---|---|", flush=True)
     t0 = time.perf_counter()
@@ -68,7 +57,7 @@ def main() -> int:
         print(f"| {tid} | {'on' if mask else 'off'} | {s['forward_success']:.2f} | {s['subtask_success']} | "
               f"{', '.join(s['demos'])} | {s['wall_s']:.0f} |", flush=True)
         out["total_wall_s"] = round(time.perf_counter() - t0, 1)
-        _write(args.out, out)
+        write_json(args.out, out)
     print(json.dumps({"out": args.out, "rows": len(rows), "total_wall_s": out.get("total_wall_s", 0)}))
     return 0
 

@@ -11,18 +11,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import sys
 import time
 
-
-def _write(path: str, obj: dict) -> None:
-    """Atomic JSON write (rewritten after every row, so a killed run keeps what it measured)."""
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    with open(path + ".tmp", "w") as f:
-        json.dump(obj, f, indent=1)
-    os.replace(path + ".tmp", path)
+from _common import environment, write_json
 
 
 def main() -> int:
@@ -36,20 +28,13 @@ def main() -> int:
     if args.rollouts <= 0:
         ap.error("--rollouts must be positive")
 
-    import jax
-    import mujoco
-
     from radar_mjx.envs import runner, tasks
 
     ids = tasks.TASK_IDS if args.tasks == "all" else tuple(args.tasks.split(","))
     rows = []
-    out = {
-        "benchmark": "experts", "rollouts": args.rollouts, "engine": args.engine, "seed": args.seed,
-        "machine": platform.node(), "cpu_count": os.cpu_count(), "jax": jax.__version__,
-        "jax_backend": jax.default_backend(), "devices": [str(d) for d in jax.devices()],
-        "mujoco": mujoco.__version__, "python": sys.version.split()[0], "tasks": rows,
-    }
-    print(f"| task | forward | reverse (of fwd successes) | wall s |", flush=True)
+    out = {"benchmark": "experts", "rollouts": args.rollouts, "engine": args.engine, "seed": args.seed,
+           **environment(), "tasks": rows}
+    print("| task | forward | reverse (of fwd successes) | wall s |", flush=True)
     print("|---|---|---|---|", flush=True)
     t0 = time.perf_counter()
     for tid in ids:
@@ -60,7 +45,7 @@ def main() -> int:
         print(f"| {tid} | {s['forward_success']:.2f} | {s['reverse_success']:.2f} ({s['reverse_attempts']}) "
               f"| {s['wall_s']:.1f} |", flush=True)
         out["total_wall_s"] = round(time.perf_counter() - t0, 1)
-        _write(args.out, out)
+        write_json(args.out, out)
     print(json.dumps({"out": args.out, "total_wall_s": out["total_wall_s"]}))
     return 0
 

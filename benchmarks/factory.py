@@ -20,11 +20,12 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import resource
 import sys
 import tempfile
 import time
+
+from _common import environment, write_json
 
 
 def raw_physics(task_id: str, engine_name: str, w: int, steps: int, seed: int) -> float:
@@ -62,17 +63,11 @@ def main() -> int:
     ap.add_argument("--out", default="benchmarks/results/factory.json")
     args = ap.parse_args()
 
-    import jax
-    import mujoco
-
     from radar_mjx.envs import scene
     from radar_mjx.factory import Factory, FactoryConfig, prepare_run_dir
 
     rows = []
-    out = {"benchmark": "factory", "task": args.task, "engine": args.engine, "machine": platform.node(),
-           "cpu_count": os.cpu_count(), "jax": jax.__version__, "jax_backend": jax.default_backend(),
-           "devices": [str(d) for d in jax.devices()], "mujoco": mujoco.__version__,
-           "python": sys.version.split()[0], "rows": rows}
+    out = {"benchmark": "factory", "task": args.task, "engine": args.engine, **environment(), "rows": rows}
     for w in [int(x) for x in args.worlds.split(",")]:
         raw = raw_physics(args.task, args.engine, w, 100, args.seed)
         with tempfile.TemporaryDirectory() as tmp:
@@ -99,10 +94,7 @@ def main() -> int:
                "host_rss_growth_mb": round((resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - rss0) / 1024, 1)}
         rows.append(row)
         print(json.dumps(row), flush=True)
-        os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-        with open(args.out + ".tmp", "w") as f:
-            json.dump(out, f, indent=1)
-        os.replace(args.out + ".tmp", args.out)
+        write_json(args.out, out)
     print(json.dumps({"out": args.out, "rows": len(rows)}))
     return 0
 

@@ -17,10 +17,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import sys
 import time
+
+from _common import environment, write_json
 
 
 def _block(x):
@@ -100,14 +100,6 @@ def bench_task(tid: str, engine_name: str, w: int, steps: int, seed: int) -> dic
             "max_contact_points": info.max_contact_points, "nv": m.nv}
 
 
-def _write(path: str, obj: dict) -> None:
-    """Atomic JSON write (rewritten after every row, so a killed run keeps what it measured)."""
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    with open(path + ".tmp", "w") as f:
-        json.dump(obj, f, indent=1)
-    os.replace(path + ".tmp", path)
-
-
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--engine", default="cpu", choices=["cpu", "mjx"])
@@ -121,17 +113,11 @@ def main() -> int:
     if min(worlds) <= 0 or args.control_steps <= 0:
         ap.error("--worlds and --control-steps must be positive")
 
-    import jax
-    import mujoco
-
     from radar_mjx.envs import tasks
 
     ids = tasks.TASK_IDS if args.tasks == "all" else tuple(args.tasks.split(","))
     rows = []
-    out = {"benchmark": "physics", "engine": args.engine, "machine": platform.node(), "cpu_count": os.cpu_count(),
-           "processor": platform.processor(), "jax": jax.__version__, "jax_backend": jax.default_backend(),
-           "devices": [str(d) for d in jax.devices()], "mujoco": mujoco.__version__,
-           "python": sys.version.split()[0], "rows": rows}
+    out = {"benchmark": "physics", "engine": args.engine, **environment(), "rows": rows}
     print("| task | worlds | physics steps/s | control steps/s | env/physics | compile s |", flush=True)
     print("|---|---|---|---|---|---|", flush=True)
     for tid in ids:
@@ -140,7 +126,7 @@ def main() -> int:
             rows.append(r)
             print(f"| {tid} | {w} | {r['physics_steps_per_s']:,.0f} | {r['control_steps_per_s']:,.0f} | "
                   f"{r['env_over_physics']:.2f} | {r['compile_s']:.1f} |", flush=True)
-            _write(args.out, out)
+            write_json(args.out, out)
     print(json.dumps({"out": args.out, "rows": len(rows)}))
     return 0
 

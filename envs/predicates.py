@@ -106,14 +106,13 @@ def _local_xy(p, origin, quat):
 
 def _upright(quat):
     """Body z axis . world z for quats [...,4]."""
-    w, x, y, z = quat[..., 0], quat[..., 1], quat[..., 2], quat[..., 3]
+    x, y = quat[..., 1], quat[..., 2]
     return 1 - 2 * (x * x + y * y)
 
 
 def subtask_holds(task: TaskSpec, info: SceneInfo, sub: Subtask, ro: Readout, init: Readout) -> jax.Array:
     """Does subtask `sub`'s goal hold now? [...] bool. `init` holds the poses at plan start."""
     k = info.object_index(sub.obj)
-    o = info.objects[k]
     p = ro.obj_pos[..., k, :]
     if sub.skill == "open_lid":
         return ro.lid[..., k] > LID_OPEN_MIN

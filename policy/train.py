@@ -351,6 +351,16 @@ def train(tc: TrainConfig) -> dict:
     real = demos.to_device(demos.load(tc.real_demos)) if n_real else {}
 
     last = checkpoint.latest(ckdir)
+    if last:
+        with open(last / "manifest.json") as f:
+            saved = json.load(f)["meta"].get("model_config", {})
+        mine = checkpoint.config_to_dict(cfg)
+        diff = sorted(k for k in mine if k != "compute_dtype" and k in saved
+                      and (list(saved[k]) if isinstance(saved[k], (list, tuple)) else saved[k])
+                      != (list(mine[k]) if isinstance(mine[k], (list, tuple)) else mine[k]))
+        if diff:
+            raise ValueError(f"--ckpt-dir {ckdir} holds a run with another model config (differs in {diff}); "
+                             "use the same --model or a new --ckpt-dir")
     state = _load(last) if last else _init_state(tc, cfg)
     if state["phase"] == 2 and state["step"] < tc.steps:  # a finished run asked for more steps
         state["phase"] = 1

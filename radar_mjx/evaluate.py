@@ -19,7 +19,7 @@ import numpy as np
 
 from radar_mjx.datasets.library import Library, demo_waypoints
 from radar_mjx.envs import engines as engines_lib
-from radar_mjx.envs import experts, ik, kinematics, observation, predicates, scene as scene_lib, spawn, tasks
+from radar_mjx.envs import experts, ik, kinematics, observation, predicates, scene as scene_lib, spawn
 from radar_mjx.envs.math import quat_to_mat
 from radar_mjx.envs.tasks import INITIAL, Subtask, TaskSpec
 from radar_mjx.policy.retarget import DemoContext, RetargetExecutor, demo_refs

@@ -183,7 +183,6 @@ class Group:
 
     def _build_functions(self):
         info, spec, task, chain, w = self.info, self.spec, self.task, self.chain, self.w
-        all_ids = jnp.arange(1, self.k + 1, dtype=jnp.int32)
         steps = self.plan_steps
 
         def observe(sd, key):

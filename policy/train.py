@@ -14,7 +14,8 @@ pseudo-demo generator (`pseudo.py`), the frozen encoder, the graph forward/backw
 with float32 master weights, and the hand-written AdamW (`optim.py`). `log.jsonl` in the
 checkpoint folder gets one line per chunk (loss, lr, grad norm, samples/s) and per evaluation
 (held-out pseudo-tasks, K-step denoising with three samplers: translation error in cm and
-rotation error in degrees per horizon step, grip accuracy).
+rotation error in degrees per horizon step, grip accuracy; `baseline_stay` is the same for
+"do not move, keep the grip", the score of an uninformed policy).
 
 Files: <ckpt-dir>/ckpt_<phase*10^7+step>/ (sharded npz, each <= 16 MiB; params float32, AdamW
 moments bfloat16: ~59 MB for IP-S, under a 64 MiB carry), <ckpt-dir>/log.jsonl, and the shipped
@@ -265,6 +266,10 @@ def make_eval(cfg: ipconfig.IPConfig, num_steps: int):
             return jax.vmap(one)(tb["cur"], jax.random.split(key, S))
 
         preds = jax.vmap(task)(batch, jax.random.split(key, B))
+        # Reference: staying still with the current grip (what an uninformed policy scores).
+        stay = jnp.broadcast_to(jnp.eye(4), batch["T_gt"].shape)
+        preds["baseline_stay"] = (stay, jnp.broadcast_to(jnp.where(batch["cur"]["g"] >= 0, 1.0, -1.0)[..., None],
+                                                         batch["g_gt"].shape))
         out = {}
         for name, (T_p, g_p) in preds.items():
             d = geo.relative(batch["T_gt"], T_p)  # [B, S, T, 4, 4]

@@ -52,6 +52,12 @@ def _scene() -> mujoco.MjModel:
     spec.option.ls_iterations = 8
     spec.option.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_EULERDAMP)
     spec.add_numeric(name="max_contact_points", data=[24])
+    # Nothing touches the finger pads in these tests. Their condim-4 (torsional friction) contact
+    # group makes MJX-JAX on a 2-core CPU run this tiny scene many times slower (minutes per few
+    # substeps), so the parity scene gives them condim 3; box/table contacts are unchanged.
+    for g in spec.geoms:
+        if g.name in ("left_pad", "right_pad"):
+            g.condim = 3
     G, O, S = mujoco.mjtGeom, mujoco.mjtObj, mujoco.mjtSensor
     wb = spec.worldbody
     wb.add_geom(name="table", type=G.mjGEOM_PLANE, size=[1, 1, 0.01], contype=1, conaffinity=6)

@@ -4,7 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from radar_mjx.policy import demos, geometry as geo
+from radar_mjx.policy import demos
 
 
 def _line_demo_set(tiny_cfg, D=3, Tn=40):

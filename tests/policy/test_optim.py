@@ -1,6 +1,5 @@
 """Contract tests for policy/optim.py: AdamW step by hand, schedule, clipping, tree checks."""
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest

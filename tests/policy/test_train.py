@@ -5,7 +5,6 @@ Both training tests use the same shapes, so the jitted training chunk compiles o
 
 import json
 
-import jax
 import numpy as np
 import pytest
 

@@ -8,7 +8,7 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import task_worlds
+from planner_worlds import task_worlds
 from PIL import Image
 
 from radar_mjx.planner import images

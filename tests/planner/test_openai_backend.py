@@ -15,7 +15,7 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
 import numpy as np
 import pytest
-from conftest import task_worlds
+from planner_worlds import task_worlds
 
 pytest.importorskip("openai")
 from PIL import Image

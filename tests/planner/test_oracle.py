@@ -5,7 +5,7 @@ import asyncio
 
 import numpy as np
 import pytest
-from conftest import task_worlds
+from planner_worlds import task_worlds
 
 from radar_mjx.envs import predicates as P
 from radar_mjx.envs.tasks import SKILLS
@@ -234,6 +234,7 @@ def test_plans_retrieve_demos_from_the_shipped_affordance_library(all_task_world
             for s in o.plan.forward + o.plan.reverse:
                 best = rows[s.demo_ids[0]]
                 dest = s.subtask.dest
-                want = "initial" if dest in ("", "initial") else tw.info.objects[tw.info.object_index(dest)].kind
+                want = ("" if s.subtask.skill in ("open_lid", "close_lid") else "initial") if dest in ("", "initial") \
+                    else tw.info.objects[tw.info.object_index(dest)].kind
                 assert best.skill == s.subtask.skill and best.dest_kind == want, (tid, s, best)
                 assert best.obj_kind == tw.info.objects[tw.info.object_index(s.subtask.obj)].kind, (tid, s, best)

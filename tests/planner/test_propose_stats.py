@@ -88,7 +88,7 @@ def test_round_log_reports_requests_per_round_and_latency():
 def test_planner_statistics_steer_the_next_proposal(tmp_path):
     """After close_box succeeds every time, the planner offers open_box / close_open_box first
     (closer to the 30% zone); the statistics persist with the run."""
-    from conftest import task_worlds
+    from planner_worlds import task_worlds
 
     from radar_mjx.planner import Planner, PlannerConfig, world_states
 

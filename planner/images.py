@@ -3,8 +3,8 @@
 `WorldRenderer` renders the fixed `scene` camera for a batch of world states with ONE
 `mujoco.Renderer` and one MjData reused across worlds, and projects every object's centre
 into the image (the segment marks the grounding prompt names). Rendering needs an OpenGL
-context: headless, set `MUJOCO_GL=egl` before anything imports mujoco (this module sets it
-only if mujoco is not imported yet).
+context: without a display EGL is chosen if mujoco is not imported yet (radar_mjx.headless);
+otherwise the renderer refuses with a RuntimeError that names the fix.
 
 Image convention: [H, W, 3] uint8, row 0 at the top; pixel (x, y) = (column, row).
 """
@@ -15,10 +15,10 @@ import base64
 import dataclasses
 import io
 import os
-import sys
 
-if "mujoco" not in sys.modules:
-    os.environ.setdefault("MUJOCO_GL", "egl")
+from radar_mjx import headless  # noqa: E402
+
+headless.prefer_headless()
 
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
@@ -77,11 +77,7 @@ class WorldRenderer:
         # Fixture sites sit on the bottom face; lift their marks to mid-height.
         self._lift = np.array([[0.0, 0.0, 0.0 if o.movable else o.height / 2] for o in objects])
         self._data = mujoco.MjData(model)
-        try:
-            self._renderer = mujoco.Renderer(model, height, width)
-        except Exception as e:  # no GL context: name the fix
-            raise RuntimeError(f"cannot render ({e}); headless, run with MUJOCO_GL=egl set before "
-                               "mujoco is first imported") from None
+        self._renderer = headless.make_renderer(model, height, width)   # RuntimeError names the fix
 
     def render(self, qpos: np.ndarray, mocap_pos: np.ndarray | None = None,
                mocap_quat: np.ndarray | None = None) -> Frames:

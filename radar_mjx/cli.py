@@ -17,7 +17,8 @@ import sys
 
 import tyro
 
-from radar_mjx.errors import UsageError
+from radar_mjx import headless
+from radar_mjx.errors import EnvironmentProblem, UsageError
 
 # verb -> (module, config class). Modules are imported lazily so `--help` stays fast.
 VERBS = {
@@ -44,6 +45,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  {verb:<10} {doc.split(': ', 1)[-1]}")
         return 0 if argv else 2
     verb, rest = argv[0], argv[1:]
+    headless.prefer_headless()   # before any verb imports mujoco
     if verb not in VERBS:
         print(f"radar-mjx: unknown command {verb!r}; known: {', '.join(VERBS)}", file=sys.stderr)
         return 2
@@ -58,6 +60,9 @@ def main(argv: list[str] | None = None) -> int:
     except UsageError as e:
         print(f"radar-mjx {verb}: {e}", file=sys.stderr)
         return 2
+    except EnvironmentProblem as e:
+        print(f"radar-mjx {verb}: {e}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print(f"radar-mjx {verb}: interrupted", file=sys.stderr)
         return 130

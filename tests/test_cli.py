@@ -2,6 +2,10 @@
 
 import json
 import os
+import subprocess
+import sys
+
+import numpy as np
 
 import pytest
 
@@ -44,17 +48,32 @@ def test_unknown_command_exits_2(capsys):
     assert "unknown command" in capsys.readouterr().err
 
 
-def test_render_writes_png(capsys, tmp_path):
-    """`render TASK --out FILE.png` writes a PNG of the scene headless (EGL)."""
-    os.environ.setdefault("MUJOCO_GL", "egl")
+def test_render_writes_png(tmp_path):
+    """`render TASK --out FILE.png` writes a PNG of the scene headless, run as a user runs it:
+    a fresh process, so the EGL backend is chosen before mujoco loads."""
     out_png = tmp_path / "scene.png"
-    try:
-        rc = cli.main(["render", "open_box", "--out", str(out_png), "--width", "160", "--height", "120"])
-    except Exception as e:  # pragma: no cover - machines without any GL backend
-        pytest.skip(f"no headless GL here: {e}")
-    assert rc == 0
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "DISPLAY", "WAYLAND_DISPLAY")}
+    p = subprocess.run([sys.executable, "-m", "radar_mjx.cli", "render", "open_box", "--out", str(out_png),
+                        "--width", "160", "--height", "120"], env=env, capture_output=True, text=True,
+                       timeout=300)
+    assert p.returncode == 0, p.stderr[-3000:]
     assert out_png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert _last_json(capsys.readouterr().out)["out"] == str(out_png)
+    assert _last_json(p.stdout)["out"] == str(out_png)
+    from PIL import Image
+
+    img = np.asarray(Image.open(out_png))
+    assert img.shape == (120, 160, 3) and img.std() > 5     # a scene, not a blank frame
+
+
+def test_render_without_a_usable_gl_backend_fails_cleanly(tmp_path):
+    """MUJOCO_GL=glfw and no display: a clear error and exit 1, never a C abort, no file."""
+    out_png = tmp_path / "scene.png"
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    env["MUJOCO_GL"] = "glfw"
+    p = subprocess.run([sys.executable, "-m", "radar_mjx.cli", "render", "open_box", "--out", str(out_png)],
+                       env=env, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 1, (p.returncode, p.stderr[-2000:])
+    assert "MUJOCO_GL=egl" in p.stderr and "Traceback" not in p.stderr and not out_png.exists()
 
 
 def test_experts_prints_rates(capsys):

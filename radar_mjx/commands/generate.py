@@ -15,10 +15,10 @@ def run(cfg: GenerateConfig) -> dict:
 
     from radar_mjx.factory import Factory, prepare_run_dir
 
-    if cfg.vlm == "openai":
-        import os
+    if cfg.vlm == "openai":   # the VLM sees rendered images
+        from radar_mjx import headless
 
-        os.environ.setdefault("MUJOCO_GL", "egl")
+        headless.prefer_headless()
     run_dir = prepare_run_dir(cfg)
     fac = Factory(cfg, run_dir, log=lambda *a: print(*a, file=sys.stderr))
     s = fac.run()

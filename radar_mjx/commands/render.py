@@ -1,6 +1,8 @@
 """`radar-mjx render TASK --out FILE.png`: render a task's seeded initial scene headless.
 
-    MUJOCO_GL=egl radar-mjx render container_cup --out scene.png --seed 3
+Without a display the EGL backend is chosen (override with MUJOCO_GL=osmesa).
+
+    radar-mjx render container_cup --out scene.png --seed 3
 """
 
 from __future__ import annotations
@@ -39,7 +41,9 @@ class RenderConfig:
 
 
 def run(cfg: RenderConfig) -> dict:
-    os.environ.setdefault("MUJOCO_GL", "egl")
+    from radar_mjx import headless
+
+    headless.prefer_headless()
     import mujoco
     from PIL import Image
 
@@ -53,7 +57,7 @@ def run(cfg: RenderConfig) -> dict:
     d = mujoco.MjData(m)
     d.qpos[:], d.mocap_pos[:], d.mocap_quat[:] = qpos[0], mpos[0], mquat[0]
     mujoco.mj_forward(m, d)
-    r = mujoco.Renderer(m, cfg.height, cfg.width)
+    r = headless.make_renderer(m, cfg.height, cfg.width)
     try:
         r.update_scene(d, camera=cfg.camera)
         rgb = r.render()

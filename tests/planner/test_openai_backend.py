@@ -208,14 +208,22 @@ def test_requests_carry_the_json_schema_and_png_images(server, scene):
         assert b["response_format"] == schema.response_format(name)
         assert b["model"] == "test-vlm" and b["temperature"] == 0.0 and b["max_tokens"] > 0
         assert r["headers"]["authorization"] == "Bearer test-key"
-    g = server.requests("grounding")[0]["body"]["messages"]
-    assert g[0]["role"] == "system" and "JSON" in g[0]["content"]
-    text, image = g[1]["content"]
-    assert text["type"] == "text" and image["type"] == "image_url"
-    x, y = np.round(marks[0, 0]).astype(int)
-    assert f"- o1: centre at x={x}, y={y}" in text["text"]
-    got = [_image(r["body"]["messages"][1]["content"][1]["image_url"]["url"]) for r in server.requests("grounding")]
-    assert any(np.array_equal(gi, imgs[0]) for gi in got) and any(np.array_equal(gi, imgs[1]) for gi in got)
+    grounding = server.requests("grounding")
+    assert len(grounding) == 2
+    seen = set()
+    for req in grounding:      # requests run concurrently: match each to its world by the image
+        g = req["body"]["messages"]
+        assert g[0]["role"] == "system" and "JSON" in g[0]["content"]
+        text, image = g[1]["content"]
+        assert text["type"] == "text" and image["type"] == "image_url"
+        got = _image(image["image_url"]["url"])
+        w = [i for i in range(2) if np.array_equal(got, imgs[i])]
+        assert len(w) == 1, "the image is not exactly one world's pixels"
+        seen.add(w[0])
+        for k in range(marks.shape[1]):
+            x, y = np.round(marks[w[0], k]).astype(int)
+            assert f"- o{k + 1}: centre at x={x}, y={y}" in text["text"], text["text"]
+    assert seen == {0, 1}
     ans = server.requests("vqa_answer")[0]["body"]["messages"][1]["content"]
     assert ans[0]["type"] == "text" and "Question: Is the red block" in ans[0]["text"]
     assert any(np.array_equal(_image(ans[1]["image_url"]["url"]), imgs[i]) for i in range(2))

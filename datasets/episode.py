@@ -49,7 +49,7 @@ import io
 import json
 import os
 import struct
-from typing import Any, Iterator, Mapping
+from typing import Any, Callable, Iterator, Mapping
 
 import numpy as np
 from mcap.exceptions import McapError
@@ -66,6 +66,7 @@ __all__ = [
     "EpisodeFormatError",
     "Replay",
     "WriteResult",
+    "encode_episode",
     "inspect_episode",
     "read_episode",
     "temp_path",
@@ -629,7 +630,20 @@ def _fsync_dir(directory: str) -> None:
         os.close(fd)
 
 
-def write_episode(path: str | os.PathLike, episode: Episode) -> WriteResult:
+def encode_episode(episode: Episode) -> tuple[bytes, WriteResult]:
+    """The exact bytes `write_episode` would write, and its WriteResult (path ""), without writing.
+
+    Used to check a re-generated episode against a file already on disk (same sha256 = same bytes).
+    """
+    if not isinstance(episode, Episode):
+        raise TypeError(f"expected an Episode, got {type(episode).__name__}")
+    episode.__post_init__()
+    data, counts = _encode(episode)
+    return data, WriteResult("", counts, len(data), hashlib.sha256(data).hexdigest())
+
+
+def write_episode(path: str | os.PathLike, episode: Episode, *,
+                  before_rename: Callable[[WriteResult], None] | None = None) -> WriteResult:
     """Write `episode` to `path` atomically: encode in memory, write `<path>.tmp-<pid>`, fsync, rename.
 
     No partial file is ever visible under `path`: if anything fails (or the process dies), `path`
@@ -637,22 +651,26 @@ def write_episode(path: str | os.PathLike, episode: Episode) -> WriteResult:
     kill it stays behind under its `.tmp-<pid>` name, which no episode glob `*.mcap` matches).
     The same episode always gives the same bytes.
 
+    Args:
+      before_rename: called with the final WriteResult once the temporary file is complete and
+        fsynced, before the rename (a run ledger records the episode there); if it raises, nothing
+        is renamed and the temporary file is removed.
     Returns:
       WriteResult(path, message_counts {topic: n}, num_bytes, sha256) for the run manifest.
     Raises:
       ValueError: the episode fails its checks (re-run here, in case arrays were edited in place).
     """
     path = os.fspath(path)
-    if not isinstance(episode, Episode):
-        raise TypeError(f"expected an Episode, got {type(episode).__name__}")
-    episode.__post_init__()
-    data, counts = _encode(episode)
+    data, res = encode_episode(episode)
+    res = dataclasses.replace(res, path=path)
     tmp = temp_path(path)
     try:
         with open(tmp, "wb") as f:
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
+        if before_rename is not None:
+            before_rename(res)
         os.replace(tmp, path)
     except BaseException:
         try:
@@ -661,7 +679,7 @@ def write_episode(path: str | os.PathLike, episode: Episode) -> WriteResult:
             pass
         raise
     _fsync_dir(os.path.dirname(path))
-    return WriteResult(path, counts, len(data), hashlib.sha256(data).hexdigest())
+    return res
 
 
 # --------------------------------------------------------------------------- reading

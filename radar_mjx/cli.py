@@ -29,6 +29,8 @@ VERBS = {
     "inspect": ("radar_mjx.commands.inspect", "InspectConfig"),
     "library": ("radar_mjx.commands.library", "LibraryConfig"),
     "view": ("radar_mjx.commands.view", "ViewConfig"),
+    "replay": ("radar_mjx.commands.replay", "ReplayConfig"),
+    "runs": ("radar_mjx.commands.runs", "RunsConfig"),
 }
 
 

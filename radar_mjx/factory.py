@@ -20,6 +20,7 @@ its own engine; all groups share the planner rounds, the FSM logic and the write
 
 Run folder:
     <out>/config.json         the resolved config
+    <out>/ledger.jsonl        append-only: a commit row per episode, fsynced BEFORE its rename (ledger.py)
     <out>/manifest.jsonl      one row per stored episode (written after the file is in place)
     <out>/episodes/*.mcap     one file per stored trajectory (atomic: temp name, then rename)
     <out>/planner_stats.json  per-task / per-skill success statistics (steer task proposal)
@@ -44,7 +45,8 @@ import mujoco
 import numpy as np
 
 from radar_mjx import __version__, fsm as fsm_lib
-from radar_mjx.datasets.episode import Episode, Replay, write_episode
+from radar_mjx import ledger as ledger_lib
+from radar_mjx.datasets.episode import Episode, Replay, encode_episode, write_episode
 from radar_mjx.datasets.library import Library, demo_waypoints
 from radar_mjx.envs import engines as engines_lib
 from radar_mjx.envs import ik, kinematics, observation, predicates, scene as scene_lib, spawn, tasks as tasks_lib
@@ -88,6 +90,8 @@ class FactoryConfig:
     """Base URL of the OpenAI-compatible server (or RADAR_VLM_URL)."""
     vlm_model: str = ""
     """Model name on that server (or RADAR_VLM_MODEL)."""
+    vlm_timeout_s: float = 30.0
+    """openai only: seconds per HTTP attempt (the client retries twice, then the world re-plans or idles)."""
     vqa_false_positive: float = 0.0
     """scene-oracle only: rate of wrong 'success' verdicts (label-noise studies)."""
     vqa_false_negative: float = 0.0
@@ -99,8 +103,10 @@ class FactoryConfig:
     seed: int = 0
     out: str = ""
     """Run folder (default: runs/<date>-<time>)."""
-    resume: bool = False
-    """Continue an existing run folder (new episodes are appended)."""
+    resume: str = ""
+    """Continue the run folder RESUME (killed or finished): recover it from its ledger, re-run it from its
+    seed and config.json (committed episodes are re-derived and checked by sha256, not rewritten), go on
+    to the bound. Give only bounds (--episodes, --duration) or display flags with it."""
     overwrite: bool = False
     """Delete an existing run folder first."""
     progress: bool = True
@@ -126,6 +132,8 @@ class FactoryConfig:
             raise UsageError(f"--rerun must name an .rrd file, got {self.rerun!r}")
         if self.resume and self.overwrite:
             raise UsageError("--resume and --overwrite exclude each other")
+        if self.vlm_timeout_s <= 0:
+            raise UsageError(f"--vlm-timeout-s must be > 0, got {self.vlm_timeout_s}")
         for name in ("vqa_false_positive", "vqa_false_negative"):
             v = getattr(self, name)
             if not 0.0 <= v <= 1.0:
@@ -321,12 +329,21 @@ class Pending:
     relevant: set = dataclasses.field(default_factory=set)
     fsm_path: list = dataclasses.field(default_factory=list)
     loop: int = 0
+    spans: list = dataclasses.field(default_factory=list)          # per subtask: goal + step range (replay)
+    plan_ref: list = dataclasses.field(default_factory=list)       # [K][3] object positions at plan start
 
 
 class Writer:
-    """Background episode writer: builds Episodes, writes MCAP atomically, appends the manifest."""
+    """Background episode writer: builds Episodes, writes MCAP atomically, appends the manifest.
 
-    def __init__(self, run_dir: str, start_index: int):
+    Per episode: temp file (fsynced) -> ledger commit row (fsynced) -> rename -> manifest row. On a
+    resumed run, `committed` (index -> manifest row, from the ledger) are episodes already on disk:
+    the re-derived episode is encoded and its sha256 compared, nothing is written; `dropped` indices
+    (`runs drop`) are skipped.
+    """
+
+    def __init__(self, run_dir: str, start_index: int = 0, committed: dict[int, dict] | None = None,
+                 dropped: set[int] | None = None):
         self.run_dir = run_dir
         self.pool = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="radar-writer")
         self.lock = threading.Lock()
@@ -334,6 +351,10 @@ class Writer:
         self.futures: list[concurrent.futures.Future] = []
         self.bytes = 0
         self.write_s = 0.0
+        self.ledger = ledger_lib.Ledger(run_dir)
+        self.committed = dict(committed or {})
+        self.dropped = set(dropped or ())
+        self.resume_counts = {"verified": 0, "mismatched": 0, "skipped_dropped": 0}
         os.makedirs(os.path.join(run_dir, "episodes"), exist_ok=True)
 
     def submit(self, build) -> int:
@@ -345,11 +366,23 @@ class Writer:
 
     def _write(self, idx: int, build):
         t0 = time.perf_counter()
+        if idx in self.dropped:
+            self.resume_counts["skipped_dropped"] += 1
+            return None
         ep, row = build(idx)
         rel = os.path.join("episodes", f"episode_{idx:06d}.mcap")
-        res = write_episode(os.path.join(self.run_dir, rel), ep)
-        row = dict(row, episode_index=idx, file=rel, num_steps=ep.num_steps, message_counts=res.message_counts,
-                   bytes=res.num_bytes, sha256=res.sha256)
+        if idx in self.committed:     # resumed run: this episode is on disk already
+            _, res = encode_episode(ep)
+            same = res.sha256 == self.committed[idx]["sha256"]
+            self.resume_counts["verified" if same else "mismatched"] += 1
+            return self.committed[idx]
+
+        def full(res):
+            return dict(row, episode_index=idx, file=rel, num_steps=ep.num_steps, message_counts=res.message_counts,
+                        bytes=res.num_bytes, sha256=res.sha256)
+
+        res = write_episode(os.path.join(self.run_dir, rel), ep, before_rename=lambda r: self.ledger.commit(full(r)))
+        row = full(res)
         with self.lock:
             with open(os.path.join(self.run_dir, "manifest.jsonl"), "a") as f:
                 f.write(json.dumps(row) + "\n")
@@ -360,7 +393,7 @@ class Writer:
         return row
 
     def drain(self) -> list[dict]:
-        rows = [f.result() for f in self.futures]
+        rows = [r for r in (f.result() for f in self.futures) if r is not None]
         self.futures = []
         return rows
 
@@ -377,7 +410,8 @@ def _objects_meta(task):
 class Factory:
     """Runs the RADAR loop on all groups until a stop condition (see module docstring)."""
 
-    def __init__(self, cfg: FactoryConfig, run_dir: str, log=print):
+    def __init__(self, cfg: FactoryConfig, run_dir: str, log=print, recovery: ledger_lib.Recovery | None = None):
+        """recovery: the result of `ledger.recover(run_dir)` when resuming (the run is re-derived from its seed)."""
         self.cfg = cfg
         self.run_dir = run_dir
         self.log = log
@@ -393,15 +427,17 @@ class Factory:
             kw = dict(seed=cfg.seed, false_positive=cfg.vqa_false_positive, false_negative=cfg.vqa_false_negative)
         else:
             kw = {k: v for k, v in (("base_url", cfg.vlm_url), ("model", cfg.vlm_model)) if v}
+        if cfg.vlm == "openai":
+            kw["timeout_s"] = cfg.vlm_timeout_s
         stats_path = os.path.join(run_dir, "planner_stats.json")
-        stats = SuccessStats.load(stats_path) if os.path.exists(stats_path) else None
+        # A resumed run is re-derived from the start, so its statistics start empty as they did then.
+        stats = SuccessStats.load(stats_path) if os.path.exists(stats_path) and recovery is None else None
         self.planner = Planner(cfg.vlm, library=self.library, stats=stats, config=PlannerConfig(seed=cfg.seed), **kw)
-        start = 0
-        man = os.path.join(run_dir, "manifest.jsonl")
-        if os.path.exists(man):
-            with open(man) as f:
-                start = sum(1 for line in f if line.strip())
-        self.writer = Writer(run_dir, start)
+        self.recovery = recovery
+        st = recovery.state if recovery is not None else None
+        self.writer = Writer(run_dir, 0, committed=st.committed if st else None, dropped=st.dropped if st else None)
+        self.writer.ledger.session(pid=os.getpid(), resumed=recovery is not None, seed=cfg.seed,
+                                   recovery=recovery.report() if recovery else None)
         self._demo_cache: dict[str, dict] = {}
         self.stop = False
         self.timing = {"physics_and_control": 0.0, "planner": 0.0, "host_routing": 0.0, "compile_first_tick": 0.0}
@@ -544,6 +580,7 @@ class Factory:
         ok = np.zeros(w, bool)
         got = np.zeros(w, bool)
         truth = np.asarray(c["hold"]) >= predicates.HOLD_STEPS
+        nsub_now = np.asarray(c["nsub"])
         for wi, v in verdicts:
             done[wi], ok[wi], got[wi] = True, v.verdict, v.received
             p = s["pending"][wi]
@@ -551,6 +588,8 @@ class Factory:
                 p.verdicts.append({"question": v.question, "answer": v.answer, "verdict": bool(v.verdict),
                                    "received": bool(v.received)})
                 p.truths.append(bool(truth[wi]))
+                if p.spans and "num_steps" not in p.spans[-1]:
+                    p.spans[-1]["num_steps"] = int(nsub_now[wi])   # control steps the hold counter ran
         ready = np.zeros(w, bool)
         rejected = np.zeros(w, bool)
         nf = np.asarray(s["fsm"].n_forward).copy()
@@ -658,9 +697,13 @@ class Factory:
                 if kind == "forward":
                     new_forward.append(wi)
                 path = (["A", "B"] if phase_before[wi] == fsm_lib.A_PLAN else ["B"]) if kind == "forward" else ["C"]
+                ref = ro if kind == "forward" else init_ro      # 'back to initial' goals refer to the plan start
                 s["pending"][wi] = Pending(kind=kind, start_chunk=s["chunk"], states=[s["boundary_state"][wi].copy()],
-                                           fsm_path=path, loop=int(loop[wi]))
+                                           fsm_path=path, loop=int(loop[wi]),
+                                           plan_ref=np.asarray(ref.obj_pos)[wi].tolist())
             p = s["pending"][wi]
+            p.spans.append({"goal_index": int(goal), "skill": g.plan_steps[goal].skill, "obj": g.plan_steps[goal].obj,
+                            "dest": g.plan_steps[goal].dest, "start_step": (s["chunk"] - p.start_chunk) * H})
             p.texts.append(step.text)
             p.skills.append(st.skill)
             p.relevant |= set(int(x) for x in mask)
@@ -743,6 +786,11 @@ class Factory:
             "subtask_vqa": p.verdicts, "subtask_ground_truth": p.truths, "ground_truth": truth,
             "objects": _objects_meta(task), "relevant_ids": sorted(p.relevant), "executor": "retarget",
             "vlm": cfg.vlm,
+            # What `radar-mjx replay` needs to recompute the held predicate: per subtask the goal (index into
+            # task.forward + task.reverse) and the control steps [start_step, start_step + num_steps) the hold
+            # counter ran over; object positions at plan start (float32, as the factory computed them).
+            "predicate_record": {"spans": [sp for sp in p.spans if "num_steps" in sp], "plan_start_obj_pos": p.plan_ref,
+                                 "hold_steps": predicates.HOLD_STEPS, "dtype": str(s["c"]["sd"].dtype)},
         }
 
         def build(idx):
@@ -796,22 +844,64 @@ class Factory:
             "planner": self.planner.summary() if hasattr(self.planner, "summary") else {},
             "vqa_checks": self.counts["vqa_checks"], "plan_requests": self.counts["plan_requests"],
             "bytes_written": self.writer.bytes, "interrupted": interrupted,
+            "resumed": None if self.recovery is None else {**self.writer.resume_counts,
+                                                           "recovery": self.recovery.report()},
         }
+
+
+# Settings that decide what a run generates: a resumed run must keep the ones in its config.json.
+CONTENT_FIELDS = ("worlds", "task", "engine", "vlm", "vqa_false_positive", "vqa_false_negative", "gate",
+                  "executor", "seed")
+
+
+def resume_config(cfg: FactoryConfig) -> FactoryConfig:
+    """The config of `--resume RUN`: RUN's config.json, with the bounds and display flags given now.
+
+    Raises UsageError when RUN is not a run folder, was made by `runs merge`, or a flag that decides
+    the content (CONTENT_FIELDS) is given with a value other than the run's.
+    """
+    run = os.path.abspath(cfg.resume)
+    path = os.path.join(run, "config.json")
+    if not os.path.isfile(path):
+        raise UsageError(f"--resume: {run} is not a run folder (no config.json)")
+    with open(path) as f:
+        saved = json.load(f)
+    if saved.get("merged_from"):
+        raise UsageError(f"--resume: {run} was made by `radar-mjx runs merge`; resume its source runs instead")
+    if cfg.out and os.path.abspath(cfg.out) != run:
+        raise UsageError(f"--out {cfg.out!r} differs from --resume {cfg.resume!r}; a resumed run stays in its folder")
+    default = FactoryConfig()
+    kw = {}
+    for f in dataclasses.fields(FactoryConfig):
+        n = f.name
+        if n in ("resume", "out", "overwrite"):
+            continue
+        given, dflt = getattr(cfg, n), getattr(default, n)
+        if n in CONTENT_FIELDS and n in saved and given != dflt and given != saved[n]:
+            raise UsageError(f"--{n.replace('_', '-')} {given!r} differs from the run's {saved[n]!r} (config.json); "
+                             "a resumed run keeps the settings that decide its content")
+        kw[n] = saved[n] if (n in saved and given == dflt) else given
+    out = dataclasses.replace(default, **kw, out=run, resume=run)
+    out.validate()
+    return out
 
 
 def prepare_run_dir(cfg: FactoryConfig) -> str:
     """Resolve and create the run folder; refuse an existing one unless --resume/--overwrite."""
-    out = cfg.out or os.path.join("runs", time.strftime("%Y%m%d-%H%M%S"))
+    out = cfg.resume or cfg.out or os.path.join("runs", time.strftime("%Y%m%d-%H%M%S"))
     out = os.path.abspath(out)
     if os.path.exists(out) and os.listdir(out):
         if cfg.overwrite:
             shutil.rmtree(out)
         elif not cfg.resume:
-            raise UsageError(f"run folder {out} already exists; pass --resume to continue it or --overwrite to replace it")
+            raise UsageError(f"run folder {out} already exists; pass --resume {cfg.out or out} to continue it "
+                             "or --overwrite to replace it")
     elif cfg.resume:
-        raise UsageError(f"--resume: run folder {out} does not exist")
+        raise UsageError(f"--resume: run folder {out} does not exist or is empty")
     os.makedirs(out, exist_ok=True)
     with open(os.path.join(out, "config.json.tmp"), "w") as f:
         json.dump(dataclasses.asdict(cfg) | {"out": out, "version": __version__}, f, indent=1)
+        f.flush()
+        os.fsync(f.fileno())
     os.replace(os.path.join(out, "config.json.tmp"), os.path.join(out, "config.json"))
     return out

@@ -3,6 +3,14 @@
     radar-mjx generate --worlds 64
     radar-mjx generate --worlds 1024 --task container_cup --engine mjx --episodes 5000 --out runs/cup
     radar-mjx generate --worlds 64 --vlm openai --vlm-url http://127.0.0.1:8000/v1 --vlm-model Qwen/Qwen2.5-VL-7B-Instruct
+    radar-mjx generate --resume runs/cup                 # after a crash or kill: recover, re-derive, go on
+    radar-mjx generate --resume runs/cup --episodes 10000  # or extend a finished run
+
+Resume recovers the folder from its ledger (ledger.py), then re-runs the factory from the run's
+seed and config.json: episodes already committed are re-derived and checked by sha256 (not
+rewritten), so the manifest ends as an uninterrupted run's would for the episodes it covers.
+With the deterministic scene-oracle that holds exactly; with an HTTP VLM a re-derived episode that
+differs is counted as `mismatched` and the committed file is kept.
 """
 
 from __future__ import annotations
@@ -13,14 +21,18 @@ from radar_mjx.factory import FactoryConfig as GenerateConfig
 def run(cfg: GenerateConfig) -> dict:
     import sys
 
-    from radar_mjx.factory import Factory, prepare_run_dir
+    from radar_mjx import ledger
+    from radar_mjx.factory import Factory, prepare_run_dir, resume_config
 
+    if cfg.resume:
+        cfg = resume_config(cfg)
     if cfg.vlm == "openai":   # the VLM sees rendered images
         from radar_mjx import headless
 
         headless.prefer_headless()
     run_dir = prepare_run_dir(cfg)
-    fac = Factory(cfg, run_dir, log=lambda *a: print(*a, file=sys.stderr))
+    recovery = ledger.recover(run_dir) if cfg.resume else None
+    fac = Factory(cfg, run_dir, log=lambda *a: print(*a, file=sys.stderr), recovery=recovery)
     s = fac.run()
     if cfg.rerun:
         from radar_mjx.commands.view import ViewConfig, run as view
@@ -31,5 +43,5 @@ def run(cfg: GenerateConfig) -> dict:
             print(f"radar-mjx generate: --rerun not written: {e}", file=sys.stderr)
     keys = ("run", "worlds", "tasks", "engine", "episodes_stored", "dual_storage_D", "single_storage_E",
             "discarded_forward", "forward_success", "reverse_success", "physics_steps_per_s", "episodes_per_s",
-            "wall_s", "interrupted", "rerun")
+            "wall_s", "interrupted", "resumed", "rerun")
     return {k: s[k] for k in keys if k in s}

@@ -17,6 +17,7 @@ the folder back to `manifest == committed ledger rows == final files`:
 - a committed episode whose final file is missing but whose complete temporary file is there
   (killed between 2 and 3) is renamed into place; if neither is there, an "abort" row says so;
 - every other temporary file is deleted (killed during 1: never committed);
+- a final-named file of an episode the ledger drops (killed mid `runs drop`) goes to `dropped/`;
 - a final-named file the ledger does not commit, or whose SHA-256 differs from the ledger's, is
   moved to `quarantine/` (nothing this package writes can produce one);
 - `manifest.jsonl` is rewritten (atomically) as the committed rows in ledger order.
@@ -37,6 +38,7 @@ LEDGER = "ledger.jsonl"
 MANIFEST = "manifest.jsonl"
 EPISODES = "episodes"
 QUARANTINE = "quarantine"
+DROPPED = "dropped"
 _TMP_INFIX = ".tmp-"
 
 
@@ -81,6 +83,12 @@ def _append(path: str, row: dict) -> None:
         f.write(json.dumps(row) + "\n")
         f.flush()
         os.fsync(f.fileno())
+
+
+def _index_of(name: str) -> int | None:
+    """episode_000042.mcap -> 42 (None for other names)."""
+    stem = name[len("episode_"):-len(".mcap")] if name.startswith("episode_") and name.endswith(".mcap") else ""
+    return int(stem) if stem.isdigit() else None
 
 
 def file_sha256(path: str) -> str:
@@ -230,6 +238,10 @@ def recover(run_dir: str) -> Recovery:
                 continue
             row = listed.get(f)
             p = os.path.join(ep_dir, f)
+            if row is None and _index_of(f) in state.dropped:   # killed mid `runs drop`: finish the move
+                os.makedirs(os.path.join(run_dir, DROPPED), exist_ok=True)
+                os.replace(p, os.path.join(run_dir, DROPPED, f))
+                continue
             if row is None or file_sha256(p) != row["sha256"]:
                 os.makedirs(os.path.join(run_dir, QUARANTINE), exist_ok=True)
                 shutil.move(p, os.path.join(run_dir, QUARANTINE, f))

@@ -9,9 +9,14 @@ are chosen for the Panda's 8 cm gripper and for MJX's collision table:
   Movable objects collide with everything (conaffinity 7), fixtures with objects and the
   robot (contype 1, conaffinity 6), the robot with fixtures and objects (contype 4,
   conaffinity 3) and never with itself; fixtures never collide with each other or the table.
-* fixtures (container, tray, target pad, box base) are mocap bodies, so their pose is part of
-  the per-world state and can be randomised without a batched model; the box lid is a hinged
-  child of the box base.
+* fixtures (container, tray, target pad) are mocap bodies, so their pose is part of the
+  per-world state and can be randomised without a batched model. The box is the exception: its
+  lid is a hinged child of the box body, and MJX places the children of a mocap body from the
+  model's body_pos rather than the mocap pose (mjx/_src/smooth.py overwrites mocap poses after
+  the kinematic tree pass), which put every MJX lid at the world origin. So the box body has a
+  free joint, gravity compensation and a stiff weld to an invisible mocap anchor
+  (`<name>_anchor`, see `anchor_xml` / `weld_xml`): the anchor carries the per-world pose and
+  the lid's kinematics are an ordinary tree on both engines.
 
 Frames: every object's body origin is on its bottom face centre (z = 0 on the table), except
 the box lid whose frame is on its hinge axis.
@@ -53,6 +58,7 @@ CONTAINER_INNER_HALF, CONTAINER_WALL_H, CONTAINER_T = 0.11, 0.06, 0.01
 TRAY_INNER_HALF, TRAY_RIM_H, TRAY_T = (0.17, 0.12), 0.025, 0.008
 PAD_HALF = 0.05                         # 10 x 10 cm push target
 BOX_OUTER_HALF, BOX_H, BOX_T = (0.10, 0.08), 0.08, 0.01
+BOX_MASS = 4.0                          # kg, the welded box body (floor geom)
 LID_HALF = (0.10, 0.085, 0.005)         # lid 20 x 17 x 1 cm, hinge on the box's -y top edge
 LID_RANGE = (0.0, 2.0)                  # closed .. 115 deg (rests on the limit when open)
 KNOB_RADIUS, KNOB_STALK, KNOB_AT = 0.012, 0.06, 0.15   # sphere knob 6 cm above the lid, 15 cm from hinge
@@ -208,7 +214,11 @@ def body_xml(obj: ObjectSpec) -> ET.Element:
                                      "size": "0.005", "group": "4"})
         return body
 
-    body = ET.Element("body", {"name": obj.name, "mocap": "true", "pos": "0 0 0"})
+    if obj.kind == "box":   # welded to its mocap anchor (see the module docstring)
+        body = ET.Element("body", {"name": obj.name, "pos": "0 0 0", "gravcomp": "1"})
+        ET.SubElement(body, "freejoint", {"name": f"{obj.name}_joint"})
+    else:
+        body = ET.Element("body", {"name": obj.name, "mocap": "true", "pos": "0 0 0"})
     wood = COLORS["brown"]
     if obj.kind == "container":
         h, t, w = CONTAINER_INNER_HALF, CONTAINER_T, CONTAINER_WALL_H
@@ -229,7 +239,9 @@ def body_xml(obj: ObjectSpec) -> ET.Element:
               COL_NONE)
     elif obj.kind == "box":
         (hx, hy), t, hz = BOX_OUTER_HALF, BOX_T, BOX_H
-        _geom(body, f"{obj.name}_floor", "box", [hx, hy, t / 2], (0, 0, t / 2), wood, COL_FIXTURE)
+        # Heavy floor: the weld's deflection under a push scales with 1 / mass.
+        _geom(body, f"{obj.name}_floor", "box", [hx, hy, t / 2], (0, 0, t / 2), wood, COL_FIXTURE,
+              mass=BOX_MASS)
         for i, (sx, sy, px, py) in enumerate([(t / 2, hy, hx - t / 2, 0), (t / 2, hy, -hx + t / 2, 0),
                                               (hx - t, t / 2, 0, hy - t / 2), (hx - t, t / 2, 0, -hy + t / 2)]):
             _geom(body, f"{obj.name}_wall{i}", "box", [sx, sy, hz / 2], (px, py, hz / 2), wood, COL_FIXTURE)
@@ -248,3 +260,24 @@ def body_xml(obj: ObjectSpec) -> ET.Element:
                                     "size": "0.005", "group": "4"})
     ET.SubElement(body, "site", {"name": f"{obj.name}_site", "pos": "0 0 0", "size": "0.005", "group": "4"})
     return body
+
+
+def welded(obj: ObjectSpec) -> bool:
+    """True for fixtures whose body is welded to a mocap anchor instead of being one (the box)."""
+    return obj.kind == "box"
+
+
+def anchor_xml(obj: ObjectSpec) -> ET.Element | None:
+    """The invisible mocap body that carries a welded fixture's pose (None for other objects)."""
+    if not welded(obj):
+        return None
+    return ET.Element("body", {"name": f"{obj.name}_anchor", "mocap": "true", "pos": "0 0 0"})
+
+
+def weld_xml(obj: ObjectSpec) -> ET.Element | None:
+    """Weld of a welded fixture to its anchor: identity relative pose, as stiff as the 5 ms step
+    allows (MuJoCo clamps the time constant to 2 steps)."""
+    if not welded(obj):
+        return None
+    return ET.Element("weld", {"name": f"{obj.name}_weld", "body1": f"{obj.name}_anchor", "body2": obj.name,
+                               "relpose": "0 0 0 1 0 0 0", "solref": "0.01 1", "solimp": "0.95 0.99 0.001"})

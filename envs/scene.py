@@ -47,7 +47,9 @@ class SceneInfo:
     objects: the scene's ObjectSpecs; object id k+1 is objects[k] (0 = none / robot).
     arm_qadr [7], finger_qadr [2]: qpos addresses. free_qadr [K]: qpos address of each
     movable object's free joint (-1 for fixtures). mocap_id [K]: mocap index of fixtures
-    (-1 for movable). hinge_qadr: {box name: qpos address of its lid hinge}.
+    (-1 for movable; for a welded fixture, the index of its anchor). weld_qadr [K]: qpos address
+    of a welded fixture's free joint, set to the anchor pose at spawn (-1 otherwise).
+    hinge_qadr: {box name: qpos address of its lid hinge}.
     sensors: {sensor name: (adr, dim)} into sensordata.
     """
 
@@ -60,6 +62,7 @@ class SceneInfo:
     finger_qadr: np.ndarray
     free_qadr: np.ndarray
     mocap_id: np.ndarray
+    weld_qadr: np.ndarray
     hinge_qadr: dict
     sensors: dict
     nsensordata: int
@@ -140,10 +143,21 @@ def build_mjcf(objects: tuple[objs.ObjectSpec, ...], model_name: str = "radar_sc
         world.append(child)
     for o in objects:
         world.append(objs.body_xml(o))
-    for tag in ("equality", "actuator"):
-        el = panda.find(tag)
-        if el is not None:
-            root.append(el)
+        anchor = objs.anchor_xml(o)
+        if anchor is not None:
+            world.append(anchor)
+    equality = panda.find("equality")
+    if equality is None:
+        equality = ET.Element("equality")
+    for o in objects:
+        weld = objs.weld_xml(o)
+        if weld is not None:
+            equality.append(weld)
+    if len(equality):
+        root.append(equality)
+    el = panda.find("actuator")
+    if el is not None:
+        root.append(el)
     sensor = ET.SubElement(root, "sensor")
     ET.SubElement(sensor, "framepos", {"name": "tcp_pos", "objtype": "site", "objname": "tcp"})
     ET.SubElement(sensor, "framequat", {"name": "tcp_quat", "objtype": "site", "objname": "tcp"})
@@ -172,14 +186,20 @@ def scene_info(m: mujoco.MjModel, objects: tuple[objs.ObjectSpec, ...]) -> Scene
         return int(m.jnt_qposadr[m.joint(joint).id])
 
     free = np.array([qadr(f"{o.name}_joint") if o.movable else -1 for o in objects], np.int32)
-    mocap = np.array([-1 if o.movable else int(m.body_mocapid[m.body(o.name).id]) for o in objects], np.int32)
+    weld = np.array([qadr(f"{o.name}_joint") if objs.welded(o) else -1 for o in objects], np.int32)
+
+    def mocap_body(o):
+        return f"{o.name}_anchor" if objs.welded(o) else o.name
+
+    mocap = np.array([-1 if o.movable else int(m.body_mocapid[m.body(mocap_body(o)).id]) for o in objects],
+                     np.int32)
     hinges = {o.name: qadr(f"{o.name}_hinge") for o in objects if o.kind == "box"}
     sensors = {m.sensor(i).name: (int(m.sensor_adr[i]), int(m.sensor_dim[i])) for i in range(m.nsensor)}
     return SceneInfo(
         objects=tuple(objects), nq=m.nq, nv=m.nv, nu=m.nu, nmocap=m.nmocap,
         arm_qadr=np.array([qadr(j) for j in ARM_JOINTS], np.int32),
         finger_qadr=np.array([qadr(j) for j in FINGER_JOINTS], np.int32),
-        free_qadr=free, mocap_id=mocap, hinge_qadr=hinges, sensors=sensors, nsensordata=m.nsensordata,
+        free_qadr=free, mocap_id=mocap, weld_qadr=weld, hinge_qadr=hinges, sensors=sensors, nsensordata=m.nsensordata,
         max_contact_points=_contact_cap(objects),
     )
 

@@ -139,6 +139,10 @@ def initial_state(task: TaskSpec, info: scene_lib.SceneInfo, layout: Layout):
         else:
             mpos[:, info.mocap_id[k]] = xyz
             mquat[:, info.mocap_id[k]] = quat
+            if info.weld_qadr[k] >= 0:   # a welded fixture starts on its anchor
+                a = info.weld_qadr[k]
+                qpos[:, a:a + 3] = xyz
+                qpos[:, a + 3:a + 7] = quat
     for name, adr in info.hinge_qadr.items():
         qpos[:, adr] = task.lid_init
     return qpos, mpos, mquat

@@ -112,3 +112,35 @@ def test_box_tasks_start_with_the_right_lid_angle():
     assert tasks.get_task("close_box").lid_init == pytest.approx(2.0)
     assert tasks.get_task("open_box").lid_init == 0.0
     assert tasks.get_task("close_open_box").lid_init > math.pi / 2
+
+
+def test_no_mocap_body_has_children_in_any_task_scene():
+    """MJX places the children of a mocap body from the model's body_pos, not the mocap pose, so
+    a hinged lid under a mocap box sat at the world origin on MJX. Fixtures with moving parts are
+    welded to a mocap anchor instead; this keeps every scene in the shape both engines agree on."""
+    for tid in tasks.TASK_IDS:
+        m, info, _ = scene.build_scene(tasks.get_task(tid).objects)
+        for b in range(1, m.nbody):
+            parent = m.body_parentid[b]
+            assert m.body_mocapid[parent] < 0, (tid, m.body(b).name, "is a child of mocap", m.body(parent).name)
+        for k, o in enumerate(info.objects):
+            if info.weld_qadr[k] >= 0:
+                assert info.mocap_id[k] >= 0 and m.body(f"{o.name}_anchor").mocapid[0] == info.mocap_id[k]
+
+
+def test_welded_box_starts_on_its_anchor_and_stays_there():
+    """The box body spawns on its anchor and a 2 s rest leaves it within 1 mm and its lid where it was."""
+    t = tasks.get_task("open_box")
+    m, info, _ = scene.build_scene(t.objects)
+    qpos, mpos, mquat = spawn.initial_state(t, info, spawn.sample_layouts(t, spawn.world_keys(3, 1)))
+    d = mujoco.MjData(m)
+    d.qpos[:], d.mocap_pos[:], d.mocap_quat[:] = qpos[0], mpos[0], mquat[0]
+    mujoco.mj_forward(m, d)
+    k = info.object_index("box")
+    b = m.body("box").id
+    np.testing.assert_allclose(d.xpos[b], mpos[0, info.mocap_id[k]], atol=1e-9)
+    lid0 = d.xpos[m.body("box_lid").id].copy()
+    for _ in range(int(2.0 / m.opt.timestep)):
+        mujoco.mj_step(m, d)
+    assert np.linalg.norm(d.xpos[b] - mpos[0, info.mocap_id[k]]) < 1e-3
+    assert np.linalg.norm(d.xpos[m.body("box_lid").id] - lid0) < 1e-3

@@ -176,6 +176,7 @@ class Group:
         self.seed = seed
         self.resets = np.zeros(self.w, np.int64)
         self.executor = RetargetExecutor(horizon=H)
+        self.renderer = None          # planner.images.WorldRenderer, made when a backend needs images
         self._build_functions()
 
     # spawn / reset
@@ -444,6 +445,7 @@ class Factory:
         self.counts = {"D": 0, "E": 0, "discarded_forward": 0, "stored": 0, "gated": 0, "vqa_checks": 0,
                        "plan_requests": 0, "respawns": 0}
         self.control_steps = 0
+        self.confusion: dict[str, dict[str, dict[str, int]]] = {}   # task -> forward/reverse -> tp/fp/fn/tn
 
     # demo contexts ---------------------------------------------------------------------------
     def _demo_arrays(self, demo_id: str) -> dict:
@@ -472,7 +474,7 @@ class Factory:
             c = g.initial_carry(jnp.asarray(g.engine.sensordata(sim)))
             state.append({"c": c, "sim": sim, "fsm": fsm_lib.init(g.w), "chunks": {}, "chunk": 0,
                           "pending": [None] * g.w, "plans": [None] * g.w, "rejects": np.zeros(g.w, int),
-                          "fwd_ok": [], "rev_ok": []})
+                          "fwd_ok": [], "rev_ok": [], "init_image": {}})
         bar = None
         if cfg.progress:
             from tqdm import tqdm
@@ -553,13 +555,19 @@ class Factory:
             if len(need_v):
                 steps = [g.plan_steps[int(x)] for x in np.asarray(c["goal"])[need_v]]
                 texts = [tasks_lib.subtask_text(g.task, st) for st in steps]
+                img = init_img = None
+                if self.planner.needs_images:
+                    img = self._render(g, s, need_v).rgb
+                    init_img = np.stack([s["init_image"].get(int(wi), np.zeros_like(img[0])) for wi in need_v])
                 checks += vqa_checks(g.info, ro, c["init_ro"], g.world_ids[need_v].tolist(), texts,
-                                     [(st,) for st in steps], rows=need_v.tolist())
+                                     [(st,) for st in steps], rows=need_v.tolist(), images=img, init_images=init_img)
                 owners_v += [(gi, int(w)) for w in need_v]
             need_p = np.nonzero((phase == fsm_lib.A_PLAN) & ~blow)[0]
             if len(need_p):
+                fr = self._render(g, s, need_p) if self.planner.needs_images else None
                 plan_states += world_states(g.info, ro, g.world_ids[need_p].tolist(), rows=need_p.tolist(),
-                                            tasks=(g.task.id,))
+                                            tasks=(g.task.id,), images=None if fr is None else fr.rgb,
+                                            marks=None if fr is None else fr.marks)
                 owners_p += [(gi, int(w)) for w in need_p]
         t1 = time.perf_counter()
         vqa = self.planner.vqa_round(checks).outcomes if checks else ()
@@ -573,6 +581,16 @@ class Factory:
         self.timing["planner"] += t_plan
         self.timing["host_routing"] += time.perf_counter() - t0 - t_plan
 
+    def _render(self, g: Group, s: dict, rows):
+        """Camera images of worlds `rows` of group g now (only for backends that need images)."""
+        from radar_mjx.planner.images import WorldRenderer
+
+        if g.renderer is None:
+            g.renderer = WorldRenderer(g.m, g.info.objects)
+        q = np.asarray(g.engine.qpos(s["sim"]))[rows]
+        mp, mq = (np.asarray(a)[rows] for a in g.engine.mocap(s["sim"]))
+        return g.renderer.render(q, mp, mq)
+
     def _route(self, g: Group, s: dict, verdicts, plans):
         w = g.w
         c = s["c"]
@@ -581,8 +599,17 @@ class Factory:
         got = np.zeros(w, bool)
         truth = np.asarray(c["hold"]) >= predicates.HOLD_STEPS
         nsub_now = np.asarray(c["nsub"])
+        phase_v = np.asarray(s["fsm"].phase)
         for wi, v in verdicts:
             done[wi], ok[wi], got[wi] = True, v.verdict, v.received
+            # Label quality: every subtask verdict against the held predicate, per task and phase.
+            cm = self.confusion.setdefault(g.task.id, {}).setdefault(
+                "forward" if phase_v[wi] == fsm_lib.B_FORWARD else "reverse",
+                {"tp": 0, "fp": 0, "fn": 0, "tn": 0, "no_verdict": 0})
+            if not v.received:
+                cm["no_verdict"] += 1
+            else:
+                cm[("t" if bool(v.verdict) == bool(truth[wi]) else "f") + ("p" if v.verdict else "n")] += 1
             p = s["pending"][wi]
             if p is not None:
                 p.verdicts.append({"question": v.question, "answer": v.answer, "verdict": bool(v.verdict),
@@ -739,6 +766,9 @@ class Factory:
         # Remember where each world's forward plan started (for anchors) and drop old chunks.
         for wi in new_forward:
             s.setdefault("fwd_start_chunk", {})[wi] = s["chunk"]
+        if new_forward and self.planner.needs_images:   # VQA compares the final image with this one
+            for wi, im in zip(new_forward, self._render(g, s, np.array(new_forward)).rgb):
+                s["init_image"][int(wi)] = im
         keep = [p.start_chunk for p in s["pending"] if p is not None]
         keep += [p.start_chunk for p, _ in s.get("fwd_done", {}).values()]
         keep += list(s.get("fwd_start_chunk", {}).values())
@@ -843,6 +873,7 @@ class Factory:
             "time_by_phase_s": {k: round(v, 2) for k, v in self.timing.items()} | {"writing": round(self.writer.write_s, 2)},
             "planner": self.planner.summary() if hasattr(self.planner, "summary") else {},
             "vqa_checks": self.counts["vqa_checks"], "plan_requests": self.counts["plan_requests"],
+            "verdict_confusion": self.confusion,
             "bytes_written": self.writer.bytes, "interrupted": interrupted,
             "resumed": None if self.recovery is None else {**self.writer.resume_counts,
                                                            "recovery": self.recovery.report()},

@@ -29,6 +29,7 @@ VERBS = {
     "inspect": ("radar_mjx.commands.inspect", "InspectConfig"),
     "library": ("radar_mjx.commands.library", "LibraryConfig"),
     "view": ("radar_mjx.commands.view", "ViewConfig"),
+    "train-policy": ("radar_mjx.commands.train_policy", "TrainPolicyConfig"),
     "replay": ("radar_mjx.commands.replay", "ReplayConfig"),
     "runs": ("radar_mjx.commands.runs", "RunsConfig"),
 }

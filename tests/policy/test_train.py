@@ -81,3 +81,34 @@ def test_checkpoint_round_trip_shards_and_bf16(tmp_path):
     assert back["opt"]["mu"]["a"].dtype.name == "bfloat16"
     np.testing.assert_allclose(back["opt"]["mu"]["a"].astype(np.float32), tree["opt"]["mu"]["a"], rtol=1e-2)
     assert checkpoint.latest(tmp_path) == path
+
+
+def test_train_policy_command_trains_resumes_and_ships(tmp_path, bank_path, monkeypatch, capsys):
+    """`radar-mjx train-policy` (same tiny shapes as above, so no new compile): trains to --steps,
+    writes a checkpoint and weights, and --ship installs the weights where GNNExecutor looks."""
+    from radar_mjx import cli
+    from radar_mjx.policy import executor
+
+    shipped = tmp_path / "assets" / "ip_s.npz"
+    shipped.parent.mkdir()
+    monkeypatch.setattr(executor, "DEFAULT_WEIGHTS", shipped)
+    args = ["train-policy", "--ckpt-dir", str(tmp_path / "run"), "--model", "tiny", "--compute-dtype", "float32",
+            "--mesh-bank", bank_path, "--tasks-per-step", "1", "--samples-per-task", "2", "--t-max", "64",
+            "--pretrain-steps", "0", "--pretrain-batch", "2", "--pretrain-queries", "32", "--steps-per-call", "25",
+            "--eval-tasks", "0", "--moments-dtype", "float32", "--time-budget-s", "600", "--ckpt-every-s", "1e9",
+            "--steps", "25", "--ship"]
+    assert cli.main(args) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out["done"] and out["step"] == 25 and out["shipped"] == str(shipped)
+    params, cfg_d, meta = checkpoint.load_weights(shipped)
+    assert meta["policy_steps"] == 25 and cfg_d["n_points"] > 0
+    ex = executor.GNNExecutor.from_weights()          # the shipped file is the default now
+    assert ex.cfg.n_points == cfg_d["n_points"]
+
+
+def test_train_policy_command_rejects_bad_flags_with_exit_2(tmp_path, capsys):
+    from radar_mjx import cli
+
+    assert cli.main(["train-policy", "--ckpt-dir", str(tmp_path / "x"), "--real-frac", "0.5"]) == 2
+    assert "--real-demos" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()

@@ -17,19 +17,12 @@ from mcap.reader import make_reader
 from radar_mjx import cli
 from radar_mjx.datasets.episode import read_episode
 
-ARGS = ["--worlds", "2", "--task", "container_block", "--episodes", "2", "--duration", "240", "--no-progress"]
+from factory_common import ARGS  # the reference run `run_a` is a session fixture (conftest.py)
 
 
 def _manifest(run):
     with open(os.path.join(run, "manifest.jsonl")) as f:
         return [json.loads(line) for line in f if line.strip()]
-
-
-@pytest.fixture(scope="module")
-def run_a(tmp_path_factory):
-    out = str(tmp_path_factory.mktemp("runs") / "a")
-    assert cli.main(["generate", *ARGS, "--out", out]) == 0
-    return out
 
 
 def test_generate_stores_dual_episodes(run_a):

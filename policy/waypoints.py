@@ -47,6 +47,8 @@ def select(poses: jax.Array, grips: jax.Array, length: jax.Array, n: int = 10, *
         mind = jnp.minimum(mind, jnp.abs(s - s[i]))
         return (chosen, mind), i
 
-    init = (jnp.zeros((T,), bool), jnp.full((T,), jnp.inf))
+    # Distances start large but finite: an infinite start would outrank the mandatory picks
+    # (1e9 - t) on the first pick and drop the last mandatory index when there are n of them.
+    init = (jnp.zeros((T,), bool), jnp.full((T,), 1e8))
     _, idx = jax.lax.scan(pick, init, None, length=n)
     return jnp.sort(idx).astype(jnp.int32)

@@ -22,6 +22,8 @@ from radar_mjx.envs import engines as engines_lib
 from radar_mjx.envs import experts, ik, kinematics, observation, predicates, scene as scene_lib, spawn
 from radar_mjx.envs.math import quat_to_mat
 from radar_mjx.envs.tasks import INITIAL, Subtask, TaskSpec
+from radar_mjx.policy import context as gnn_context
+from radar_mjx.policy.executor import GNNExecutor, Observation
 from radar_mjx.policy.retarget import DemoContext, RetargetExecutor, demo_refs
 
 NUM_POINTS = 512
@@ -82,10 +84,23 @@ def _ee(ro) -> jax.Array:
                             jnp.broadcast_to(jnp.array([0, 0, 0, 1.0]), R.shape[:-2] + (1, 4))], -2)
 
 
+def _fit_points(points, valid, n: int):
+    """[W, P, 3], [W, P] -> [W, n, 3], [W, n]: the first n valid points (the cloud is already a
+    random sample), padding kept invalid."""
+    if points.shape[1] == n:
+        return points, valid
+    idx = jax.vmap(lambda v: jax.lax.top_k(v.astype(jnp.float32) - jnp.arange(v.shape[0]) * 1e-6, n)[1])(valid)
+    return jnp.take_along_axis(points, idx[..., None], 1), jnp.take_along_axis(valid, idx, 1)
+
+
 def run_executor(task: TaskSpec, *, worlds: int, seed: int = 0, mask: bool = True, library: Library | None = None,
                  engine: str = "cpu", horizon: int = 8, demo_index: int = 0, plan: str = "forward",
-                 record: bool = False) -> EvalResult:
-    """Run the retargeting executor on `worlds` seeded worlds of `task` (forward plan)."""
+                 record: bool = False, gnn: GNNExecutor | None = None,
+                 max_calls: int | None = None) -> EvalResult:
+    """Run an executor on `worlds` seeded worlds of `task` (forward plan): the retargeting
+    executor, or the graph-diffusion policy when `gnn` is given (its context: cfg.n_demos library
+    demos of the subtask's skill; its horizon replaces `horizon`). max_calls caps the executor
+    calls per subtask (default: the demo's duration plus slack)."""
     lib = library or Library.load()
     m, info, _ = scene_lib.build_scene(task.objects)
     eng = engines_lib.make_engine(engine, m, worlds)
@@ -94,6 +109,8 @@ def run_executor(task: TaskSpec, *, worlds: int, seed: int = 0, mask: bool = Tru
     all_ids = jnp.arange(1, len(task.objects) + 1, dtype=jnp.int32)
     names = [o.name for o in task.objects]
     ex = RetargetExecutor(horizon=horizon)
+    if gnn is not None:
+        horizon = gnn.cfg.horizon
 
     qpos, mpos, mquat = spawn.initial_state(task, info, spawn.sample_layouts(task, spawn.world_keys(seed, worlds)))
     ctrl0 = np.zeros((worlds, m.nu))
@@ -130,6 +147,12 @@ def run_executor(task: TaskSpec, *, worlds: int, seed: int = 0, mask: bool = Tru
         demo_id = pick_demo(lib, task, sub, demo_index)
         demos.append(demo_id)
         ctx = demo_context(lib, demo_id, worlds, mask=mask)
+        if gnn is not None:   # N demos of the skill, clouds masked like the observation
+            ids = [pick_demo(lib, task, sub, demo_index + i) for i in range(gnn.cfg.n_demos)]
+            eps = [lib.episode(i) for i in dict.fromkeys(ids)]
+            gctx = gnn_context.demo_context(eps, gnn.cfg, ids=None if mask else tuple(range(1, len(names) + 1)))
+            gnn.begin(gctx, worlds)
+            grip_now = jnp.ones(worlds)
         obj_id = names.index(sub.obj) + 1
         dest_id = 0 if sub.dest in (INITIAL, "") else names.index(sub.dest) + 1
         rel = jnp.array([obj_id, dest_id] + [0] * (len(names) - 2), jnp.int32)[:max(2, len(names))]
@@ -147,18 +170,28 @@ def run_executor(task: TaskSpec, *, worlds: int, seed: int = 0, mask: bool = Tru
         if not mask:  # whole scene: every valid point counts as the reference
             cloud = cloud._replace(object_id=jnp.where(cloud.valid, -1, 0))
         ro = predicates.readout(info, sd)
-        state = ex.begin(ctx, _ee(ro), (cloud.points, cloud.object_id, cloud.valid), oid, did, anchor)
+        if gnn is None:
+            state = ex.begin(ctx, _ee(ro), (cloud.points, cloud.object_id, cloud.valid), oid, did, anchor)
         t_end = float(np.max(np.asarray(ctx.t[:, -1])))
-        max_calls = int(np.ceil((t_end + 2.0) / (horizon * scene_lib.CTRL_DT_S))) + 8
+        n_calls = int(np.ceil((t_end + 2.0) / (horizon * scene_lib.CTRL_DT_S))) + 8
+        if max_calls is not None:
+            n_calls = min(n_calls, max_calls)
         holds = jax.jit(lambda ro, init: predicates.subtask_holds(task, info, sub, ro, init) & predicates.settled(info, ro))
         done = np.zeros(worlds, bool)
-        for call in range(max_calls):
+        for call in range(n_calls):
             cloud = observe(sd, jax.random.fold_in(key, 1000 * si + call), relevant)
             if not mask:
                 cloud = cloud._replace(object_id=jnp.where(cloud.valid, -1, 0))
             ro = predicates.readout(info, sd)
-            state, targets, grips, dn = ex.act(state, _ee(ro), (cloud.points, cloud.object_id, cloud.valid),
-                                               oid, did, anchor)
+            if gnn is not None:
+                pts, ok_pts = _fit_points(cloud.points, cloud.valid & (cloud.object_id != 0), gnn.cfg.n_points)
+                targets, g_pm, dn = gnn.act(Observation(pts, ok_pts, _ee(ro), grip_now),
+                                            jax.random.fold_in(key, 10 ** 6 + 1000 * si + call))
+                grip_now = g_pm[:, -1]
+                grips = jnp.asarray(gnn_context.grip_cmd(g_pm))
+            else:
+                state, targets, grips, dn = ex.act(state, _ee(ro), (cloud.points, cloud.object_id, cloud.valid),
+                                                   oid, did, anchor)
             for j in range(horizon):
                 q_cmd, ctrl = track(q_cmd, targets[:, j], grips[:, j])
                 sim = eng.step(sim, np.asarray(ctrl), scene_lib.N_SUBSTEPS)
@@ -181,5 +214,5 @@ def run_executor(task: TaskSpec, *, worlds: int, seed: int = 0, mask: bool = Tru
     final = np.asarray(predicates.plan_holds(task, info, steps_plan, predicates.readout(info, sd), init_ro))
     finite = np.asarray(eng.is_finite(sim))
     fwd = ok.all(1) & final & finite
-    return EvalResult(task=task.id, executor="retarget", mask=mask, seed=seed, forward=fwd, subtasks=ok,
+    return EvalResult(task=task.id, executor="gnn" if gnn is not None else "retarget", mask=mask, seed=seed, forward=fwd, subtasks=ok,
                       demos=demos, wall_s=time.perf_counter() - t0, trace=trace)

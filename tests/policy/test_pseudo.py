@@ -82,3 +82,12 @@ def test_waypoints_keep_start_end_and_toggles():
     assert idx.shape == (10,) and np.all(np.diff(idx) >= 0)
     assert {0, n - 1, 12, 30} <= set(idx.tolist()) and idx.max() < n
     assert len(set(idx.tolist())) == 10  # spread: no repeats when the demo is long enough
+
+
+def test_waypoints_keep_every_mandatory_index_when_they_fill_all_slots():
+    """With exactly n mandatory indices (start, end, n - 2 grip changes) all of them are chosen:
+    the spread picks must never outrank a mandatory one (they did on the first pick once)."""
+    poses = jax.vmap(lambda i: geo.translation(jnp.array([0.01 * i, 0.0, 0.0])))(jnp.arange(200.0))
+    grips = jnp.where((jnp.arange(200) >= 44) & (jnp.arange(200) < 119), -1.0, 1.0)
+    idx = np.asarray(waypoints.select(poses, grips, jnp.array(179), 4))
+    assert idx.tolist() == [0, 44, 119, 178]

@@ -66,8 +66,6 @@ NUM_POINTS = 512           # observed cloud size
 SETTLE_STEPS = 45          # 0.9 s after the executor is done: the goal must hold for the last HOLD_STEPS
 SUBTASK_SLACK_S = 8.0      # a subtask times out this long after its demo's duration
 OUT_OF_BOUNDS = 1.5        # m from the robot base: an object this far is a physics failure
-GNN_WEIGHTS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "policy", "weights",
-                           "ip_small.npz")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -141,9 +139,10 @@ class FactoryConfig:
         if self.vlm != "scene-oracle" and (self.vqa_false_positive or self.vqa_false_negative):
             raise UsageError("--vqa-false-positive/--vqa-false-negative only apply to --vlm scene-oracle")
         if self.executor == "gnn":
-            if not os.path.exists(GNN_WEIGHTS):
-                raise UsageError("--executor gnn: no trained policy weights are shipped in this build; "
-                                 "use --executor retarget (or train them with `radar-mjx train-policy`)")
+            # The factory tick runs the retargeting executor only; never run it under the GNN's name.
+            raise UsageError("--executor gnn: the factory does not run the graph-diffusion policy yet (no trained "
+                             "weights ship, and its tick is wired to the retargeting executor); use --executor "
+                             "retarget. The policy runs closed-loop in benchmarks/policy_eval.py")
 
     def task_ids(self) -> tuple[str, ...]:
         return tasks_lib.TASK_IDS if self.task == "all" else tuple(t.strip() for t in self.task.split(",") if t.strip())

@@ -82,3 +82,11 @@ def test_experts_prints_rates(capsys):
     s = _last_json(capsys.readouterr().out)
     assert s["task"] == "push_block" and s["rollouts"] == 2
     assert 0.0 <= s["forward_success"] <= 1.0 and 0.0 <= s["reverse_success"] <= 1.0
+
+
+def test_generate_executor_gnn_refuses_until_the_factory_runs_it(capsys, tmp_path):
+    """`--executor gnn` exits 2 with the reason; it never runs the retargeting executor under the GNN's name."""
+    out = tmp_path / "run"
+    assert cli.main(["generate", "--worlds", "2", "--executor", "gnn", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "--executor gnn" in err and "retarget" in err and not out.exists()

@@ -87,6 +87,6 @@ def test_experts_prints_rates(capsys):
 def test_generate_executor_gnn_refuses_until_the_factory_runs_it(capsys, tmp_path):
     """`--executor gnn` exits 2 with the reason; it never runs the retargeting executor under the GNN's name."""
     out = tmp_path / "run"
-    assert cli.main(["generate", "--worlds", "2", "--executor", "gnn", "--out", str(out)]) == 2
+    assert cli.main(["generate", "--worlds", "2", "--task", "push_block", "--executor", "gnn", "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert "--executor gnn" in err and "retarget" in err and not out.exists()

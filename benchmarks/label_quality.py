@@ -1,6 +1,6 @@
 """Label quality: VQA verdicts against the held ground-truth predicate, with and without the gate.
 
-    python benchmarks/label_quality.py                                  # the default grid (~13 min, 2 cores)
+    python benchmarks/label_quality.py                                  # the default grid (~15 min, 2 cores)
     python benchmarks/label_quality.py --rates 0,0.05,0.2 --tasks container_block,push_block --worlds 6
 
 For every VQA error rate r (the scene-oracle answers wrongly with probability r, both ways:
@@ -34,6 +34,8 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 
 
 def _jsonl(path):
+    if not os.path.exists(path):      # a run that stored nothing has no manifest
+        return []
     with open(path) as f:
         return [json.loads(line) for line in f if line.strip()]
 
@@ -66,11 +68,11 @@ def measure(run_dir: str) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rates", default="0,0.05,0.2", help="VQA error rates (comma-separated)")
-    # Tasks where the retargeting executor fails now and then (RESULTS.md: 0.91, 0.90, 0.69), so that ground
+    # Tasks where the retargeting executor fails now and then (RESULTS.md: 0.91 and 0.69), so that ground
     # truth is sometimes false and a false success is possible at all.
-    ap.add_argument("--tasks", default="push_block,container_laptop,push_stack_blocks")
-    ap.add_argument("--worlds", type=int, default=9)
-    ap.add_argument("--duration", type=float, default=100.0, help="wall seconds per run, compile included")
+    ap.add_argument("--tasks", default="push_block,push_stack_blocks")
+    ap.add_argument("--worlds", type=int, default=8)
+    ap.add_argument("--duration", type=float, default=140.0, help="wall seconds per run, compile included")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default=os.path.join(HERE, "results", "label_quality_cpu.json"))
     a = ap.parse_args()

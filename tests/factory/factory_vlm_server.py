@@ -12,7 +12,9 @@ requests (seeded draw per request) that get it instead of a good answer:
     hallucinated  plan stage: the forward step moves object o9 (not in the scene)
     not_lifo      plan stage: the reverse plan does not undo the forward plan
 
-`disappear_after=N`: the server closes its socket after N requests (connections refused after).
+`schedule` maps a stage to a list of fault kinds (None = a good answer) cycled over that stage's
+requests, for runs that must see every kind early. `disappear_after=N`: the server closes its
+socket after N requests (connections refused after).
 """
 
 from __future__ import annotations
@@ -47,7 +49,8 @@ PLAN = {"task": {"task_id": "container_block", "instruction": "put the red cube 
 HALLUCINATED = json.loads(json.dumps(PLAN))
 HALLUCINATED["forward"][0]["obj"] = "o9"
 NOT_LIFO = json.loads(json.dumps(PLAN))
-NOT_LIFO["reverse"] = [_step("pick_place", "o3", "initial", ["o3"], "put the blue cup back")]
+NOT_LIFO["reverse"] = [_step("pick_place", "o3", "initial", ["o3"], "put the blue cup back",
+                             "pick_place-container_block-reverse0-s100w0")]
 
 GOOD = {"grounding": json.dumps(GROUNDING), "plan": json.dumps(PLAN),
         "vqa_question": json.dumps({"question": "Is the red cube inside the container?"}),
@@ -65,9 +68,11 @@ def _completion(text):
 class FaultyServer:
     """The server; `injected[kind]` counts faults sent, `requests` counts all requests."""
 
-    def __init__(self, faults: dict[str, float] | None = None, *, seed: int = 0, stall_s: float = 1.5,
-                 disappear_after: int | None = None):
+    def __init__(self, faults: dict[str, float] | None = None, *, schedule: dict[str, list] | None = None,
+                 seed: int = 0, stall_s: float = 1.5, disappear_after: int | None = None):
         self.faults = dict(faults or {})
+        self.schedule = dict(schedule or {})
+        self.stage_n: dict[str, int] = {}
         self.rng = random.Random(seed)
         self.stall_s = stall_s
         self.disappear_after = disappear_after
@@ -87,6 +92,9 @@ class FaultyServer:
                 body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
                 stage = body["response_format"]["json_schema"]["name"]
                 status, text, delay = srv._answer(stage)
+                if srv.gone.is_set():       # gone: kept-alive connections die too, with no reply
+                    self.close_connection = True
+                    return
                 time.sleep(delay)
                 payload = json.dumps(_completion(text) if status == 200 else {"error": {"message": text}}).encode()
                 try:
@@ -110,7 +118,11 @@ class FaultyServer:
             self.requests += 1
             n = self.requests
             kind = None
-            for k, rate in self.faults.items():
+            k_stage = self.stage_n.get(stage, 0)
+            self.stage_n[stage] = k_stage + 1
+            if stage in self.schedule:
+                kind = self.schedule[stage][k_stage % len(self.schedule[stage])]
+            for k, rate in self.faults.items() if kind is None else ():
                 if (k not in PLAN_ONLY or stage == "plan") and self.rng.random() < rate:
                     kind = k
                     break

@@ -1,13 +1,15 @@
 """Whole `generate` runs against a faulty OpenAI-compatible server on 127.0.0.1 (factory_vlm_server.py).
 
 Every fault kind is injected in one run (5xx, timeouts, malformed and truncated JSON, hallucinated
-objects, non-LIFO plans), a second run loses its server mid-run. Both must end normally (exit 0),
+objects, non-LIFO plans) on a fixed schedule, a second run loses its server mid-run. Both must end normally (exit 0),
 count the faults as reasons, store no episode on a verdict that was not received, and leave the
 manifest equal to the files on disk.
 """
 
 import json
 import os
+import signal
+import threading
 
 import pytest
 from factory_common import assert_consistent, manifest
@@ -18,12 +20,13 @@ from radar_mjx.datasets.episode import read_episode
 
 pytest.importorskip("openai")
 
-ARGS = ["--worlds", "2", "--task", "container_block", "--episodes", "0", "--no-progress", "--vlm", "openai",
+ARGS = ["--worlds", "2", "--task", "container_block", "--no-progress", "--vlm", "openai",
         "--vlm-model", "test-vlm", "--vlm-timeout-s", "0.4"]
 
 
-def _run(srv, out, duration_s):
-    rc = cli.main(["generate", *ARGS, "--vlm-url", srv.url, "--duration", str(duration_s), "--out", out])
+def _run(srv, out, duration_s, episodes=0):
+    rc = cli.main(["generate", *ARGS, "--vlm-url", srv.url, "--duration", str(duration_s), "--episodes", str(episodes),
+                   "--out", out])
     with open(os.path.join(out, "summary.json")) as f:
         return rc, json.load(f)
 
@@ -45,33 +48,50 @@ def _stored_on_received_verdicts_only(out):
         assert r["vqa_received"] and all(v["received"] for v in ep.meta["subtask_vqa"])
 
 
+# Plan requests cycle through every kind (then two good ones), the other stages get one fault in four.
+SCHEDULE = {"plan": ["hallucinated", "not_lifo", "5xx", "malformed", "truncated", "timeout", None, None],
+            **{st: ["5xx", None, "truncated", None, "timeout", None, "malformed", None]
+               for st in ("grounding", "vqa_question", "vqa_answer", "decision")}}
+
+
 def test_every_fault_kind_in_one_run_never_crashes(tmp_path):
-    srv = FaultyServer({k: 0.12 for k in KINDS}, seed=1, stall_s=1.0)
+    srv = FaultyServer(schedule=SCHEDULE, stall_s=1.0)
     try:
         out = str(tmp_path / "faults")
-        rc, s = _run(srv, out, 60)
+        rc, s = _run(srv, out, 240, episodes=1)
     finally:
         srv.close()
     assert rc == 0
     assert all(srv.injected[k] > 0 for k in KINDS), srv.injected
     errs, rej = _errors(s)
-    assert errs.get("http_503", 0) > 0 and errs.get("timeout", 0) + errs.get("budget", 0) > 0, errs
+    # 503s and timeouts are absorbed by the client's bounded retries (the retry gets the next answer).
+    retries = sum(st["retries"] for st in s["planner"]["rounds"].values())
+    assert retries >= srv.injected["5xx"] + srv.injected["timeout"] - sum(errs.values()) > 0, (retries, errs)
     assert rej.get("unknown_object", 0) > 0 and rej.get("not_lifo", 0) > 0, rej
     assert sum(rej.values()) > rej["unknown_object"] + rej["not_lifo"]    # malformed / truncated JSON refused
-    assert s["episodes_stored"] >= 1          # the run still makes data
+    assert s["episodes_stored"] >= 1          # the run still makes data (and stops at --episodes 1)
     assert_consistent(out)
     _stored_on_received_verdicts_only(out)
 
 
 def test_server_disappearing_mid_run_never_crashes(tmp_path):
+    """The server dies after 12 requests (mid-reverse); 8 s later the run is stopped with Ctrl-C (SIGINT,
+    handled by the factory), so the test does not depend on how fast this machine compiles."""
     srv = FaultyServer({}, disappear_after=12)
     out = str(tmp_path / "gone")
+    done = threading.Event()
+
+    def stop_later():
+        if srv.gone.wait(timeout=250) and not done.wait(timeout=8):
+            os.kill(os.getpid(), signal.SIGINT)
+    threading.Thread(target=stop_later, daemon=True).start()
     try:
-        rc, s = _run(srv, out, 35)
+        rc, s = _run(srv, out, 300)
     finally:
+        done.set()
         if not srv.gone.is_set():
             srv.close()
-    assert rc == 0 and srv.gone.is_set()
+    assert rc == 0 and srv.gone.is_set() and s["interrupted"] is True
     errs, _ = _errors(s)
     assert errs.get("connection", 0) > 0, errs
     assert s["failures"]["plan_rejected"] + s["failures"]["vlm_no_verdict"] > 0

@@ -32,11 +32,10 @@ class InspectConfig:
 
 
 def load_manifest(run: str) -> list[dict]:
-    path = os.path.join(run, "manifest.jsonl")
-    if not os.path.exists(path):
-        return []
-    with open(path) as f:
-        return [json.loads(line) for line in f if line.strip()]
+    """Manifest rows; a torn last line (a killed run, not yet resumed or repaired) is left out."""
+    from radar_mjx.ledger import read_jsonl
+
+    return read_jsonl(os.path.join(run, "manifest.jsonl"))[0]
 
 
 def run(cfg: InspectConfig) -> dict:

@@ -1,6 +1,5 @@
 """Helpers of the factory tests (a uniquely named module: `conftest` names collide across folders)."""
 
-import json
 import os
 
 from radar_mjx.datasets.episode import read_episode

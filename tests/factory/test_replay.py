@@ -3,7 +3,6 @@
 import json
 import os
 
-import numpy as np
 from factory_common import manifest
 
 from radar_mjx import cli

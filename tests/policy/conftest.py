@@ -1,29 +1,14 @@
 """Shared fixtures of the policy tests: a tiny config, a tiny mesh bank, tiny params.
 
-Compile time dominates these tests on a CPU (the programs are big, the data tiny), so when this
-conftest is the first to touch JAX it asks XLA's CPU backend for its cheapest code generation
-(`--xla_backend_optimization_level=0`: ~3x faster compiles, slower kernels, no change in results
-beyond float reassociation). If JAX is already initialised (a full-suite run), it changes nothing.
+XLA's cheapest CPU code generation is set for the whole suite in tests/conftest.py.
 """
 
 from __future__ import annotations
 
-import os
+import jax
+import pytest
 
-if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
-    try:
-        from jax._src import xla_bridge as _xb
-
-        _ready = bool(getattr(_xb, "_backends", {}))
-    except Exception:  # private API moved: leave the flags alone
-        _ready = True
-    if not _ready:
-        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
-
-import jax  # noqa: E402
-import pytest  # noqa: E402
-
-from radar_mjx.policy import config, meshes, model, pseudo  # noqa: E402
+from radar_mjx.policy import config, meshes, model, pseudo
 
 
 @pytest.fixture(scope="session")

@@ -31,17 +31,15 @@ from _common import environment, write_json
 def raw_physics(task_id: str, engine_name: str, w: int, steps: int, seed: int) -> float:
     import jax
     import jax.numpy as jnp
-    import numpy as np
 
     from radar_mjx.envs import engines, scene, spawn, tasks
 
     t = tasks.get_task(task_id)
     m, info, _ = scene.build_scene(t.objects)
     eng = engines.make_engine(engine_name, m, w)
-    qpos, mpos, mquat = spawn.initial_state(t, info, spawn.sample_layouts(t, spawn.world_keys(seed, w)))
-    ctrl = np.zeros((w, m.nu))
-    ctrl[:, :7], ctrl[:, 7] = scene.Q_HOME, scene.GRIPPER_OPEN
-    sim = eng.reset(engines.SimInit(qpos=qpos, mocap_pos=mpos, mocap_quat=mquat, ctrl=ctrl))
+    init = spawn.seeded_init(t, info, spawn.world_keys(seed, w))
+    ctrl = init.ctrl
+    sim = eng.reset(init)
     u = jnp.asarray(ctrl) if engine_name == "mjx" else ctrl
     for _ in range(3):
         sim = eng.step(sim, u, scene.N_SUBSTEPS)

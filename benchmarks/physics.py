@@ -40,11 +40,8 @@ def bench_task(tid: str, engine_name: str, w: int, steps: int, seed: int) -> dic
     t = tasks.get_task(tid)
     m, info, _ = scene.build_scene(t.objects)
     eng = engines.make_engine(engine_name, m, w)
-    qpos, mpos, mquat = spawn.initial_state(t, info, spawn.sample_layouts(t, spawn.world_keys(seed, w)))
-    ctrl = np.zeros((w, m.nu))
-    ctrl[:, :7] = scene.Q_HOME
-    ctrl[:, 7] = scene.GRIPPER_OPEN
-    init = engines.SimInit(qpos=qpos, mocap_pos=mpos, mocap_quat=mquat, ctrl=ctrl)
+    init = spawn.seeded_init(t, info, spawn.world_keys(seed, w))
+    ctrl = init.ctrl
     ctrl_dev = jnp.asarray(ctrl) if engine_name == "mjx" else ctrl
 
     t0 = time.perf_counter()

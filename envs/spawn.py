@@ -146,3 +146,18 @@ def initial_state(task: TaskSpec, info: scene_lib.SceneInfo, layout: Layout):
     for name, adr in info.hinge_qadr.items():
         qpos[:, adr] = task.lid_init
     return qpos, mpos, mquat
+
+
+def home_ctrl(nu: int, worlds: int) -> np.ndarray:
+    """Controls [W, nu] that hold the arm at Q_HOME with the gripper open."""
+    ctrl = np.zeros((worlds, nu))
+    ctrl[:, :7], ctrl[:, 7] = scene_lib.Q_HOME, scene_lib.GRIPPER_OPEN
+    return ctrl
+
+
+def seeded_init(task: TaskSpec, info: scene_lib.SceneInfo, keys: jax.Array):
+    """An engines.SimInit for one seeded layout per world key [W]: spawn poses, home controls."""
+    from radar_mjx.envs.engines import SimInit   # engines imports mujoco; spawn stays light
+
+    qpos, mpos, mquat = initial_state(task, info, sample_layouts(task, keys))
+    return SimInit(qpos=qpos, mocap_pos=mpos, mocap_quat=mquat, ctrl=home_ctrl(info.nu, qpos.shape[0]))

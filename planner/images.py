@@ -14,7 +14,6 @@ from __future__ import annotations
 import base64
 import dataclasses
 import io
-import os
 
 from radar_mjx import headless  # noqa: E402
 

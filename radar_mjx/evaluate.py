@@ -112,11 +112,10 @@ def run_executor(task: TaskSpec, *, worlds: int, seed: int = 0, mask: bool = Tru
     if gnn is not None:
         horizon = gnn.cfg.horizon
 
-    qpos, mpos, mquat = spawn.initial_state(task, info, spawn.sample_layouts(task, spawn.world_keys(seed, worlds)))
-    ctrl0 = np.zeros((worlds, m.nu))
-    ctrl0[:, :7], ctrl0[:, 7] = scene_lib.Q_HOME, scene_lib.GRIPPER_OPEN
+    init = spawn.seeded_init(task, info, spawn.world_keys(seed, worlds))
+    ctrl0 = init.ctrl
     t0 = time.perf_counter()
-    sim = eng.reset(engines_lib.SimInit(qpos=qpos, mocap_pos=mpos, mocap_quat=mquat, ctrl=ctrl0))
+    sim = eng.reset(init)
     for _ in range(10):
         sim = eng.step(sim, ctrl0, scene_lib.N_SUBSTEPS)
     sd = jnp.asarray(eng.sensordata(sim))

@@ -32,7 +32,10 @@ def grip_cmd(grip: np.ndarray) -> np.ndarray:
 
 
 def relevant_ids(ep) -> tuple[int, ...]:
-    """Object ids a demo's subtask attends to (the point-cloud mask): its object and destination."""
+    """Object ids an episode attends to (its point-cloud mask): `relevant_ids` of the metadata
+    (library demos and factory episodes), else the subtask's object and destination."""
+    if ep.meta.get("relevant_ids"):
+        return tuple(int(i) for i in ep.meta["relevant_ids"] if int(i) > 0)
     sub = ep.meta["subtask"]
     return tuple(int(i) for i in (sub["obj_id"], sub.get("dest_id", 0)) if int(i) > 0)
 

@@ -74,6 +74,83 @@ def respace_indices(poses: np.ndarray, grips: np.ndarray, trans_step_m: float = 
     return np.asarray(keep, np.int32)
 
 
+def from_episodes(episodes, cfg: IPConfig, *, t_max: int = 256, seed: int = 0) -> dict:
+    """Recorded episodes (library demos, factory episodes) -> a demo set (the layout above).
+
+    Each episode is re-spaced to ~1 cm / 3 deg steps (`respace_indices`) and truncated to t_max;
+    each kept step gets the subtask's object and destination points of the stored cloud nearest
+    it (cfg.n_points, padding invalid). Episodes with the same skills and relevant object kinds
+    share a `task` id, so their context is drawn from each other as in training.
+    """
+    from radar_mjx.policy import context   # grip conventions, relevant ids
+
+    episodes = list(episodes)
+    if not episodes:
+        raise ValueError("from_episodes needs at least one episode")
+    rng = np.random.default_rng(seed)
+    P, D = cfg.n_points, len(episodes)
+    out = {"points": np.zeros((D, t_max, P, 3), np.float16), "valid": np.zeros((D, t_max, P), bool),
+           "poses": np.tile(np.eye(4, dtype=np.float32), (D, t_max, 1, 1)), "grips": np.ones((D, t_max), np.float32),
+           "length": np.zeros(D, np.int32), "task": np.zeros(D, np.int32)}
+    kinds: dict = {}
+    for d, ep in enumerate(episodes):
+        objs = {o.get("id"): o.get("kind") for o in ep.meta.get("objects", [])}
+        ids = context.relevant_ids(ep)
+        key = (tuple(ep.meta.get("skills", ())), tuple(objs.get(i) for i in ids))
+        out["task"][d] = kinds.setdefault(key, len(kinds))
+        poses = np.asarray(ep.ee_pose, np.float32)
+        grips = context.grip_pm(ep.grip_cmd)
+        idx = respace_indices(poses, grips)[:t_max]
+        near = np.abs(np.asarray(ep.points_step)[None, :] - idx[:, None]).argmin(1)
+        for i, j in enumerate(near):
+            sel = np.nonzero(np.isin(ep.point_ids[j], ids))[0]
+            if len(sel) > P:
+                sel = rng.choice(sel, P, replace=False)
+            out["points"][d, i, :len(sel)] = ep.points[j][sel]
+            out["valid"][d, i, :len(sel)] = True
+        n = len(idx)
+        out["poses"][d, :n], out["grips"][d, :n], out["length"][d] = poses[idx], grips[idx], n
+        out["poses"][d, n:], out["grips"][d, n:] = poses[idx[-1]], grips[idx[-1]]   # hold the last pose
+    return out
+
+
+def save(path, demo_set: dict) -> None:
+    """Write a demo set atomically (npz, float16 points)."""
+    import os
+
+    tmp = str(path) + ".tmp.npz"
+    np.savez_compressed(tmp, **{k: demo_set[k] for k in KEYS})
+    os.replace(tmp, path)
+
+
+def load_source(path, cfg: IPConfig, *, t_max: int = 256) -> dict:
+    """A demo set from an npz (`save`), an affordance-library folder (index.json) or a run folder
+    of factory episodes (*.mcap below it; stored episodes are validated ones)."""
+    import glob
+    import os
+
+    path = str(path)
+    if os.path.isfile(path):
+        return load(path)
+    if not os.path.isdir(path):
+        raise ValueError(f"--real-demos {path}: no such file or folder")
+    from radar_mjx.datasets.episode import read_episode
+
+    if os.path.exists(os.path.join(path, "index.json")):
+        from radar_mjx.datasets.library import Library
+
+        lib = Library.load(path)
+        eps = [lib.episode(d.id) for d in lib.list()]
+    else:
+        files = sorted(glob.glob(os.path.join(path, "**", "*.mcap"), recursive=True))
+        eps = [read_episode(f) for f in files]
+    if not eps:
+        raise ValueError(f"--real-demos {path}: no episodes found (expected a library folder or a run folder)")
+    out = from_episodes(eps, cfg, t_max=t_max)
+    out["points"] = out["points"].astype(np.float32)
+    return out
+
+
 def to_device(demo_set: dict) -> dict:
     """jnp arrays of a demo set (for passing into a jitted training step)."""
     return {k: jnp.asarray(v) for k, v in demo_set.items()}

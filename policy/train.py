@@ -64,7 +64,8 @@ class TrainConfig:
     t_max: int = 256
     """Pseudo-demo trajectory buffer (steps)."""
     real_demos: str = ""
-    """Optional demo-set npz (see policy/demos.py) mixed into every batch."""
+    """Optional real demos mixed into every batch: a demo-set npz (policy/demos.py), an
+    affordance-library folder, or a run folder of factory episodes."""
     real_frac: float = 0.0
     """Fraction of each batch's tasks drawn from --real-demos."""
     # --- encoder pretraining ---
@@ -352,7 +353,7 @@ def train(tc: TrainConfig) -> dict:
     bank = pseudo.bank_to_device(bank_np)
     bank_q = {"queries": jnp.asarray(bank_np["queries"], jnp.float32), "occ": jnp.asarray(bank_np["occ"])}
     n_real = int(round(tc.real_frac * tc.tasks_per_step)) if tc.real_demos else 0
-    real = demos.to_device(demos.load(tc.real_demos)) if n_real else {}
+    real = demos.to_device(demos.load_source(tc.real_demos, cfg, t_max=tc.t_max)) if n_real else {}
 
     last = checkpoint.latest(ckdir)
     if last:

@@ -45,3 +45,38 @@ def test_sample_batch_layout_and_targets(tiny_cfg):
     assert np.all(np.diff(dx, axis=-1) >= -1e-6)
     np.testing.assert_allclose(b["T_gt"][..., :3, :3], np.broadcast_to(np.eye(3), b["T_gt"].shape[:-2] + (3, 3)),
                                atol=1e-6)
+
+
+def test_library_episodes_become_a_demo_set_training_can_sample(tiny_cfg, tmp_path):
+    """The shipped library -> demo set: re-spaced steps, only the relevant objects' points, demos
+    grouped by skill and object kinds; saved and loaded back identically; sampled with the same
+    layout as pseudo-demos (same D and Tn as the line set above, so no new compile)."""
+    from radar_mjx.datasets.library import Library
+    from radar_mjx.policy import context
+
+    lib = Library.load()
+    infos = lib.list()[:3]
+    eps = [lib.episode(d.id) for d in infos]
+    ds = demos.from_episodes(eps, tiny_cfg, t_max=40)
+    D, P = len(eps), tiny_cfg.n_points
+    assert ds["points"].shape == (D, 40, P, 3) and ds["valid"].shape == (D, 40, P)
+    assert np.all(ds["length"] > 1) and np.all(ds["length"] <= 40)
+    for d, ep in enumerate(eps):
+        n = int(ds["length"][d])
+        np.testing.assert_allclose(ds["poses"][d, 0], ep.ee_pose[0], atol=1e-6)
+        assert ds["valid"][d, :n].any(1).all()                    # every kept step sees its objects
+        assert set(np.unique(ds["grips"][d, :n]).tolist()) <= {-1.0, 1.0}
+        assert set(context.relevant_ids(ep)) <= {o["id"] for o in ep.meta["objects"]}
+    same = [(tuple(e.meta["skills"]), tuple(context.relevant_ids(e))) for e in eps]
+    for i in range(D):
+        for j in range(D):
+            if same[i] == same[j]:
+                assert ds["task"][i] == ds["task"][j]
+    demos.save(tmp_path / "set.npz", ds)
+    back = demos.load(tmp_path / "set.npz")
+    np.testing.assert_array_equal(back["valid"], ds["valid"])
+    np.testing.assert_allclose(back["points"], ds["points"].astype(np.float32))
+    real = demos.to_device(demos.load_source(tmp_path / "set.npz", tiny_cfg))
+    b = jax.jit(lambda k: demos.sample_batch(k, real, 2, tiny_cfg, samples_per_task=2, p_recover=0.0,
+                                             p_flip=0.0))(jax.random.PRNGKey(0))
+    assert np.isfinite(np.asarray(b["T_gt"])).all() and b["cur"]["points"].shape == (2, 2, P, 3)

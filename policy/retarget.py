@@ -14,7 +14,12 @@ in free space) the executor estimates the rigid transform from the demo's refere
 at that waypoint to the current one: centroid alignment, a coarse-to-fine yaw search over a
 symmetric chamfer score, then translation refinement by nearest neighbours (ICP-style).
 Waypoints are mapped with that transform and tracked with a minimum-jerk time law at the
-demo's timing. After a grasp the object's offset in the hand is measured from the cloud and
+demo's timing. The parallel gripper is
+symmetric under a half turn about its z axis, so at begin the executor takes whichever of the
+demo's hand orientation and its half turn needs the smaller wrist turn from the current hand
+(a ~180 deg turn drives the last joint into its limit and the arm stalls there). A push pair
+whose object is already near its destination keeps its previous rotation (the direction
+between two nearby centroids is noise). After a grasp the object's offset in the hand is measured from the cloud and
 corrected, so the object (not the hand) lands where the demo put it.
 
 Everything is batched over worlds with fixed shapes and jit-compiled; frames are world,
@@ -39,6 +44,7 @@ YAW_FINE = 11            # +-5 deg at 1 deg, on all points
 COARSE_POINTS = 48
 ICP_ITERS = 8
 YAW_PRIOR = 0.003        # m of chamfer per rad of |yaw|: among near-ties (symmetric objects) prefer small turns
+PAIR_MIN_DIST = 0.03    # m: below this object->destination distance a push direction is noise
 BIG = 1e3
 
 
@@ -68,13 +74,17 @@ class DemoContext:
 class RetargetState:
     """Per-world executor state: the demo, the current waypoint transform per reference
     (T_ref [W,3,4,4]: demo -> scene for obj, dest, pair), the in-hand correction [W,3],
-    the executor clock t [W] s, and the index of the last re-estimated waypoint [W]."""
+    the executor clock t [W] s, the index of the last re-estimated waypoint [W] and the
+    gripper flip [W] (True: every demo hand orientation is turned 180 deg about the TCP z
+    axis, an equivalent grasp for the symmetric parallel gripper, chosen at begin for the
+    smaller wrist turn)."""
 
     demo: DemoContext
     T_ref: jax.Array
     hand_fix: jax.Array
     clock: jax.Array
     last: jax.Array
+    flip: jax.Array
 
 
 for _cls in (DemoContext, RetargetState):
@@ -147,18 +157,24 @@ def register(src, src_ok, dst, dst_ok):
 
 
 def pair_transform(obj_src, obj_src_ok, dest_src, dest_src_ok, obj_dst, obj_dst_ok, dest_dst, dest_dst_ok,
-                   T_obj=None):
+                   T_obj=None, R_prev=None):
     """Transform [4,4] that moves the demo object onto the current one and turns the demo
     object->destination direction (xy) onto the current one (for pushes). With T_obj (the
     object's cloud registration) the object's position comes from it rather than from the
-    partial-view centroid, which shifts with the object's yaw."""
+    partial-view centroid, which shifts with the object's yaw.
+
+    Once the object is near its destination (closer than PAIR_MIN_DIST in the demo or now,
+    e.g. the retreat after the last push) that direction is centroid noise and would spin the
+    hand at random; the rotation R_prev [3,3] (the previous estimate; identity if None) is
+    kept there and only the translation follows the object."""
     a0, b0 = _centroid(obj_src, obj_src_ok), _centroid(dest_src, dest_src_ok)
     a1, b1 = _centroid(obj_dst, obj_dst_ok), _centroid(dest_dst, dest_dst_ok)
     if T_obj is not None:
         a1 = T_obj[:3, :3] @ a0 + T_obj[:3, 3]
     yaw0 = jnp.arctan2(b0[1] - a0[1], b0[0] - a0[0])
     yaw1 = jnp.arctan2(b1[1] - a1[1], b1[0] - a1[0])
-    R = _rotz(yaw1 - yaw0)
+    near = jnp.minimum(jnp.linalg.norm((b0 - a0)[:2]), jnp.linalg.norm((b1 - a1)[:2])) < PAIR_MIN_DIST
+    R = jnp.where(near, jnp.eye(3) if R_prev is None else R_prev, _rotz(yaw1 - yaw0))
     t = a1 - R @ a0
     return jnp.eye(4).at[:3, :3].set(R).at[:3, 3].set(t)
 
@@ -173,11 +189,12 @@ def _select_cloud(points, ids, valid, obj_id, n):
     return points[take], m[take]
 
 
-def _estimate(demo: DemoContext, k, ref_next, cur_obj, cur_obj_ok, cur_dest, cur_dest_ok):
+def _estimate(demo: DemoContext, k, ref_next, cur_obj, cur_obj_ok, cur_dest, cur_dest_ok, T_prev=None):
     """Transforms [3,4,4] (obj, dest, pair) from demo waypoint k to the current clouds.
 
     Only the reference used next (`ref_next`) is registered (one cloud registration per
-    world); the other rows are identity and are not used by the caller.
+    world); the other rows are identity and are not used by the caller. T_prev [3,4,4]: the
+    transforms in use (the pair keeps its rotation where the push direction is degenerate).
     """
     to_dest = ref_next == REF_DEST
     eye = jnp.eye(4)
@@ -185,7 +202,8 @@ def _estimate(demo: DemoContext, k, ref_next, cur_obj, cur_obj_ok, cur_dest, cur
     T_reg = register(pick(demo.dest_pts[k], demo.obj_pts[k]), pick(demo.dest_ok[k], demo.obj_ok[k]),
                      pick(cur_dest, cur_obj), pick(cur_dest_ok, cur_obj_ok))
     T_pair = pair_transform(demo.obj_pts[k], demo.obj_ok[k], demo.dest_pts[k], demo.dest_ok[k],
-                            cur_obj, cur_obj_ok, cur_dest, cur_dest_ok, T_obj=jnp.where(to_dest, eye, T_reg))
+                            cur_obj, cur_obj_ok, cur_dest, cur_dest_ok, T_obj=jnp.where(to_dest, eye, T_reg),
+                            R_prev=None if T_prev is None else T_prev[REF_PAIR, :3, :3])
     return jnp.stack([jnp.where(to_dest, eye, T_reg), jnp.where(to_dest, T_reg, eye), T_pair])
 
 
@@ -197,17 +215,42 @@ def _interp_pose(Ta, Tb, s):
     return jnp.eye(4).at[:3, :3].set(R).at[:3, 3].set(p)
 
 
-def _mapped(state_T_ref, hand_fix, demo: DemoContext, i):
-    """Waypoint i mapped into the scene with the transform of its reference."""
-    T = state_T_ref[demo.ref[i]] @ demo.T[i]
+_FLIP = jnp.diag(jnp.array([-1.0, -1.0, 1.0]))  # 180 deg about the TCP z axis
+
+
+def _demo_pose(demo: DemoContext, i, flip):
+    """Demo waypoint i [4,4], its hand turned 180 deg about the TCP z axis where flip."""
+    T = demo.T[i]
+    return T.at[:3, :3].set(jnp.where(flip, T[:3, :3] @ _FLIP, T[:3, :3]))
+
+
+def _mapped(state_T_ref, hand_fix, demo: DemoContext, i, flip):
+    """Waypoint i mapped into the scene with the transform of its reference (the first
+    segment too: starting it at the current hand instead was measured worse, close_box
+    0.97 -> 0.90, as that path is no longer the demo's path relative to the object and
+    clips the open lid)."""
+    T = state_T_ref[demo.ref[i]] @ _demo_pose(demo, i, flip)
     fix = jnp.where(demo.ref[i] == REF_DEST, 1.0, 0.0) * hand_fix
     return T.at[:3, 3].add(fix)
 
 
+def _rot_angle(Ra, Rb):
+    """Angle (rad) of the rotation between Ra and Rb [3,3]."""
+    c = (jnp.trace(Ra.T @ Rb) - 1.0) / 2.0
+    return jnp.arccos(jnp.clip(c, -1.0, 1.0))
+
+
 def _world_begin(demo: DemoContext, ee, cur_obj, cur_obj_ok, cur_dest, cur_dest_ok):
     T_ref = _estimate(demo, 0, demo.ref[0], cur_obj, cur_obj_ok, cur_dest, cur_dest_ok)
+    # Gripper symmetry: of the demo's hand orientation and its 180 deg turn about the TCP z
+    # axis (the same grasp for a parallel gripper), take the one whose first mapped waypoint
+    # is closer to the current hand (a 150-180 deg wrist turn leaves the IK stuck at a limit).
+    L = demo.t.shape[0]
+    i1 = jnp.minimum(1, L - 1)
+    R1 = (T_ref[demo.ref[i1]] @ demo.T[i1])[:3, :3]
+    flip = _rot_angle(ee[:3, :3], R1 @ _FLIP) < _rot_angle(ee[:3, :3], R1)
     return RetargetState(demo=demo, T_ref=T_ref, hand_fix=jnp.zeros(3), clock=jnp.zeros(()),
-                         last=jnp.zeros((), jnp.int32))
+                         last=jnp.zeros((), jnp.int32), flip=flip)
 
 
 def _world_need(st: RetargetState, dt: float):
@@ -229,7 +272,7 @@ def _world_act(st: RetargetState, ee, cur_obj, cur_obj_ok, cur_dest, cur_dest_ok
     need, k_start = _world_need(st, dt)
     ref_next = demo.ref[jnp.minimum(k_start + 1, L - 1)]
     if T_new is None:
-        T_new = _estimate(demo, k_start, ref_next, cur_obj, cur_obj_ok, cur_dest, cur_dest_ok)
+        T_new = _estimate(demo, k_start, ref_next, cur_obj, cur_obj_ok, cur_dest, cur_dest_ok, st.T_ref)
     # Only the reference used next is refreshed (the others keep their last estimate).
     use = jax.nn.one_hot(ref_next, 3, dtype=bool)
     T_ref = jnp.where((need & use)[:, None, None], T_new, st.T_ref)
@@ -239,7 +282,8 @@ def _world_act(st: RetargetState, ee, cur_obj, cur_obj_ok, cur_dest, cur_dest_ok
     c_now = _centroid(cur_obj, cur_obj_ok)
     c_demo = _centroid(demo.obj_pts[k_start], demo.obj_ok[k_start])
     off_now = c_now - ee[:3, 3]
-    off_demo = demo.T[k_start][:3, :3].T @ (c_demo - demo.T[k_start][:3, 3])
+    T_k = _demo_pose(demo, k_start, st.flip)
+    off_demo = T_k[:3, :3].T @ (c_demo - T_k[:3, 3])
     # Demo offset expressed with the current hand orientation.
     off_demo_now = ee[:3, :3] @ off_demo
     fix = jnp.where(need & to_dest & (cur_obj_ok.sum() > 3), off_demo_now - off_now, st.hand_fix)
@@ -258,8 +302,8 @@ def _world_act(st: RetargetState, ee, cur_obj, cur_obj_ok, cur_dest, cur_dest_ok
         t0, t1 = demo.t[j - 1], demo.t[j]
         s = jnp.clip((tt - t0) / jnp.maximum(t1 - t0, 1e-6), 0, 1)
         s = s * s * s * (10 - 15 * s + 6 * s * s)
-        Ta = _mapped(T_ref, fix, demo, j - 1)
-        Tb = _mapped(T_ref, fix, demo, j)
+        Ta = _mapped(T_ref, fix, demo, j - 1, st.flip)
+        Tb = _mapped(T_ref, fix, demo, j, st.flip)
         T = _interp_pose(Ta, Tb, jnp.where(tt >= demo.t[-1], 1.0, s))
         return T, demo.grip[j]
 
@@ -285,7 +329,7 @@ def batched_act(state, ee, co, co_ok, cd, cd_ok, horizon: int, dt: float):
     w = need.shape[0]
     T_new = jax.lax.cond(
         jnp.any(need),
-        lambda _: jax.vmap(_estimate)(state.demo, k, ref_next, co, co_ok, cd, cd_ok),
+        lambda _: jax.vmap(_estimate)(state.demo, k, ref_next, co, co_ok, cd, cd_ok, state.T_ref),
         lambda _: jnp.tile(jnp.eye(4), (w, 3, 1, 1)), None)
     return jax.vmap(lambda s, e, a, b, c, d, t: _world_act(s, e, a, b, c, d, horizon, dt, t))(
         state, ee, co, co_ok, cd, cd_ok, T_new)

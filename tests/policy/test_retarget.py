@@ -103,3 +103,67 @@ def test_demo_refs_by_skill():
     assert (ref == rt.REF_PAIR).all() and reest.tolist() == [True, False, False, True, False]
     ref, reest = rt.demo_refs("open_lid", g, np.zeros((8, 3)))
     assert (ref == 0).all() and reest.sum() == 1
+
+
+def _push_demo(W=1, L=4, Pd=64):
+    """A push demo: object cloud at (0.5, 0, 0), destination 0.2 m along +x, hand yaw 0."""
+    rng = np.random.default_rng(0)
+    obj = (rng.uniform(-0.02, 0.02, (Pd, 3)) + [0.5, 0.0, 0.02]).astype(np.float32)
+    dest = (rng.uniform(-0.03, 0.03, (Pd, 3)) * [1, 1, 0] + [0.7, 0.0, 0.0]).astype(np.float32)
+    wp = np.tile(np.eye(4, dtype=np.float32), (L, 1, 1))
+    wp[:, :3, :3] = np.diag([1, -1, -1])
+    wp[:, :3, 3] = [[0.3, 0.0, 0.4], [0.45, 0.0, 0.12], [0.45, 0.0, 0.02], [0.6, 0.0, 0.02]]
+    tile = lambda a: jnp.asarray(np.broadcast_to(a, (W,) + a.shape))  # noqa: E731
+    demo = rt.DemoContext(T=tile(wp), grip=tile(np.zeros(L, np.float32)), t=tile(np.arange(L, dtype=np.float32)),
+                          ref=tile(np.full(L, rt.REF_PAIR, np.int32)), reest=tile(np.array([1, 0, 0, 0], bool)),
+                          obj_pts=tile(np.stack([obj] * L)), obj_ok=tile(np.ones((L, Pd), bool)),
+                          dest_pts=tile(np.stack([dest] * L)), dest_ok=tile(np.ones((L, Pd), bool)))
+    return demo, wp, obj, dest
+
+
+def test_pair_transform_keeps_rotation_when_object_is_at_destination():
+    """Object and destination 1 cm apart: no push direction, so the previous rotation stays."""
+    _, _, obj, dest = _push_demo()
+    ok = jnp.ones(len(obj), bool)
+    R_prev = jnp.asarray(_T(0.8, (0, 0, 0))[:3, :3])
+    near = obj + np.float32([0.01, 0.0, 0.0]) - obj.mean(0) + dest.mean(0) * [1, 1, 0]
+    shift = np.float32([0.05, -0.02, 0.0])
+    T = np.asarray(rt.pair_transform(jnp.asarray(near), ok, jnp.asarray(dest), ok, jnp.asarray(near + shift), ok,
+                                     jnp.asarray(dest + shift), ok, R_prev=R_prev))
+    np.testing.assert_allclose(T[:3, :3], np.asarray(R_prev), atol=1e-6)
+    c = near.mean(0)
+    np.testing.assert_allclose(T[:3, :3] @ c + T[:3, 3], c + shift, atol=1e-5)   # follows the object
+    # Far apart, the direction decides (destination turned by 90 deg about the object).
+    c0 = obj.mean(0)
+    rot = _T(np.pi / 2, (0, 0, 0))[:3, :3]
+    dest90 = (dest - c0) @ rot.T + c0
+    T = np.asarray(rt.pair_transform(jnp.asarray(obj), ok, jnp.asarray(dest), ok, jnp.asarray(obj), ok,
+                                     jnp.asarray(dest90), ok, R_prev=R_prev))
+    np.testing.assert_allclose(T[:3, :3], rot, atol=1e-5)
+
+
+def test_executor_uses_gripper_symmetry():
+    """With the hand turned 170 deg from the demo's, the demo is mapped half a turn about the
+    TCP z axis (an equivalent grasp for a parallel gripper), so the wrist turns 10 deg, not 170."""
+    W = 2
+    demo, wp, obj, dest = _push_demo(W)
+    P = 256
+    pts = np.zeros((W, P, 3), np.float32)
+    ids = np.zeros((W, P), np.int32)
+    pts[:, :64], ids[:, :64] = obj, 1
+    pts[:, 64:128], ids[:, 64:128] = dest, 2
+    cloud = (jnp.asarray(pts), jnp.asarray(ids), jnp.asarray(ids > 0))
+    ee = np.tile(np.eye(4, dtype=np.float32), (W, 1, 1))
+    ee[:, :3, 3] = [0.35, 0.1, 0.3]
+    ee[0, :3, :3] = wp[0, :3, :3]                                       # world 0: the demo's hand
+    ee[1, :3, :3] = _T(np.deg2rad(170), (0, 0, 0))[:3, :3] @ wp[0, :3, :3]   # world 1: turned 170 deg
+    ex = rt.RetargetExecutor(horizon=8, ctrl_dt=0.02)
+    one, two = jnp.ones(W, jnp.int32), jnp.full(W, 2, jnp.int32)
+    st = ex.begin(demo, jnp.asarray(ee), cloud, one, two)
+    assert np.asarray(st.flip).tolist() == [False, True]
+    for _ in range(30):
+        st, tg, _, _ = ex.act(st, jnp.asarray(ee), cloud, one, two)
+    final = np.asarray(tg)[:, -1]
+    np.testing.assert_allclose(final[:, :3, 3], np.broadcast_to(wp[-1, :3, 3], (W, 3)), atol=2e-3)
+    np.testing.assert_allclose(final[0, :3, :3], wp[-1, :3, :3], atol=1e-4)
+    np.testing.assert_allclose(final[1, :3, :3], wp[-1, :3, :3] @ np.diag([-1, -1, 1]), atol=1e-4)

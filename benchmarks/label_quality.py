@@ -68,8 +68,8 @@ def measure(run_dir: str) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rates", default="0,0.05,0.2", help="VQA error rates (comma-separated)")
-    # Tasks where the retargeting executor fails now and then (RESULTS.md: 0.91 and 0.69), so that ground
-    # truth is sometimes false and a false success is possible at all.
+    # Tasks where the retargeting executor fails most, so that ground truth is sometimes false and a false
+    # success is possible at all (with an executor that always succeeds there is nothing to gate).
     ap.add_argument("--tasks", default="push_block,push_stack_blocks")
     ap.add_argument("--worlds", type=int, default=8)
     ap.add_argument("--duration", type=float, default=140.0, help="wall seconds per run, compile included")

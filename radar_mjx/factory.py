@@ -46,6 +46,7 @@ import numpy as np
 
 from radar_mjx import __version__, fsm as fsm_lib
 from radar_mjx import ledger as ledger_lib
+from radar_mjx import sharding
 from radar_mjx.datasets.episode import Episode, Replay, encode_episode, write_episode
 from radar_mjx.datasets.library import Library, demo_waypoints
 from radar_mjx.envs import engines as engines_lib
@@ -98,6 +99,9 @@ class FactoryConfig:
     """`ground-truth`: refuse to store an episode whose held predicate contradicts the verdict."""
     executor: Literal["auto", "retarget", "gnn"] = "auto"
     """Cerebellum: `retarget` (demo retargeting) or `gnn` (graph-diffusion policy); auto = best available."""
+    devices: str = "1"
+    """`all` or N: shard the world axis over that many local accelerators (jax.sharding, one mesh
+    axis "worlds"); each task's worlds must split evenly over them. The same code runs on one device."""
     seed: int = 0
     out: str = ""
     """Run folder (default: runs/<date>-<time>)."""
@@ -126,6 +130,14 @@ class FactoryConfig:
                 raise UsageError(f"--task: unknown task {t!r}; known tasks: {', '.join(tasks_lib.TASK_IDS)}, all")
         if len(self.task_ids()) > self.worlds:
             raise UsageError(f"--worlds {self.worlds} is fewer than the {len(self.task_ids())} tasks requested")
+        try:
+            n_dev = self.device_count()
+        except ValueError as e:
+            raise UsageError(str(e)) from None
+        if self.worlds % n_dev or self.worlds // n_dev < len(self.task_ids()):
+            raise UsageError(f"--worlds {self.worlds} with --devices {self.devices} ({n_dev} devices): the worlds "
+                             f"must be a multiple of {n_dev} with at least {n_dev} per task "
+                             f"({len(self.task_ids())} tasks), e.g. --worlds {n_dev * len(self.task_ids())}")
         if self.rerun and not self.rerun.endswith(".rrd"):
             raise UsageError(f"--rerun must name an .rrd file, got {self.rerun!r}")
         if self.resume and self.overwrite:
@@ -144,6 +156,26 @@ class FactoryConfig:
                              "weights ship, and its tick is wired to the retargeting executor); use --executor "
                              "retarget. The policy runs closed-loop in benchmarks/policy_eval.py")
 
+    def device_count(self) -> int:
+        """Devices the world axis is sharded over (ValueError for a bad --devices)."""
+        n = sharding.parse_devices(self.devices)
+        if n is None:
+            return len(jax.local_devices())
+        if n > len(jax.local_devices()):
+            raise ValueError(f"--devices {n}: only {len(jax.local_devices())} local device(s) here")
+        return n
+
+    def world_split(self) -> list[np.ndarray]:
+        """Global world ids of each task's group: contiguous, as even as possible, each a multiple
+        of the device count (so every group shards evenly)."""
+        n = self.device_count()
+        units = np.array_split(np.arange(self.worlds // n), len(self.task_ids()))
+        out, start = [], 0
+        for u in units:
+            out.append(np.arange(start, start + len(u) * n))
+            start += len(u) * n
+        return out
+
     def task_ids(self) -> tuple[str, ...]:
         return tasks_lib.TASK_IDS if self.task == "all" else tuple(t.strip() for t in self.task.split(",") if t.strip())
 
@@ -159,7 +191,8 @@ def _ee(ro) -> jax.Array:
 class Group:
     """All worlds of one task: its scene, engine and jit-compiled device functions."""
 
-    def __init__(self, task: tasks_lib.TaskSpec, world_ids: np.ndarray, engine: str, seed: int):
+    def __init__(self, task: tasks_lib.TaskSpec, world_ids: np.ndarray, engine: str, seed: int, mesh=None):
+        self.mesh = mesh          # jax.sharding.Mesh over the world axis, or None (one device)
         self.task = task
         self.world_ids = np.asarray(world_ids)
         self.w = len(world_ids)
@@ -177,6 +210,13 @@ class Group:
         self.executor = RetargetExecutor(horizon=H)
         self.renderer = None          # planner.images.WorldRenderer, made when a backend needs images
         self._build_functions()
+
+    def place(self, tree):
+        """Shard a pytree's world-axis leaves over the mesh (a no-op on one device, and for leaves
+        already placed so). Host routing rebuilds carry leaves from numpy; this puts them back."""
+        if self.mesh is None:
+            return tree
+        return sharding.shard_worlds(tree, self.mesh, self.w)
 
     # spawn / reset
     def spawn_init(self, rows: np.ndarray) -> engines_lib.SimInit:
@@ -420,8 +460,10 @@ class Factory:
         if not len(self.library):
             raise RuntimeError(f"the affordance library at {self.library.root} is empty")
         ids = cfg.task_ids()
-        split = np.array_split(np.arange(cfg.worlds), len(ids))
-        self.groups = [Group(tasks_lib.get_task(t), s, self.engine, cfg.seed) for t, s in zip(ids, split)]
+        n_dev = cfg.device_count()
+        self.mesh = sharding.world_mesh(n_dev) if n_dev > 1 else None
+        self.groups = [Group(tasks_lib.get_task(t), s, self.engine, cfg.seed, self.mesh)
+                       for t, s in zip(ids, cfg.world_split())]
         kw = {}
         if cfg.vlm == "scene-oracle":
             kw = dict(seed=cfg.seed, false_positive=cfg.vqa_false_positive, false_negative=cfg.vqa_false_negative)
@@ -470,8 +512,9 @@ class Factory:
             ctrl0 = init.ctrl if g.engine_name == "cpu" else jnp.asarray(init.ctrl)
             for _ in range(10):
                 sim = g.engine.step(sim, ctrl0, scene_lib.N_SUBSTEPS)
-            c = g.initial_carry(jnp.asarray(g.engine.sensordata(sim)))
-            state.append({"c": c, "sim": sim, "fsm": fsm_lib.init(g.w), "chunks": {}, "chunk": 0,
+            sim = g.place(sim) if g.engine_name == "mjx" else sim   # cpu physics stays on the host
+            c = g.place(g.initial_carry(jnp.asarray(g.engine.sensordata(sim))))
+            state.append({"c": c, "sim": sim, "fsm": g.place(fsm_lib.init(g.w)), "chunks": {}, "chunk": 0,
                           "pending": [None] * g.w, "plans": [None] * g.w, "rejects": np.zeros(g.w, int),
                           "fwd_ok": [], "rev_ok": [], "init_image": {}})
         bar = None
@@ -682,6 +725,8 @@ class Factory:
             g.resets[rows] += 1
             self.counts["respawns"] += int(len(rows))
             s["sim"] = g.engine.reset_where(s["sim"], respawn, g.spawn_init(rows))
+            if g.engine_name == "mjx":
+                s["sim"] = g.place(s["sim"])
             s["rejects"][rows] = 0
             s["c"] = dict(s["c"], sd=jnp.asarray(g.engine.sensordata(s["sim"])))
         # New subtasks: configure the executor of those worlds.
@@ -761,7 +806,7 @@ class Factory:
                         anchor_ok[wi, :len(sel)] = True
         c = dict(c, **{k: jnp.asarray(v) for k, v in upd.items()}, init_ro=init_ro,
                  anchor_pts=jnp.asarray(anchor_pts), anchor_ok=jnp.asarray(anchor_ok))
-        s["c"] = c
+        s["c"] = g.place(c)
         # Remember where each world's forward plan started (for anchors) and drop old chunks.
         for wi in new_forward:
             s.setdefault("fwd_start_chunk", {})[wi] = s["chunk"]
@@ -859,6 +904,7 @@ class Factory:
         return {
             "run": self.run_dir, "worlds": self.cfg.worlds, "tasks": [g.task.id for g in self.groups],
             "engine": self.engine, "vlm": self.cfg.vlm, "executor": "retarget", "seed": self.cfg.seed,
+            "devices": [str(d) for d in (self.mesh.devices.flat if self.mesh is not None else jax.local_devices()[:1])],
             "episodes_stored": self.counts["stored"], "dual_storage_D": self.counts["D"],
             "single_storage_E": self.counts["E"], "discarded_forward": self.counts["discarded_forward"],
             "gated": self.counts["gated"], "respawns": self.counts["respawns"],
@@ -881,7 +927,7 @@ class Factory:
 
 # Settings that decide what a run generates: a resumed run must keep the ones in its config.json.
 CONTENT_FIELDS = ("worlds", "task", "engine", "vlm", "vqa_false_positive", "vqa_false_negative", "gate",
-                  "executor", "seed")
+                  "executor", "seed", "devices")   # devices: the per-task world split depends on the count
 
 
 def resume_config(cfg: FactoryConfig) -> FactoryConfig:

@@ -2,6 +2,7 @@
 
     python benchmarks/factory.py --task container_block --worlds 64 --duration 120 --engine cpu
     python benchmarks/factory.py --task container_block --worlds 1024,4096 --duration 240 --engine mjx   # GPU
+    python benchmarks/factory.py --engine mjx --worlds 4096 --devices all --duration 240   # multi-GPU scaling
 
 For each world count W:
 1. raw physics: the scene's engine steps W worlds holding a pose (4 substeps per control step),
@@ -11,8 +12,13 @@ For each world count W:
    compiles) is excluded: steady physics steps/s = W * 4 * control steps after the first tick
    / (wall - first tick).
 Reports both rates and their ratio, validated episodes and transitions (control steps of stored
-episodes) per second, and time by phase (physics+control, planner, host routing, writing).
-Writes JSON with the machine, devices and versions.
+episodes) per second, time by phase (physics+control, planner, host routing, writing), host RSS
+and, where the backend reports it, device memory per world.
+
+`--devices all` (or a list such as 1,2,4) measures scaling: for each device count d the factory
+runs W worlds *per device* (W * d in all, `generate --devices d`), and the row gives validated
+transitions/s per device and the scaling efficiency (per-device rate / the one-device rate).
+Raw physics is measured on one device only. Writes JSON with the machine, devices and versions.
 """
 
 from __future__ import annotations
@@ -58,19 +64,35 @@ def main() -> int:
     ap.add_argument("--engine", default="cpu", choices=["cpu", "mjx"])
     ap.add_argument("--duration", type=float, default=120.0)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--devices", default="1",
+                    help="device counts to measure: 1, a comma list, or 'all' (1, 2, 4, ... up to every local device)")
     ap.add_argument("--out", default="benchmarks/results/factory.json")
     args = ap.parse_args()
+    import jax
+
+    n_local = len(jax.local_devices())
+    if args.devices == "all":
+        counts = sorted({d for d in (1, 2, 4, 8, 16, 32) if d <= n_local} | {n_local})
+    else:
+        try:
+            counts = [int(x) for x in args.devices.split(",")]
+        except ValueError:
+            ap.error(f"--devices must be 'all' or a comma list of integers, got {args.devices!r}")
+        if any(d < 1 or d > n_local for d in counts):
+            ap.error(f"--devices {args.devices}: this machine has {n_local} local device(s)")
 
     from radar_mjx.envs import scene
     from radar_mjx.factory import Factory, FactoryConfig, prepare_run_dir
 
     rows = []
     out = {"benchmark": "factory", "task": args.task, "engine": args.engine, **environment(), "rows": rows}
-    for w in [int(x) for x in args.worlds.split(",")]:
-        raw = raw_physics(args.task, args.engine, w, 100, args.seed)
+    base: dict[int, float] = {}
+    for w_per, d in [(int(x), d) for x in args.worlds.split(",") for d in counts]:
+        w = w_per * d
+        raw = raw_physics(args.task, args.engine, w, 100, args.seed) if d == 1 else None
         with tempfile.TemporaryDirectory() as tmp:
             cfg = FactoryConfig(worlds=w, task=args.task, episodes=0, duration=args.duration, engine=args.engine,
-                                seed=args.seed, out=os.path.join(tmp, "run"), progress=False)
+                                seed=args.seed, out=os.path.join(tmp, "run"), progress=False, devices=str(d))
             cfg.validate()
             run_dir = prepare_run_dir(cfg)
             fac = Factory(cfg, run_dir, log=lambda *a: None)
@@ -82,8 +104,18 @@ def main() -> int:
         steady_wall = s["wall_s"] - first
         steady_ctrl = (s["control_steps_per_world"] - 8) * w
         fac_sps = steady_ctrl * scene.N_SUBSTEPS / steady_wall
-        row = {"worlds": w, "raw_physics_steps_per_s": round(raw, 1), "factory_physics_steps_per_s": round(fac_sps, 1),
-               "factory_over_raw": round(fac_sps / raw, 4), "first_tick_s": round(first, 2),
+        trans = stored_steps / steady_wall
+        if d == 1:
+            base[w_per] = trans
+        mem = [dev.memory_stats() or {} for dev in jax.local_devices()[:d]]
+        dev_bytes = sum(m.get("peak_bytes_in_use", 0) for m in mem)
+        row = {"worlds": w, "devices": d, "worlds_per_device": w_per,
+               "raw_physics_steps_per_s": None if raw is None else round(raw, 1),
+               "factory_physics_steps_per_s": round(fac_sps, 1),
+               "factory_over_raw": None if raw is None else round(fac_sps / raw, 4), "first_tick_s": round(first, 2),
+               "validated_transitions_per_s_per_device": round(trans / d, 1),
+               "scaling_efficiency": round(trans / d / base[w_per], 3) if base.get(w_per) else None,
+               "device_peak_bytes_per_world": round(dev_bytes / w) if dev_bytes else None,
                "wall_s": s["wall_s"], "episodes_stored": s["episodes_stored"],
                "validated_episodes_per_s": round(s["episodes_stored"] / steady_wall, 4),
                "validated_transitions_per_s": round(stored_steps / steady_wall, 1),

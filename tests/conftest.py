@@ -1,4 +1,4 @@
-"""Suite-wide test settings, applied before anything imports JAX.
+"""Suite-wide test settings, applied before anything imports JAX or mujoco.
 
 JAX's persistent compilation cache is on, in a fresh folder per session, so a program that
 another test or a CLI subprocess already compiled (every factory run builds the same jitted
@@ -12,6 +12,12 @@ then ran 817 s instead of 27 s (unoptimised kernels), so the suite keeps XLA's d
 
 import os
 import tempfile
+
+from radar_mjx import headless
+
+# Rendering tests (images for the VLM, the OpenAI-backend factory runs) need a headless GL backend,
+# and mujoco picks its backend when first imported: choose EGL now, before any test imports it.
+headless.prefer_headless()
 
 if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="radar-mjx-jax-cache-")

@@ -23,7 +23,7 @@ import json
 import random
 import threading
 import time
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+import vlm_http
 
 KINDS = ("5xx", "timeout", "malformed", "truncated", "hallucinated", "not_lifo")
 PLAN_ONLY = ("hallucinated", "not_lifo")
@@ -58,13 +58,6 @@ GOOD = {"grounding": json.dumps(GROUNDING), "plan": json.dumps(PLAN),
         "decision": json.dumps({"verdict": "true"})}
 
 
-def _completion(text):
-    return {"id": "cmpl-test", "object": "chat.completion", "created": 0, "model": "test-vlm",
-            "choices": [{"index": 0, "finish_reason": "stop", "logprobs": None,
-                         "message": {"role": "assistant", "content": text}}],
-            "usage": {"prompt_tokens": 1, "completion_tokens": 1, "total_tokens": 2}}
-
-
 class FaultyServer:
     """The server; `injected[kind]` counts faults sent, `requests` counts all requests."""
 
@@ -82,36 +75,17 @@ class FaultyServer:
         self.gone = threading.Event()
         srv = self
 
-        class Handler(BaseHTTPRequestHandler):
-            protocol_version = "HTTP/1.1"
-
-            def log_message(self, *a):
-                pass
-
+        class Handler(vlm_http.Handler):
             def do_POST(self):
-                body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
-                stage = body["response_format"]["json_schema"]["name"]
+                body, stage = self.request_json()
                 status, text, delay = srv._answer(stage)
                 if srv.gone.is_set():       # gone: kept-alive connections die too, with no reply
                     self.close_connection = True
                     return
                 time.sleep(delay)
-                payload = json.dumps(_completion(text) if status == 200 else {"error": {"message": text}}).encode()
-                try:
-                    self.send_response(status)
-                    self.send_header("Content-Type", "application/json")
-                    self.send_header("Content-Length", str(len(payload)))
-                    if status != 200:
-                        self.send_header("retry-after-ms", "5")
-                    self.end_headers()
-                    self.wfile.write(payload)
-                except (BrokenPipeError, ConnectionResetError):
-                    pass
+                vlm_http.send(self, status, text)
 
-        self.httpd = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
-        self.httpd.daemon_threads = True
-        self.url = f"http://127.0.0.1:{self.httpd.server_address[1]}/v1"
-        threading.Thread(target=self.httpd.serve_forever, daemon=True).start()
+        self.httpd, self.url = vlm_http.serve(Handler)
 
     def _answer(self, stage: str):
         with self.lock:

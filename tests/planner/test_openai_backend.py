@@ -11,10 +11,9 @@ import io
 import json
 import threading
 import time
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
-
 import numpy as np
 import pytest
+import vlm_http
 from planner_worlds import task_worlds
 
 pytest.importorskip("openai")
@@ -47,13 +46,6 @@ NOT_LIFO["reverse"] = [_step("push", "o1", "o2", ["o1", "o2"], "push it again")]
 BAD_PLANS = [json.dumps(GOOD_PLAN)[:70], json.dumps(HALLUCINATED), json.dumps(NOT_LIFO)]
 
 
-def completion(text):
-    return {"id": "cmpl-test", "object": "chat.completion", "created": 0, "model": "test-vlm",
-            "choices": [{"index": 0, "finish_reason": "stop", "logprobs": None,
-                         "message": {"role": "assistant", "content": text}}],
-            "usage": {"prompt_tokens": 1, "completion_tokens": 1, "total_tokens": 2}}
-
-
 class Script:
     """Default answers per stage; tests override `hooks[stage](n, body) -> (status, text, delay_s)`."""
 
@@ -83,15 +75,9 @@ class Server:
         self.script, self.log, self.counts, self.lock = script, [], {}, threading.Lock()
         srv = self
 
-        class Handler(BaseHTTPRequestHandler):
-            protocol_version = "HTTP/1.1"
-
-            def log_message(self, *a):
-                pass
-
+        class Handler(vlm_http.Handler):
             def do_POST(self):
-                body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
-                stage = body["response_format"]["json_schema"]["name"]
+                body, stage = self.request_json()
                 with srv.lock:
                     n = srv.counts.get(stage, 0)
                     srv.counts[stage] = n + 1
@@ -99,22 +85,9 @@ class Server:
                     srv.log.append({"stage": stage, "n": n, "body": body, "headers": headers, "t": time.perf_counter()})
                 status, text, delay = srv.script(stage, n, body)
                 time.sleep(delay)
-                payload = json.dumps(completion(text) if status == 200 else {"error": {"message": text}}).encode()
-                try:
-                    self.send_response(status)
-                    self.send_header("Content-Type", "application/json")
-                    self.send_header("Content-Length", str(len(payload)))
-                    if status != 200:
-                        self.send_header("retry-after-ms", "5")
-                    self.end_headers()
-                    self.wfile.write(payload)
-                except (BrokenPipeError, ConnectionResetError):
-                    pass
+                vlm_http.send(self, status, text)
 
-        self.httpd = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
-        self.httpd.daemon_threads = True
-        self.url = f"http://127.0.0.1:{self.httpd.server_address[1]}/v1"
-        threading.Thread(target=self.httpd.serve_forever, daemon=True).start()
+        self.httpd, self.url = vlm_http.serve(Handler)
 
     def requests(self, stage):
         return [r for r in self.log if r["stage"] == stage]

@@ -150,11 +150,8 @@ def run_experts(task: TaskSpec, *, worlds: int, seed: int = 0, engine: str = "cp
     m, info, _ = scene_lib.build_scene(task.objects)
     eng = engines_lib.make_engine(engine, m, worlds, **engine_kw)
     layout = spawn.sample_layouts(task, spawn.world_keys(seed, worlds))
-    qpos, mpos, mquat = spawn.initial_state(task, info, layout)
-    ctrl0 = np.zeros((worlds, m.nu))
-    ctrl0[:, :7] = scene_lib.Q_HOME
-    ctrl0[:, 7] = scene_lib.GRIPPER_OPEN
-    init = engines_lib.SimInit(qpos=qpos, mocap_pos=mpos, mocap_quat=mquat, ctrl=ctrl0)
+    init = spawn.layout_init(task, info, layout)
+    ctrl0 = init.ctrl
     t0 = time.perf_counter()
     sim = eng.reset(init)
     # Let objects settle before the plan starts (0.2 s, arm holding home).
@@ -179,4 +176,4 @@ def run_experts(task: TaskSpec, *, worlds: int, seed: int = 0, engine: str = "cp
                         reverse=r_ok & finite & lay_ok, forward_subtasks=f_sub, reverse_subtasks=r_sub,
                         layout_ok=lay_ok, finite=finite, control_steps=10 + n1 + n2,
                         physics_steps=(10 + n1 + n2) * scene_lib.N_SUBSTEPS, wall_s=wall,
-                        recordings=recs if record else {}, initial_state=(qpos, mpos, mquat))
+                        recordings=recs if record else {}, initial_state=(init.qpos, init.mocap_pos, init.mocap_quat))

@@ -155,9 +155,14 @@ def home_ctrl(nu: int, worlds: int) -> np.ndarray:
     return ctrl
 
 
-def seeded_init(task: TaskSpec, info: scene_lib.SceneInfo, keys: jax.Array):
-    """An engines.SimInit for one seeded layout per world key [W]: spawn poses, home controls."""
+def layout_init(task: TaskSpec, info: scene_lib.SceneInfo, layout: Layout):
+    """An engines.SimInit for a layout batch: spawn poses, home controls."""
     from radar_mjx.envs.engines import SimInit   # engines imports mujoco; spawn stays light
 
-    qpos, mpos, mquat = initial_state(task, info, sample_layouts(task, keys))
+    qpos, mpos, mquat = initial_state(task, info, layout)
     return SimInit(qpos=qpos, mocap_pos=mpos, mocap_quat=mquat, ctrl=home_ctrl(info.nu, qpos.shape[0]))
+
+
+def seeded_init(task: TaskSpec, info: scene_lib.SceneInfo, keys: jax.Array):
+    """An engines.SimInit for one seeded layout per world key [W]: spawn poses, home controls."""
+    return layout_init(task, info, sample_layouts(task, keys))

@@ -31,6 +31,17 @@ def grip_cmd(grip: np.ndarray) -> np.ndarray:
     return (np.asarray(grip) > 0).astype(np.float32)
 
 
+def fit_points(points, valid, n: int):
+    """[W, P, 3], [W, P] -> [W, n, 3], [W, n]: the first n valid points of each cloud (the clouds
+    are already random samples), padding kept invalid; the policy's cloud size from any other."""
+    import jax
+
+    if points.shape[1] == n:
+        return points, valid
+    idx = jax.vmap(lambda v: jax.lax.top_k(v.astype(jnp.float32) - jnp.arange(v.shape[0]) * 1e-6, n)[1])(valid)
+    return jnp.take_along_axis(points, idx[..., None], 1), jnp.take_along_axis(valid, idx, 1)
+
+
 def relevant_ids(ep) -> tuple[int, ...]:
     """Object ids an episode attends to (its point-cloud mask): `relevant_ids` of the metadata
     (library demos and factory episodes), else the subtask's object and destination."""

@@ -84,15 +84,6 @@ def _ee(ro) -> jax.Array:
                             jnp.broadcast_to(jnp.array([0, 0, 0, 1.0]), R.shape[:-2] + (1, 4))], -2)
 
 
-def _fit_points(points, valid, n: int):
-    """[W, P, 3], [W, P] -> [W, n, 3], [W, n]: the first n valid points (the cloud is already a
-    random sample), padding kept invalid."""
-    if points.shape[1] == n:
-        return points, valid
-    idx = jax.vmap(lambda v: jax.lax.top_k(v.astype(jnp.float32) - jnp.arange(v.shape[0]) * 1e-6, n)[1])(valid)
-    return jnp.take_along_axis(points, idx[..., None], 1), jnp.take_along_axis(valid, idx, 1)
-
-
 def run_executor(task: TaskSpec, *, worlds: int, seed: int = 0, mask: bool = True, library: Library | None = None,
                  engine: str = "cpu", horizon: int = 8, demo_index: int = 0, plan: str = "forward",
                  record: bool = False, gnn: GNNExecutor | None = None,
@@ -183,7 +174,7 @@ def run_executor(task: TaskSpec, *, worlds: int, seed: int = 0, mask: bool = Tru
                 cloud = cloud._replace(object_id=jnp.where(cloud.valid, -1, 0))
             ro = predicates.readout(info, sd)
             if gnn is not None:
-                pts, ok_pts = _fit_points(cloud.points, cloud.valid & (cloud.object_id != 0), gnn.cfg.n_points)
+                pts, ok_pts = gnn_context.fit_points(cloud.points, cloud.valid & (cloud.object_id != 0), gnn.cfg.n_points)
                 targets, g_pm, dn = gnn.act(Observation(pts, ok_pts, _ee(ro), grip_now),
                                             jax.random.fold_in(key, 10 ** 6 + 1000 * si + call))
                 grip_now = g_pm[:, -1]

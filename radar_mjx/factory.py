@@ -57,6 +57,7 @@ from radar_mjx.errors import UsageError
 from radar_mjx.planner.rounds import Planner, PlannerConfig
 from radar_mjx.planner.stats import SuccessStats
 from radar_mjx.planner.worlds import vqa_checks, world_states
+from radar_mjx.policy import context as gnn_context, executor as gnn_exec
 from radar_mjx.policy.retarget import (DemoContext, RetargetExecutor, _world_begin, batched_act, batched_begin,
                                       demo_refs)
 
@@ -98,7 +99,10 @@ class FactoryConfig:
     gate: Literal["none", "ground-truth"] = "none"
     """`ground-truth`: refuse to store an episode whose held predicate contradicts the verdict."""
     executor: Literal["auto", "retarget", "gnn"] = "auto"
-    """Cerebellum: `retarget` (demo retargeting) or `gnn` (graph-diffusion policy); auto = best available."""
+    """Cerebellum: `retarget` (demo retargeting) or `gnn` (graph-diffusion policy); auto = retarget, the
+    measured best, until trained GNN weights beat it in benchmarks/policy_eval.py."""
+    gnn_weights: str = ""
+    """Weights npz for --executor gnn (default: the shipped policy/assets/ip_s.npz)."""
     devices: str = "1"
     """`all` or N: shard the world axis over that many local accelerators (jax.sharding, one mesh
     axis "worlds"); each task's worlds must split evenly over them. The same code runs on one device."""
@@ -150,11 +154,20 @@ class FactoryConfig:
                 raise UsageError(f"--{name.replace('_', '-')} must be in [0, 1], got {v}")
         if self.vlm != "scene-oracle" and (self.vqa_false_positive or self.vqa_false_negative):
             raise UsageError("--vqa-false-positive/--vqa-false-negative only apply to --vlm scene-oracle")
-        if self.executor == "gnn":
-            # The factory tick runs the retargeting executor only; never run it under the GNN's name.
-            raise UsageError("--executor gnn: the factory does not run the graph-diffusion policy yet (no trained "
-                             "weights ship, and its tick is wired to the retargeting executor); use --executor "
-                             "retarget. The policy runs closed-loop in benchmarks/policy_eval.py")
+        if self.executor == "gnn" and not os.path.exists(self.gnn_weights_path()):
+            raise UsageError(f"--executor gnn: no policy weights at {self.gnn_weights_path()} (none ship in this "
+                             "build yet); train them with `radar-mjx train-policy --ship`, pass --gnn-weights FILE, "
+                             "or use --executor retarget")
+        if self.gnn_weights and self.executor != "gnn":
+            raise UsageError("--gnn-weights only applies to --executor gnn")
+
+    def executor_name(self) -> str:
+        return "retarget" if self.executor == "auto" else self.executor
+
+    def gnn_weights_path(self) -> str:
+        from radar_mjx.policy.executor import DEFAULT_WEIGHTS
+
+        return self.gnn_weights or str(DEFAULT_WEIGHTS)
 
     def device_count(self) -> int:
         """Devices the world axis is sharded over (ValueError for a bad --devices)."""
@@ -191,8 +204,12 @@ def _ee(ro) -> jax.Array:
 class Group:
     """All worlds of one task: its scene, engine and jit-compiled device functions."""
 
-    def __init__(self, task: tasks_lib.TaskSpec, world_ids: np.ndarray, engine: str, seed: int, mesh=None):
+    def __init__(self, task: tasks_lib.TaskSpec, world_ids: np.ndarray, engine: str, seed: int, mesh=None,
+                 gnn=None):
         self.mesh = mesh          # jax.sharding.Mesh over the world axis, or None (one device)
+        self.gnn = gnn            # policy.executor.GNNExecutor (its params and config), or None: retargeting
+        if gnn is not None and gnn.cfg.horizon != H:
+            raise ValueError(f"the GNN policy's horizon is {gnn.cfg.horizon}; the factory's chunk is H = {H}")
         self.task = task
         self.world_ids = np.asarray(world_ids)
         self.w = len(world_ids)
@@ -243,12 +260,36 @@ class Group:
                 return observation.mask_objects(c, rel, k, NUM_POINTS)
             return jax.vmap(one)(cloud, ids, jax.random.split(jax.random.PRNGKey(0), w))
 
-        def chunk_begin(c, key):
+        gnn = self.gnn
+
+        def gnn_chunk_begin(c, params, full, seen, ee, key):
+            """The graph-diffusion policy: demo encodings re-cached where a subtask begins (one batched
+            encode, skipped when none does), then one denoised H-step action chunk per world."""
+            gcfg = gnn.cfg
+
+            def recache(_):
+                new = jax.vmap(lambda ctx: gnn_exec.context_cache(params, ctx, gcfg))(c["gctx"])
+                return jax.tree.map(lambda a, b: jnp.where(c["begin"].reshape((-1,) + (1,) * (a.ndim - 1)), a, b),
+                                    new, c["gcache"])
+
+            cache = jax.lax.cond(jnp.any(c["begin"]), recache, lambda _: c["gcache"], None)
+            pts, ok = gnn_context.fit_points(seen.points, seen.valid & (seen.object_id != 0), gcfg.n_points)
+            obs = {"points": pts, "valid": ok, "ee_pose": ee, "grip": c["ggrip"]}
+            tg, g, done = jax.vmap(lambda ca, o, k: gnn_exec.act_world(params, ca, o, k, gcfg, num_steps=gnn.num_steps))(
+                cache, obs, jax.random.split(jax.random.fold_in(key, 1), w))
+            run = c["active"] & ~c["exec_done"]
+            c = dict(c, gcache=cache, ggrip=jnp.where(run, g[:, -1], c["ggrip"]), begin=jnp.zeros_like(c["begin"]),
+                     exec_done=c["exec_done"] | (run & done))
+            return c, tg, (g > 0).astype(jnp.float32), run, full
+
+        def chunk_begin(c, key, params=None):
             """Observation + executor begin/act at the start of a chunk -> (carry, targets, grips, cloud)."""
             ro = predicates.readout(info, c["sd"])
             full = observe(c["sd"], key)
             seen = select(full, c["relevant"])
             ee = _ee(ro)
+            if gnn is not None:
+                return gnn_chunk_begin(c, params, full, seen, ee, key)
             pts, oid, ok = seen.points, seen.object_id, seen.valid
             co, co_ok, cd, cd_ok = self.executor._clouds((pts, oid, ok), c["obj_id"], c["dest_id"],
                                                          (c["anchor_pts"], c["anchor_ok"]))
@@ -298,8 +339,8 @@ class Group:
                     return jax.lax.fori_loop(0, scene_lib.N_SUBSTEPS, lambda _, d: mjx.step(mx, d), d)
                 return jax.vmap(one)(d, ctrl)
 
-            def fused(c, sim, key):
-                c, tg, gr, run, full = chunk_begin(c, key)
+            def fused(c, sim, key, params=None):
+                c, tg, gr, run, full = chunk_begin(c, key, params)
 
                 def body(carry, j):
                     c, sim = carry
@@ -328,16 +369,30 @@ class Group:
                 "grip": jnp.ones(w), "active": f, "begin": f, "exec_done": f, "ended": f, "settle": z, "hold": z,
                 "nsub": z, "max_steps": jnp.full(w, 10**6, jnp.int32), "goal": z,
                 "obj_id": z, "dest_id": z, "relevant": jnp.zeros((w, self.k), jnp.int32),
-                "anchor_pts": jnp.zeros((w, PD, 3)), "anchor_ok": jnp.zeros((w, PD), bool), "init_ro": ro}
+                "anchor_pts": jnp.zeros((w, PD, 3)), "anchor_ok": jnp.zeros((w, PD), bool), "init_ro": ro,
+                **self._gnn_carry()}
+
+    def _gnn_carry(self) -> dict:
+        """The GNN's per-world context (world-frame demo waypoints), its encodings and current grip."""
+        if self.gnn is None:
+            return {}
+        g, w = self.gnn.cfg, self.w
+        N, Lg, P = g.n_demos, g.n_waypoints, g.n_points
+        ctx = {"points": jnp.zeros((w, N, Lg, P, 3)), "valid": jnp.zeros((w, N, Lg, P), bool),
+               "poses": jnp.tile(jnp.eye(4), (w, N, Lg, 1, 1)), "grips": jnp.ones((w, N, Lg)),
+               "mask": jnp.ones((w, N), bool)}
+        cache = jax.jit(lambda p, cx: jax.vmap(lambda x: gnn_exec.context_cache(p, x, g))(cx))(self.gnn.params, ctx)
+        return {"gctx": ctx, "gcache": cache, "ggrip": jnp.ones(w)}
 
     def tick(self, c: dict, sim, key):
         """One chunk of H control steps for every world. Returns (carry, sim, records)."""
+        params = None if self.gnn is None else self.gnn.params
         if self.engine_name == "mjx":
-            c, sim, sds, ctrls, tg, gr, full = self._fused(c, sim, key)
+            c, sim, sds, ctrls, tg, gr, full = self._fused(c, sim, key, params)
             rec = {"sd": sds, "ctrl": ctrls, "target": jnp.moveaxis(tg, 1, 0), "grip": jnp.moveaxis(gr, 1, 0),
                    "points": full.points.astype(jnp.float16), "ids": full.object_id.astype(jnp.int16)}
             return c, sim, jax.tree.map(np.asarray, rec)
-        c, tg, gr, run, full = self._chunk_begin(c, key)
+        c, tg, gr, run, full = self._chunk_begin(c, key, params)
         sds, ctrls = [], []
         for j in range(H):
             c, ctrl = self._control(c, tg[:, j], gr[:, j], run)
@@ -462,8 +517,11 @@ class Factory:
         ids = cfg.task_ids()
         n_dev = cfg.device_count()
         self.mesh = sharding.world_mesh(n_dev) if n_dev > 1 else None
-        self.groups = [Group(tasks_lib.get_task(t), s, self.engine, cfg.seed, self.mesh)
+        self.executor_name = cfg.executor_name()
+        self.gnn = gnn_exec.GNNExecutor.from_weights(cfg.gnn_weights_path()) if self.executor_name == "gnn" else None
+        self.groups = [Group(tasks_lib.get_task(t), s, self.engine, cfg.seed, self.mesh, self.gnn)
                        for t, s in zip(ids, cfg.world_split())]
+        self._gnn_ctx_cache: dict[tuple, dict] = {}
         kw = {}
         if cfg.vlm == "scene-oracle":
             kw = dict(seed=cfg.seed, false_positive=cfg.vqa_false_positive, false_negative=cfg.vqa_false_negative)
@@ -499,6 +557,15 @@ class Factory:
                 "ref": ref, "reest": reest, "obj_pts": wp["obj_pts"], "obj_ok": wp["obj_ok"],
                 "dest_pts": wp["dest_pts"], "dest_ok": wp["dest_ok"]}
         return self._demo_cache[demo_id]
+
+    def _gnn_ctx(self, demo_ids: tuple[str, ...]) -> dict:
+        """The GNN's context arrays for a subtask (its cfg.n_demos best-ranked demos), cached by ids."""
+        if demo_ids not in self._gnn_ctx_cache:
+            ctx = gnn_context.demo_context([self.library.episode(i) for i in demo_ids], self.gnn.cfg)
+            self._gnn_ctx_cache[demo_ids] = {"points": np.asarray(ctx.points), "valid": np.asarray(ctx.valid),
+                                             "poses": np.asarray(ctx.poses), "grips": np.asarray(ctx.grips),
+                                             "mask": np.asarray(ctx.mask)}
+        return self._gnn_ctx_cache[demo_ids]
 
     # run ---------------------------------------------------------------------------------------
     def run(self) -> dict:
@@ -737,7 +804,7 @@ class Factory:
             "dest_id", "relevant")}
         ended_now = np.asarray(c["ended"]).copy()
         upd["ended"] = ended_now & ~done  # consumed verdicts
-        demo_rows = {}
+        demo_rows, gnn_rows = {}, {}
         ro = g._readout(c["sd"]) if len(starts) else None
         init_ro = c["init_ro"]
         anchor_pts, anchor_ok = np.asarray(c["anchor_pts"]).copy(), np.asarray(c["anchor_ok"]).copy()
@@ -751,10 +818,14 @@ class Factory:
             obj_id = names.index(st.obj) + 1
             dest_id = 0 if st.dest in (INITIAL, "") else names.index(st.dest) + 1
             goal = list(g.plan_steps).index(st) if st in g.plan_steps else 0
-            demo_id = step.demo_ids[0] if step.demo_ids else self.library.retrieve(
-                st.skill, g.task.object(st.obj).kind, "initial" if dest_id == 0 else g.task.object(st.dest).kind)[0].id
+            ranked = list(step.demo_ids) or [d.id for d in self.library.retrieve(
+                st.skill, g.task.object(st.obj).kind, "initial" if dest_id == 0 else g.task.object(st.dest).kind,
+                k=8)]
+            demo_id = ranked[0]
             arr = self._demo_arrays(demo_id)
             demo_rows[wi] = arr
+            if self.gnn is not None:
+                gnn_rows[wi] = self._gnn_ctx(tuple(ranked[:self.gnn.cfg.n_demos]))
             rel = np.zeros(g.k, np.int32)
             mask = list(step.mask) or [obj_id] + ([dest_id] if dest_id else [])
             rel[:len(mask)] = mask
@@ -787,6 +858,14 @@ class Factory:
                     a[wi] = arr[f.name]
                 fields[f.name] = jnp.asarray(a)
             c = dict(c, demo=DemoContext(**fields))
+            if gnn_rows:
+                gctx = {k: np.asarray(v).copy() for k, v in c["gctx"].items()}
+                for wi, arr in gnn_rows.items():
+                    for k in gctx:
+                        gctx[k][wi] = arr[k]
+                rows = jnp.asarray(list(gnn_rows))
+                now = jnp.where(c["grip"][rows] > 0.5, 1.0, -1.0)     # the gripper as it is commanded now
+                c = dict(c, gctx={k: jnp.asarray(v) for k, v in gctx.items()}, ggrip=c["ggrip"].at[rows].set(now))
             if new_forward:
                 # Plan start: goals 'back to initial' refer to this state; anchors are the object clouds now.
                 nfw = np.zeros(w, bool)
@@ -858,7 +937,7 @@ class Factory:
             "vqa": {"question": p.verdicts[-1]["question"] if p.verdicts else "",
                     "answer": p.verdicts[-1]["answer"] if p.verdicts else "", "verdict": verdict},
             "subtask_vqa": p.verdicts, "subtask_ground_truth": p.truths, "ground_truth": truth,
-            "objects": _objects_meta(task), "relevant_ids": sorted(p.relevant), "executor": "retarget",
+            "objects": _objects_meta(task), "relevant_ids": sorted(p.relevant), "executor": self.executor_name,
             "vlm": cfg.vlm,
             # What `radar-mjx replay` needs to recompute the held predicate: per subtask the goal (index into
             # task.forward + task.reverse) and the control steps [start_step, start_step + num_steps) the hold
@@ -903,7 +982,7 @@ class Factory:
         steps = self.control_steps * self.cfg.worlds
         return {
             "run": self.run_dir, "worlds": self.cfg.worlds, "tasks": [g.task.id for g in self.groups],
-            "engine": self.engine, "vlm": self.cfg.vlm, "executor": "retarget", "seed": self.cfg.seed,
+            "engine": self.engine, "vlm": self.cfg.vlm, "executor": self.executor_name, "seed": self.cfg.seed,
             "devices": [str(d) for d in (self.mesh.devices.flat if self.mesh is not None else jax.local_devices()[:1])],
             "episodes_stored": self.counts["stored"], "dual_storage_D": self.counts["D"],
             "single_storage_E": self.counts["E"], "discarded_forward": self.counts["discarded_forward"],
@@ -927,7 +1006,7 @@ class Factory:
 
 # Settings that decide what a run generates: a resumed run must keep the ones in its config.json.
 CONTENT_FIELDS = ("worlds", "task", "engine", "vlm", "vqa_false_positive", "vqa_false_negative", "gate",
-                  "executor", "seed", "devices")   # devices: the per-task world split depends on the count
+                  "executor", "gnn_weights", "seed", "devices")   # devices: the per-task world split depends on the count
 
 
 def resume_config(cfg: FactoryConfig) -> FactoryConfig:

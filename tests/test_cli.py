@@ -84,9 +84,13 @@ def test_experts_prints_rates(capsys):
     assert 0.0 <= s["forward_success"] <= 1.0 and 0.0 <= s["reverse_success"] <= 1.0
 
 
-def test_generate_executor_gnn_refuses_until_the_factory_runs_it(capsys, tmp_path):
-    """`--executor gnn` exits 2 with the reason; it never runs the retargeting executor under the GNN's name."""
+def test_generate_executor_gnn_without_weights_exits_2(capsys, tmp_path):
+    """`--executor gnn` with no weights file exits 2 naming the path and the ways out; nothing is written."""
     out = tmp_path / "run"
-    assert cli.main(["generate", "--worlds", "2", "--task", "push_block", "--executor", "gnn", "--out", str(out)]) == 2
+    assert cli.main(["generate", "--worlds", "2", "--task", "push_block", "--executor", "gnn",
+                     "--gnn-weights", str(tmp_path / "none.npz"), "--out", str(out)]) == 2
     err = capsys.readouterr().err
-    assert "--executor gnn" in err and "retarget" in err and not out.exists()
+    assert "none.npz" in err and "train-policy" in err and "retarget" in err and not out.exists()
+    assert cli.main(["generate", "--worlds", "2", "--task", "push_block", "--gnn-weights", "x.npz",
+                     "--out", str(out)]) == 2
+    assert "--executor gnn" in capsys.readouterr().err and not out.exists()

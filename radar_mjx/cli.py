@@ -45,7 +45,7 @@ def main(argv: list[str] | None = None) -> int:
         print(_usage())
         for verb, (mod, _) in VERBS.items():
             doc = (importlib.import_module(mod).__doc__ or "").strip().splitlines()[0]
-            print(f"  {verb:<10} {doc.split(': ', 1)[-1]}")
+            print(f"  {verb:<13} {doc.split(': ', 1)[-1]}")
         return 0 if argv else 2
     verb, rest = argv[0], argv[1:]
     headless.prefer_headless()   # before any verb imports mujoco

@@ -52,6 +52,7 @@ CUBE_HALF = 0.025                       # 5 cm cube
 CUBE_MASS = 0.1
 CUP_R_BOTTOM, CUP_R_TOP, CUP_HEIGHT, CUP_SIDES = 0.024, 0.032, 0.085, 12
 CUP_MASS = 0.08
+CUP_FOOT_HALF = 0.016                   # box foot half-width (m), inside the 2.4 cm bottom ring
 LAPTOP_HALF = (0.075, 0.0325, 0.015)    # closed toy laptop: 15 x 6.5 x 3 cm
 LAPTOP_MASS = 0.25
 CONTAINER_INNER_HALF, CONTAINER_WALL_H, CONTAINER_T = 0.11, 0.06, 0.01
@@ -204,6 +205,12 @@ def body_xml(obj: ObjectSpec) -> ET.Element:
         elif obj.kind == "cup":
             _geom(body, f"{obj.name}_geom", "mesh", [0, 0, 0], rgba=rgba, mass=CUP_MASS, mesh="cup_mesh",
                   friction="1 0.005 0.0001")
+            # Resting contact through a thin box foot 0.5 mm below the mesh: on MJX a convex mesh
+            # resting on a box or plane chattered (up to 1.6 cm/s at rest, so the settled-goal window
+            # failed) while box contacts rest still; the foot sits inside the bottom ring, so grasps
+            # and the cup's outline are unchanged.
+            _geom(body, f"{obj.name}_foot", "box", [CUP_FOOT_HALF, CUP_FOOT_HALF, 0.001], (0, 0, 0.0005), rgba,
+                  mass=0.001, friction="1 0.005 0.0001")
         elif obj.kind == "laptop":
             _geom(body, f"{obj.name}_geom", "box", LAPTOP_HALF, (0, 0, LAPTOP_HALF[2]), rgba, mass=LAPTOP_MASS,
                   friction="1 0.005 0.0001")

@@ -144,3 +144,20 @@ def test_welded_box_starts_on_its_anchor_and_stays_there():
         mujoco.mj_step(m, d)
     assert np.linalg.norm(d.xpos[b] - mpos[0, info.mocap_id[k]]) < 1e-3
     assert np.linalg.norm(d.xpos[m.body("box_lid").id] - lid0) < 1e-3
+
+
+def test_every_movable_object_rests_on_a_box_not_a_mesh():
+    """On MJX a convex mesh resting on a box or plane chattered (the cup's speed at rest reached
+    1.6 cm/s, so the settled-goal window failed); each movable object's lowest collision geom
+    must be a box, as the cup's foot is."""
+    for tid in tasks.TASK_IDS:
+        m, info, _ = scene.build_scene(tasks.get_task(tid).objects)
+        d = mujoco.MjData(m)
+        mujoco.mj_forward(m, d)
+        for o in info.objects:
+            if not o.movable:
+                continue
+            b = m.body(o.name).id
+            geoms = [g for g in range(m.ngeom) if m.geom_bodyid[g] == b and m.geom_contype[g]]
+            low = min(geoms, key=lambda g: d.geom_xpos[g, 2] - (m.geom_size[g, 2] if m.geom_type[g] == 6 else 0.0))
+            assert m.geom_type[low] == mujoco.mjtGeom.mjGEOM_BOX, (tid, o.name, m.geom(low).name)

@@ -56,7 +56,8 @@ class LibraryError(ValueError):
     """A library file or index is unusable; the message names the file and the problem."""
 
 
-def _sha256(path: str) -> str:
+def file_sha256(path: str) -> str:
+    """Hex sha256 of a file's bytes, read in 1 MiB blocks (library index and run ledger)."""
     h = hashlib.sha256()
     with open(path, "rb") as f:
         for block in iter(lambda: f.read(1 << 20), b""):
@@ -92,7 +93,7 @@ def _info_from(path: str, demo_id: str, rel: str) -> DemoInfo:
     d = objs.get(sub["dest_id"], {"kind": "initial" if sub["dest"] == "initial" else ""})
     return DemoInfo(id=demo_id, skill=sub["skill"], task=meta["task"], obj=sub["obj"], obj_kind=o["kind"],
                     obj_shape=o["shape"], dest=sub["dest"], dest_kind=d["kind"], text=meta["text"], file=rel,
-                    num_steps=int(info["num_steps"]), sha256=_sha256(path))
+                    num_steps=int(info["num_steps"]), sha256=file_sha256(path))
 
 
 class Library:

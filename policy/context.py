@@ -14,6 +14,7 @@ Conventions: world frame, metres; grips +1 = open, -1 = closed (episodes store t
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -34,8 +35,6 @@ def grip_cmd(grip: np.ndarray) -> np.ndarray:
 def fit_points(points, valid, n: int):
     """[W, P, 3], [W, P] -> [W, n, 3], [W, n]: the first n valid points of each cloud (the clouds
     are already random samples), padding kept invalid; the policy's cloud size from any other."""
-    import jax
-
     if points.shape[1] == n:
         return points, valid
     idx = jax.vmap(lambda v: jax.lax.top_k(v.astype(jnp.float32) - jnp.arange(v.shape[0]) * 1e-6, n)[1])(valid)

@@ -29,10 +29,11 @@ Other events: "drop" (`radar-mjx runs drop` removed the episode), "abort" (see a
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import os
 import shutil
+
+from radar_mjx.datasets.library import file_sha256
 
 LEDGER = "ledger.jsonl"
 MANIFEST = "manifest.jsonl"
@@ -89,14 +90,6 @@ def _index_of(name: str) -> int | None:
     """episode_000042.mcap -> 42 (None for other names)."""
     stem = name[len("episode_"):-len(".mcap")] if name.startswith("episode_") and name.endswith(".mcap") else ""
     return int(stem) if stem.isdigit() else None
-
-
-def file_sha256(path: str) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 @dataclasses.dataclass

@@ -72,15 +72,6 @@ def shard_worlds(tree, mesh: Mesh, n_worlds: int):
     return jax.tree.map(put, tree)
 
 
-def world_shards(x) -> list[tuple[str, slice]]:
-    """(device, world slice) of each addressable shard of a world-sharded array, in world order."""
-    out = []
-    for sh in x.addressable_shards:
-        idx = sh.index[0] if sh.index else slice(None)
-        out.append((str(sh.device), idx))
-    return sorted(out, key=lambda t: (t[1].start or 0))
-
-
 # --- multi-host ---------------------------------------------------------------------------
 
 def initialize_distributed(coordinator: str | None = None, num_processes: int | None = None,

@@ -40,6 +40,11 @@ def _is_run(path: str) -> bool:
     return os.path.isdir(path) and os.path.exists(os.path.join(path, "config.json"))
 
 
+def _require_run(verb: str, path: str) -> None:
+    if not _is_run(path):
+        raise UsageError(f"runs {verb}: {path!r} is not a run folder (no config.json)")
+
+
 def _need_consistent(run: str, flag: str) -> None:
     c = L.check(run)
     if not c["manifest_equals_files"] or c["files_not_in_ledger"] or c["temp_files"]:
@@ -61,8 +66,7 @@ class MergeConfig:
         if len(self.sources) < 2:
             raise UsageError(f"runs merge: give at least two run folders, got {len(self.sources)}")
         for s in self.sources:
-            if not _is_run(s):
-                raise UsageError(f"runs merge: {s!r} is not a run folder (no config.json)")
+            _require_run("merge", s)
         if len({os.path.realpath(s) for s in self.sources}) != len(self.sources):
             raise UsageError("runs merge: a run folder is named twice")
         if os.path.exists(self.out) and os.listdir(self.out):
@@ -80,8 +84,7 @@ class DropConfig:
     """Only list what would be dropped."""
 
     def validate(self) -> None:
-        if not _is_run(self.run):
-            raise UsageError(f"runs drop: {self.run!r} is not a run folder (no config.json)")
+        _require_run("drop", self.run)
         parse_where(self.where)
 
 
@@ -92,8 +95,7 @@ class CheckConfig:
     run: Annotated[str, tyro.conf.Positional]
 
     def validate(self) -> None:
-        if not _is_run(self.run):
-            raise UsageError(f"runs check: {self.run!r} is not a run folder (no config.json)")
+        _require_run("check", self.run)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -103,8 +105,7 @@ class RepairConfig:
     run: Annotated[str, tyro.conf.Positional]
 
     def validate(self) -> None:
-        if not _is_run(self.run):
-            raise UsageError(f"runs repair: {self.run!r} is not a run folder (no config.json)")
+        _require_run("repair", self.run)
 
 
 RunsConfig = Union[

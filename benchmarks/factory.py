@@ -98,8 +98,11 @@ def main() -> int:
             fac = Factory(cfg, run_dir, log=lambda *a: None)
             rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
             s = fac.run()
-            with open(os.path.join(run_dir, "manifest.jsonl")) as f:
-                stored_steps = sum(json.loads(line)["num_steps"] for line in f if line.strip())
+            manifest = os.path.join(run_dir, "manifest.jsonl")
+            stored_steps = 0
+            if os.path.exists(manifest):   # written with the first stored episode
+                with open(manifest) as f:
+                    stored_steps = sum(json.loads(line)["num_steps"] for line in f if line.strip())
         first = s["time_by_phase_s"]["compile_first_tick"]
         steady_wall = s["wall_s"] - first
         steady_ctrl = (s["control_steps_per_world"] - 8) * w

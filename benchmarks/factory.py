@@ -8,9 +8,10 @@ For each world count W:
 1. raw physics: the scene's engine steps W worlds holding a pose (4 substeps per control step),
    after a warm-up, clock read after `block_until_ready`;
 2. the factory (`radar-mjx generate` machinery: scene-oracle VLM, retargeting executor, MCAP
-   writer) runs for `--duration` s on the same scene, W and engine. Its first tick (which
-   compiles) is excluded: steady physics steps/s = W * 4 * control steps after the first tick
-   / (wall - first tick).
+   writer) runs for `--duration` s on the same scene, W and engine. Setup (spawn and warm-up
+   compile), the first tick (which compiles) and the final drain of the writer queue are
+   excluded: steady physics steps/s = W * 4 * control steps after the first tick / loop time.
+   The writer's queue is bounded, so a writer that cannot keep up slows the loop itself.
 Reports both rates and their ratio, validated episodes and transitions (control steps of stored
 episodes) per second, time by phase (physics+control, planner, host routing, writing), host RSS
 and, where the backend reports it, device memory per world.
@@ -62,7 +63,10 @@ def main() -> int:
     ap.add_argument("--task", default="container_block")
     ap.add_argument("--worlds", default="64")
     ap.add_argument("--engine", default="cpu", choices=["cpu", "mjx"])
-    ap.add_argument("--duration", type=float, default=120.0)
+    ap.add_argument("--duration", default="120",
+                    help="seconds per factory run: one value, or a comma list, one per --worlds entry")
+    ap.add_argument("--writer-processes", default="auto",
+                    help="MCAP encoder processes: 'auto', N, or a comma list to compare (e.g. auto,0)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--devices", default="1",
                     help="device counts to measure: 1, a comma list, or 'all' (1, 2, 4, ... up to every local device)")
@@ -81,18 +85,33 @@ def main() -> int:
         if any(d < 1 or d > n_local for d in counts):
             ap.error(f"--devices {args.devices}: this machine has {n_local} local device(s)")
 
+    worlds = [int(x) for x in args.worlds.split(",")]
+    durations = [float(x) for x in args.duration.split(",")]
+    if len(durations) == 1:
+        durations *= len(worlds)
+    if len(durations) != len(worlds):
+        ap.error(f"--duration gives {len(durations)} values for {len(worlds)} --worlds entries")
+    try:
+        procs = [-1 if x == "auto" else int(x) for x in args.writer_processes.split(",")]
+    except ValueError:
+        ap.error(f"--writer-processes must be 'auto', N or a comma list, got {args.writer_processes!r}")
+
     from radar_mjx.envs import scene
     from radar_mjx.factory import Factory, FactoryConfig, prepare_run_dir
 
     rows = []
     out = {"benchmark": "factory", "task": args.task, "engine": args.engine, **environment(), "rows": rows}
-    base: dict[int, float] = {}
-    for w_per, d in [(int(x), d) for x in args.worlds.split(",") for d in counts]:
+    base: dict[tuple[int, int], float] = {}
+    raws: dict[int, float] = {}
+    for w_per, dur, d, wp in [(x, t, d, p) for x, t in zip(worlds, durations) for d in counts for p in procs]:
         w = w_per * d
-        raw = raw_physics(args.task, args.engine, w, 100, args.seed) if d == 1 else None
+        if d == 1 and w not in raws:
+            raws[w] = raw_physics(args.task, args.engine, w, 100, args.seed)
+        raw = raws.get(w) if d == 1 else None
         with tempfile.TemporaryDirectory() as tmp:
-            cfg = FactoryConfig(worlds=w, task=args.task, episodes=0, duration=args.duration, engine=args.engine,
-                                seed=args.seed, out=os.path.join(tmp, "run"), progress=False, devices=str(d))
+            cfg = FactoryConfig(worlds=w, task=args.task, episodes=0, duration=dur, engine=args.engine,
+                                seed=args.seed, out=os.path.join(tmp, "run"), progress=False, devices=str(d),
+                                writer_processes=wp)
             cfg.validate()
             run_dir = prepare_run_dir(cfg)
             fac = Factory(cfg, run_dir, log=lambda *a: None)
@@ -103,21 +122,26 @@ def main() -> int:
             if os.path.exists(manifest):   # written with the first stored episode
                 with open(manifest) as f:
                     stored_steps = sum(json.loads(line)["num_steps"] for line in f if line.strip())
-        first = s["time_by_phase_s"]["compile_first_tick"]
-        steady_wall = s["wall_s"] - first
+        ph = s["time_by_phase_s"]
+        first = ph["compile_first_tick"]
+        # The loop after its first tick: setup (warm-up compile), the first tick and the final drain of
+        # the writer queue are left out. Backpressure keeps the queue bounded, so writing that lags
+        # shows up inside the loop, not after it.
+        steady_wall = s["wall_s"] - ph["setup"] - first - ph["drain"]
         steady_ctrl = (s["control_steps_per_world"] - 8) * w
         fac_sps = steady_ctrl * scene.N_SUBSTEPS / steady_wall
         trans = stored_steps / steady_wall
         if d == 1:
-            base[w_per] = trans
+            base[(w_per, wp)] = trans
         mem = [dev.memory_stats() or {} for dev in jax.local_devices()[:d]]
         dev_bytes = sum(m.get("peak_bytes_in_use", 0) for m in mem)
         row = {"worlds": w, "devices": d, "worlds_per_device": w_per,
                "raw_physics_steps_per_s": None if raw is None else round(raw, 1),
                "factory_physics_steps_per_s": round(fac_sps, 1),
                "factory_over_raw": None if raw is None else round(fac_sps / raw, 4), "first_tick_s": round(first, 2),
+               "steady_loop_s": round(steady_wall, 2), "writer_processes": cfg.writer_process_count,
                "validated_transitions_per_s_per_device": round(trans / d, 1),
-               "scaling_efficiency": round(trans / d / base[w_per], 3) if base.get(w_per) else None,
+               "scaling_efficiency": round(trans / d / base[(w_per, wp)], 3) if base.get((w_per, wp)) else None,
                "device_peak_bytes_per_world": round(dev_bytes / w) if dev_bytes else None,
                "wall_s": s["wall_s"], "episodes_stored": s["episodes_stored"],
                "validated_episodes_per_s": round(s["episodes_stored"] / steady_wall, 4),

@@ -642,8 +642,9 @@ def encode_episode(episode: Episode) -> tuple[bytes, WriteResult]:
     return data, WriteResult("", counts, len(data), hashlib.sha256(data).hexdigest())
 
 
-def write_episode(path: str | os.PathLike, episode: Episode, *,
-                  before_rename: Callable[[WriteResult], None] | None = None) -> WriteResult:
+def write_episode(path: str | os.PathLike, episode: Episode | None = None, *,
+                  before_rename: Callable[[WriteResult], None] | None = None,
+                  encoded: tuple[bytes, WriteResult] | None = None) -> WriteResult:
     """Write `episode` to `path` atomically: encode in memory, write `<path>.tmp-<pid>`, fsync, rename.
 
     No partial file is ever visible under `path`: if anything fails (or the process dies), `path`
@@ -657,11 +658,15 @@ def write_episode(path: str | os.PathLike, episode: Episode, *,
         is renamed and the temporary file is removed.
     Returns:
       WriteResult(path, message_counts {topic: n}, num_bytes, sha256) for the run manifest.
+      encoded: `encode_episode(episode)` computed elsewhere (e.g. in an encoder process), written
+        as is instead of encoding `episode` here.
     Raises:
       ValueError: the episode fails its checks (re-run here, in case arrays were edited in place).
     """
     path = os.fspath(path)
-    data, res = encode_episode(episode)
+    if (episode is None) == (encoded is None):
+        raise TypeError("write_episode needs exactly one of episode or encoded")
+    data, res = encode_episode(episode) if encoded is None else encoded
     res = dataclasses.replace(res, path=path)
     tmp = temp_path(path)
     try:

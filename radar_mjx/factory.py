@@ -68,6 +68,12 @@ NUM_POINTS = 512           # observed cloud size
 SETTLE_STEPS = 45          # 0.9 s after the executor is done: the goal must hold for the last HOLD_STEPS
 SUBTASK_SLACK_S = 8.0      # a subtask times out this long after its demo's duration
 OUT_OF_BOUNDS = 1.5        # m from the robot base: an object this far is a physics failure
+MAX_FORWARD_FAILURES = 2   # consecutive failed forward plans of a world before its scene is respawned
+HOME_LIFT_STEPS = 24       # homing before a forward plan that starts away from home: straight up ...
+HOME_LIFT_M = 0.08         # ... by this much (clear of what the hand just released), then
+HOME_MOVE_STEPS = 56       # a minimum-jerk joint move to the home posture; 80 steps = 10 chunks, 1.6 s
+HOME_STEPS = HOME_LIFT_STEPS + HOME_MOVE_STEPS
+HOME_TOL_RAD = 0.15        # no homing when every arm joint is this close to home
 
 
 @dataclasses.dataclass(frozen=True)
@@ -121,6 +127,9 @@ class FactoryConfig:
     """Also write a rerun recording (.rrd) of the stored episodes of `rerun_worlds`."""
     rerun_worlds: str = "0,1"
     """Comma-separated world indices for --rerun."""
+    writer_processes: int = -1
+    """Processes that encode MCAP episodes (-1: auto = min(8, CPUs - 2) on a machine with more
+    than 4 CPUs, else 0 = encode in the writer thread). Files are identical either way."""
 
     def validate(self) -> None:
         if self.worlds <= 0:
@@ -160,6 +169,15 @@ class FactoryConfig:
                              "or use --executor retarget")
         if self.gnn_weights and self.executor != "gnn":
             raise UsageError("--gnn-weights only applies to --executor gnn")
+        if self.writer_processes < -1:
+            raise UsageError(f"--writer-processes must be -1 (auto), 0 or a positive count, got {self.writer_processes}")
+
+    @property
+    def writer_process_count(self) -> int:
+        if self.writer_processes >= 0:
+            return self.writer_processes
+        cpus = os.cpu_count() or 1
+        return min(8, cpus - 2) if cpus > 4 else 0
 
     def executor_name(self) -> str:
         return "retarget" if self.executor == "auto" else self.executor
@@ -277,8 +295,9 @@ class Group:
             obs = {"points": pts, "valid": ok, "ee_pose": ee, "grip": c["ggrip"]}
             tg, g, done = jax.vmap(lambda ca, o, k: gnn_exec.act_world(params, ca, o, k, gcfg, num_steps=gnn.num_steps))(
                 cache, obs, jax.random.split(jax.random.fold_in(key, 1), w))
-            run = c["active"] & ~c["exec_done"]
-            c = dict(c, gcache=cache, ggrip=jnp.where(run, g[:, -1], c["ggrip"]), begin=jnp.zeros_like(c["begin"]),
+            ready = c["homing"] == 0
+            run = c["active"] & ~c["exec_done"] & ready
+            c = dict(c, gcache=cache, ggrip=jnp.where(run, g[:, -1], c["ggrip"]), begin=c["begin"] & ~ready,
                      exec_done=c["exec_done"] | (run & done))
             return c, tg, (g > 0).astype(jnp.float32), run, full
 
@@ -293,21 +312,32 @@ class Group:
             pts, oid, ok = seen.points, seen.object_id, seen.valid
             co, co_ok, cd, cd_ok = self.executor._clouds((pts, oid, ok), c["obj_id"], c["dest_id"],
                                                          (c["anchor_pts"], c["anchor_ok"]))
-            ex = batched_begin(c["begin"], c["ex"], c["demo"], ee, co, co_ok, cd, cd_ok)
+            ready = c["homing"] == 0       # a homing world begins its subtask when homing is over
+            ex = batched_begin(c["begin"] & ready, c["ex"], c["demo"], ee, co, co_ok, cd, cd_ok)
             ex2, tg, gr, done = batched_act(ex, ee, co, co_ok, cd, cd_ok, horizon=H, dt=scene_lib.CTRL_DT_S)
-            run = c["active"] & ~c["exec_done"]
+            run = c["active"] & ~c["exec_done"] & ready
             ex = jax.tree.map(lambda a, b: jnp.where(run.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), ex2, ex)
-            c = dict(c, ex=ex, begin=jnp.zeros_like(c["begin"]),
+            c = dict(c, ex=ex, begin=c["begin"] & ~ready,
                      exec_done=c["exec_done"] | (run & done))
             return c, tg, gr, run, full
 
         def control(c, tg, gr, run):
-            """IK for one control step: ctrl [W, nu] (held pose where the world is not running)."""
-            q, _, _ = ik.solve_batch(chain, c["q_cmd"], tg, iters=8)
-            q = jnp.where(run[:, None], q, c["q_cmd"])
-            g = jnp.where(run, gr, c["grip"])
+            """IK for one control step: ctrl [W, nu] (held pose where the world is not running; the
+            homing motion where it is homing: lift by IK, then a joint-space move to Q_HOME)."""
+            homing = c["homing"]
+            lifting = homing > HOME_MOVE_STEPS
+            moving = (homing > 0) & ~lifting
+            target = jnp.where(lifting[:, None, None], c["home_lift"], tg)
+            q_ik, _, _ = ik.solve_batch(chain, c["q_cmd"], target, iters=8)
+            u = jnp.clip((HOME_MOVE_STEPS - homing + 1) / HOME_MOVE_STEPS, 0.0, 1.0)[:, None]
+            u = u * u * u * (10 - 15 * u + 6 * u * u)
+            q_home = jnp.asarray(scene_lib.Q_HOME, c["q_cmd"].dtype)
+            q_move = c["home_from"] + u * (q_home - c["home_from"])
+            q = jnp.where(moving[:, None], q_move, jnp.where((run | lifting)[:, None], q_ik, c["q_cmd"]))
+            g = jnp.where(homing > 0, 1.0, jnp.where(run, gr, c["grip"]))
             ctrl = jnp.concatenate([q, (g * scene_lib.GRIPPER_OPEN)[:, None]], -1)
-            return dict(c, q_cmd=q, grip=g), ctrl
+            return dict(c, q_cmd=q, grip=g, homing=jnp.maximum(homing - 1, 0),
+                        home_from=jnp.where(lifting[:, None], q, c["home_from"])), ctrl
 
         def post(c, sd):
             """Goal hold counter and settle window after one control step."""
@@ -368,6 +398,8 @@ class Group:
         return {"sd": jnp.asarray(sd), "ex": ex, "demo": demo, "q_cmd": jnp.tile(jnp.asarray(scene_lib.Q_HOME), (w, 1)),
                 "grip": jnp.ones(w), "active": f, "begin": f, "exec_done": f, "ended": f, "settle": z, "hold": z,
                 "nsub": z, "max_steps": jnp.full(w, 10**6, jnp.int32), "goal": z,
+                "homing": z, "home_from": jnp.tile(jnp.asarray(scene_lib.Q_HOME), (w, 1)),
+                "home_lift": jnp.tile(jnp.eye(4), (w, 1, 1)),
                 "obj_id": z, "dest_id": z, "relevant": jnp.zeros((w, self.k), jnp.int32),
                 "anchor_pts": jnp.zeros((w, PD, 3)), "anchor_ok": jnp.zeros((w, PD), bool), "init_ro": ro,
                 **self._gnn_carry()}
@@ -435,17 +467,35 @@ class Writer:
     resumed run, `committed` (index -> manifest row, from the ledger) are episodes already on disk:
     the re-derived episode is encoded and its sha256 compared, nothing is written; `dropped` indices
     (`runs drop`) are skipped.
+
+    Two stages: `encoders` builds and encodes episodes concurrently (MCAP encoding is
+    pure-Python JSON and zstd: with `processes` > 0 it runs in that many spawned processes, so it
+    neither holds the stepping loop's GIL nor caps a 1,000-world run at one core); one commit
+    thread then writes, commits and appends in episode-index order, so the manifest is the same
+    whatever the number of encoders.
     """
 
     def __init__(self, run_dir: str, start_index: int = 0, committed: dict[int, dict] | None = None,
-                 dropped: set[int] | None = None):
+                 dropped: set[int] | None = None, processes: int = 0):
         self.run_dir = run_dir
         self.pool = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="radar-writer")
+        self.encoders = concurrent.futures.ThreadPoolExecutor(max_workers=max(1, processes),
+                                                              thread_name_prefix="radar-encoder")
+        self.procs = None
+        if processes > 0:
+            import multiprocessing
+
+            # spawn, not fork: the parent holds JAX (and CUDA) threads that a forked child must not inherit.
+            self.procs = concurrent.futures.ProcessPoolExecutor(
+                max_workers=processes, mp_context=multiprocessing.get_context("spawn"))
         self.lock = threading.Lock()
+        # Backpressure: at most this many episodes between submit and commit (each holds its arrays).
+        self.in_flight = threading.BoundedSemaphore(4 * max(1, processes) + 16)
         self.next_index = start_index
         self.futures: list[concurrent.futures.Future] = []
         self.bytes = 0
         self.write_s = 0.0
+        self.encode_s = 0.0
         self.ledger = ledger_lib.Ledger(run_dir)
         self.committed = dict(committed or {})
         self.dropped = set(dropped or ())
@@ -453,30 +503,50 @@ class Writer:
         os.makedirs(os.path.join(run_dir, "episodes"), exist_ok=True)
 
     def submit(self, build) -> int:
+        self.in_flight.acquire()     # blocks the caller while writing lags behind
         with self.lock:
             idx = self.next_index
             self.next_index += 1
-        self.futures.append(self.pool.submit(self._write, idx, build))
+        enc = None if idx in self.dropped else self.encoders.submit(self._encode, build, idx)
+        self.futures.append(self.pool.submit(self._write, idx, enc))
         return idx
 
-    def _write(self, idx: int, build):
+    def _encode(self, build, idx: int):
+        """(episode, manifest row without file fields, (bytes, WriteResult)) for episode idx."""
         t0 = time.perf_counter()
-        if idx in self.dropped:
+        ep, row = build(idx)
+        if self.procs is not None:
+            encoded = self.procs.submit(encode_episode, ep).result()
+        else:
+            encoded = encode_episode(ep)
+        with self.lock:
+            self.encode_s += time.perf_counter() - t0
+        return ep.num_steps, row, encoded
+
+    def _write(self, idx: int, enc):
+        try:
+            return self._commit(idx, enc)
+        finally:
+            self.in_flight.release()
+
+    def _commit(self, idx: int, enc):
+        t0 = time.perf_counter()
+        if enc is None:
             self.resume_counts["skipped_dropped"] += 1
             return None
-        ep, row = build(idx)
+        num_steps, row, (data, res) = enc.result()
         rel = os.path.join("episodes", f"episode_{idx:06d}.mcap")
         if idx in self.committed:     # resumed run: this episode is on disk already
-            _, res = encode_episode(ep)
             same = res.sha256 == self.committed[idx]["sha256"]
             self.resume_counts["verified" if same else "mismatched"] += 1
             return self.committed[idx]
 
         def full(res):
-            return dict(row, episode_index=idx, file=rel, num_steps=ep.num_steps, message_counts=res.message_counts,
+            return dict(row, episode_index=idx, file=rel, num_steps=num_steps, message_counts=res.message_counts,
                         bytes=res.num_bytes, sha256=res.sha256)
 
-        res = write_episode(os.path.join(self.run_dir, rel), ep, before_rename=lambda r: self.ledger.commit(full(r)))
+        res = write_episode(os.path.join(self.run_dir, rel), encoded=(data, res),
+                            before_rename=lambda r: self.ledger.commit(full(r)))
         row = full(res)
         with self.lock:
             with open(os.path.join(self.run_dir, "manifest.jsonl"), "a") as f:
@@ -495,6 +565,9 @@ class Writer:
     def close(self):
         self.drain()
         self.pool.shutdown(wait=True)
+        self.encoders.shutdown(wait=True)
+        if self.procs is not None:
+            self.procs.shutdown(wait=True)
 
 
 def _objects_meta(task):
@@ -535,14 +608,18 @@ class Factory:
         self.planner = Planner(cfg.vlm, library=self.library, stats=stats, config=PlannerConfig(seed=cfg.seed), **kw)
         self.recovery = recovery
         st = recovery.state if recovery is not None else None
-        self.writer = Writer(run_dir, 0, committed=st.committed if st else None, dropped=st.dropped if st else None)
+        self.writer = Writer(run_dir, 0, committed=st.committed if st else None, dropped=st.dropped if st else None,
+                             processes=cfg.writer_process_count)
         self.writer.ledger.session(pid=os.getpid(), resumed=recovery is not None, seed=cfg.seed,
                                    recovery=recovery.report() if recovery else None)
         self._demo_cache: dict[str, dict] = {}
         self.stop = False
-        self.timing = {"physics_and_control": 0.0, "planner": 0.0, "host_routing": 0.0, "compile_first_tick": 0.0}
+        # setup: spawn, warm-up steps and their compile; drain: writing what is queued after the loop stops.
+        self.timing = {"setup": 0.0, "compile_first_tick": 0.0, "physics_and_control": 0.0, "planner": 0.0,
+                       "host_routing": 0.0, "drain": 0.0}
         self.counts = {"D": 0, "E": 0, "discarded_forward": 0, "stored": 0, "gated": 0, "vqa_checks": 0,
-                       "plan_requests": 0, "respawns": 0}
+                       "plan_requests": 0, "respawns": 0,
+                       "respawn_causes": {"physics": 0, "plan_rejected": 0, "forward_failed": 0}}
         self.control_steps = 0
         self.confusion: dict[str, dict[str, dict[str, int]]] = {}   # task -> forward/reverse -> tp/fp/fn/tn
 
@@ -583,6 +660,7 @@ class Factory:
             c = g.place(g.initial_carry(jnp.asarray(g.engine.sensordata(sim))))
             state.append({"c": c, "sim": sim, "fsm": g.place(fsm_lib.init(g.w)), "chunks": {}, "chunk": 0,
                           "pending": [None] * g.w, "plans": [None] * g.w, "rejects": np.zeros(g.w, int),
+                          "fail_streak": np.zeros(g.w, int),
                           "fwd_ok": [], "rev_ok": [], "init_image": {}})
         bar = None
         if cfg.progress:
@@ -596,6 +674,7 @@ class Factory:
             self.stop = True
         signal.signal(signal.SIGINT, on_sigint)
         first = True
+        self.timing["setup"] = time.perf_counter() - t_start
         try:
             while not self.stop:
                 t0 = time.perf_counter()
@@ -634,8 +713,10 @@ class Factory:
                     break
         finally:
             signal.signal(signal.SIGINT, prev_int)
+            t_drain = time.perf_counter()
             rows = self.writer.drain()
             self.writer.close()
+            self.timing["drain"] = time.perf_counter() - t_drain
             self.planner.save_stats(os.path.join(self.run_dir, "planner_stats.json"))
             self.planner.close()
             if bar is not None:
@@ -755,6 +836,7 @@ class Factory:
             if phase_before[wi] == fsm_lib.B_FORWARD and (not ok[wi] or sub_before[wi] == nf[wi] - 1):
                 s["fwd_ok"].append(bool(ok[wi] and got[wi]))
                 self.planner.record_forward(g.task.id, bool(ok[wi] and got[wi]))
+                s["fail_streak"][wi] = 0 if ok[wi] else s["fail_streak"][wi] + int(got[wi])
             if phase_before[wi] == fsm_lib.C_REVERSE and (not ok[wi] or sub_before[wi] == nr[wi] - 1):
                 s["rev_ok"].append(bool(ok[wi] and got[wi]))
                 self.planner.record_reverse(g.task.id, bool(ok[wi] and got[wi]))
@@ -785,27 +867,45 @@ class Factory:
                 p = s["pending"][wi]
                 s.setdefault("fwd_done", {})[wi] = (p, chunk_now)
                 s["pending"][wi] = None
-        # Physics blow-ups and exhausted scenes: respawn.
-        respawn = s["blow"] | (s["rejects"] >= 2)
+        # Physics blow-ups, exhausted scenes and scenes the executor keeps failing in: respawn. (A
+        # failed forward leaves the scene as it altered it; re-planning from there is RADAR's rule,
+        # but a scene that failed MAX_FORWARD_FAILURES forwards in a row rarely recovers: measured
+        # on push_block, 9 of 718 retries after a failure succeeded, against 106 of 118 after a
+        # reverse. A person would reset it; the simulator does.)
+        causes = {"physics": s["blow"], "plan_rejected": ~s["blow"] & (s["rejects"] >= 2),
+                  "forward_failed": ~s["blow"] & (s["rejects"] < 2) & (s["fail_streak"] >= MAX_FORWARD_FAILURES)
+                  & (phase == fsm_lib.A_PLAN)}
+        respawn = causes["physics"] | causes["plan_rejected"] | causes["forward_failed"]
         if respawn.any():
             rows = np.nonzero(respawn)[0]
             g.resets[rows] += 1
             self.counts["respawns"] += int(len(rows))
+            for k, v in causes.items():
+                self.counts["respawn_causes"][k] += int(v.sum())
             s["sim"] = g.engine.reset_where(s["sim"], respawn, g.spawn_init(rows))
             if g.engine_name == "mjx":
                 s["sim"] = g.place(s["sim"])
             s["rejects"][rows] = 0
-            s["c"] = dict(s["c"], sd=jnp.asarray(g.engine.sensordata(s["sim"])))
+            s["fail_streak"][rows] = 0
+            # The arm restarts at home: its held command and gripper must too, or an idle world
+            # drives the respawned arm straight back to where it was.
+            home = jnp.asarray(respawn)
+            s["c"] = dict(s["c"], sd=jnp.asarray(g.engine.sensordata(s["sim"])),
+                          q_cmd=jnp.where(home[:, None], jnp.asarray(scene_lib.Q_HOME, s["c"]["q_cmd"].dtype),
+                                          s["c"]["q_cmd"]),
+                          grip=jnp.where(home, 1.0, s["c"]["grip"]), homing=jnp.where(home, 0, s["c"]["homing"]))
         # New subtasks: configure the executor of those worlds.
         starts = np.nonzero(ev.new_subtask & ~respawn)[0]
         c = s["c"]
         upd = {k: np.asarray(v).copy() for k, v in c.items() if k in (
             "active", "begin", "exec_done", "ended", "settle", "hold", "nsub", "max_steps", "goal", "obj_id",
-            "dest_id", "relevant")}
+            "dest_id", "relevant", "homing", "home_lift")}
         ended_now = np.asarray(c["ended"]).copy()
         upd["ended"] = ended_now & ~done  # consumed verdicts
         demo_rows, gnn_rows = {}, {}
         ro = g._readout(c["sd"]) if len(starts) else None
+        q_now = np.asarray(c["q_cmd"])
+        ee_now = np.asarray(_ee(ro)) if ro is not None else None
         init_ro = c["init_ro"]
         anchor_pts, anchor_ok = np.asarray(c["anchor_pts"]).copy(), np.asarray(c["anchor_ok"]).copy()
         new_forward = []
@@ -838,6 +938,15 @@ class Factory:
             if int(sub[wi]) == 0:
                 if kind == "forward":
                     new_forward.append(wi)
+                    # A forward plan that starts where the last one (or its reverse) left the arm
+                    # first goes home: from a pose next to a just-released object the executor's
+                    # first target can sweep the hand through it (loop forwards, CPU: 0.85 -> 1.00 on
+                    # container_block, 0.84 -> 0.95 on container_laptop with homing).
+                    if np.max(np.abs(q_now[wi] - np.asarray(scene_lib.Q_HOME))) > HOME_TOL_RAD:
+                        upd["homing"][wi] = HOME_STEPS
+                        upd["home_lift"][wi] = ee_now[wi]
+                        upd["home_lift"][wi, 2, 3] += HOME_LIFT_M
+                        upd["max_steps"][wi] += HOME_STEPS
                 path = (["A", "B"] if phase_before[wi] == fsm_lib.A_PLAN else ["B"]) if kind == "forward" else ["C"]
                 ref = ro if kind == "forward" else init_ro      # 'back to initial' goals refer to the plan start
                 s["pending"][wi] = Pending(kind=kind, start_chunk=s["chunk"], states=[s["boundary_state"][wi].copy()],
@@ -987,6 +1096,7 @@ class Factory:
             "episodes_stored": self.counts["stored"], "dual_storage_D": self.counts["D"],
             "single_storage_E": self.counts["E"], "discarded_forward": self.counts["discarded_forward"],
             "gated": self.counts["gated"], "respawns": self.counts["respawns"],
+            "respawn_causes": dict(self.counts["respawn_causes"]),
             "forward_success": round(fo[0] / fo[1], 4) if fo[1] else None, "forward_attempts": fo[1],
             "reverse_success": round(ro[0] / ro[1], 4) if ro[1] else None, "reverse_attempts": ro[1],
             "failures": {c: int(n) for c, n in zip(fsm_lib.CAUSES, failures)},
@@ -994,7 +1104,8 @@ class Factory:
             "wall_s": round(wall, 2), "physics_steps_per_s": round(steps * scene_lib.N_SUBSTEPS / wall, 1),
             "episodes_per_s": round(self.counts["stored"] / wall, 4),
             "transitions_per_s": round(steps / wall, 1),
-            "time_by_phase_s": {k: round(v, 2) for k, v in self.timing.items()} | {"writing": round(self.writer.write_s, 2)},
+            "time_by_phase_s": {k: round(v, 2) for k, v in self.timing.items()} | {"writing": round(self.writer.write_s, 2),
+                                                                               "encoding": round(self.writer.encode_s, 2)},
             "planner": self.planner.summary() if hasattr(self.planner, "summary") else {},
             "vqa_checks": self.counts["vqa_checks"], "plan_requests": self.counts["plan_requests"],
             "verdict_confusion": self.confusion,

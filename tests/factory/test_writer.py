@@ -1,0 +1,44 @@
+"""The background episode writer: encoder processes give the very files and manifest that
+in-thread encoding gives (the factory picks processes on machines with many CPUs)."""
+
+import hashlib
+import os
+
+import pytest
+from factory_common import manifest
+
+from radar_mjx.datasets.episode import read_episode
+from radar_mjx.factory import FactoryConfig, Writer
+from radar_mjx.errors import UsageError
+
+
+FILE_FIELDS = ("episode_index", "file", "num_steps", "message_counts", "bytes", "sha256")
+
+
+def _write_all(run_a, out, processes):
+    src = manifest(run_a)[:4]
+    w = Writer(str(out), processes=processes)
+    for i, r in enumerate(src):
+        ep = read_episode(os.path.join(run_a, r["file"]))
+        row = {k: v for k, v in r.items() if k not in FILE_FIELDS} | {"source_row": i}
+        w.submit(lambda idx, ep=ep, row=row: (ep, row))
+    w.close()
+    rows = manifest(str(out))
+    digests = [hashlib.sha256(open(os.path.join(out, r["file"]), "rb").read()).hexdigest() for r in rows]
+    return rows, digests
+
+
+def test_encoder_processes_write_identical_files_in_index_order(run_a, tmp_path):
+    rows0, dig0 = _write_all(run_a, tmp_path / "threads", 0)
+    rows2, dig2 = _write_all(run_a, tmp_path / "procs", 2)
+    assert len(rows0) == 4
+    assert [r["episode_index"] for r in rows2] == [0, 1, 2, 3]
+    assert [r["source_row"] for r in rows2] == [0, 1, 2, 3]
+    assert rows0 == rows2
+    assert dig0 == dig2 == [r["sha256"] for r in rows2]
+
+
+def test_writer_processes_flag_is_checked():
+    with pytest.raises(UsageError, match="--writer-processes"):
+        FactoryConfig(writer_processes=-2).validate()
+    assert FactoryConfig(writer_processes=3).writer_process_count == 3

@@ -762,12 +762,14 @@ class Factory:
         t1 = time.perf_counter()
         vqa = self.planner.vqa_round(checks).outcomes if checks else ()
         plans = self.planner.plan_round(plan_states).outcomes if plan_states else ()
+        t_plan = time.perf_counter() - t1
         self.counts["vqa_checks"] += len(checks)
         self.counts["plan_requests"] += len(plan_states)
         for gi, (g, s) in enumerate(zip(self.groups, state)):
             self._route(g, s, [(w, v) for (gj, w), v in zip(owners_v, vqa) if gj == gi],
                         [(w, p) for (gj, w), p in zip(owners_p, plans) if gj == gi])
-        t_plan = time.perf_counter() - t1
+        # planner: the VLM rounds alone; host_routing: gathering their inputs, the FSM transition,
+        # storage and configuring the executors of new subtasks.
         self.timing["planner"] += t_plan
         self.timing["host_routing"] += time.perf_counter() - t0 - t_plan
 

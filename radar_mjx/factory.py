@@ -442,6 +442,20 @@ class Group:
 
 # --- host side ----------------------------------------------------------------------------
 
+def set_rows(a: jax.Array, rows: dict, key: str) -> jax.Array:
+    """a [W, ...] with row w replaced by rows[w][key] for every w in rows, updated on the device.
+
+    Only the new rows travel: the per-world demo context is ~50 KB a world (200 MB at 4,096
+    worlds), too much to copy to the host and back whenever a few worlds begin a subtask. The
+    row count is padded to a power of two (repeating the first row) so that a run compiles at most
+    log2(W) scatter shapes."""
+    idx = np.fromiter(rows, dtype=np.int32, count=len(rows))
+    n = 1 << (len(idx) - 1).bit_length()
+    pad = np.concatenate([idx, np.full(n - len(idx), idx[0], np.int32)])
+    vals = np.stack([np.asarray(rows[int(w)][key]) for w in pad]).astype(a.dtype)
+    return a.at[jnp.asarray(pad)].set(jnp.asarray(vals))
+
+
 @dataclasses.dataclass
 class Pending:
     """A recording in progress for one world (host): chunk range, subtask verdicts, replay."""
@@ -962,21 +976,13 @@ class Factory:
             p.relevant |= set(int(x) for x in mask)
         if len(starts):
             dem = c["demo"]
-            fields = {}
-            for f in dataclasses.fields(DemoContext):
-                a = np.asarray(getattr(dem, f.name)).copy()
-                for wi, arr in demo_rows.items():
-                    a[wi] = arr[f.name]
-                fields[f.name] = jnp.asarray(a)
-            c = dict(c, demo=DemoContext(**fields))
+            c = dict(c, demo=DemoContext(**{f.name: set_rows(getattr(dem, f.name), demo_rows, f.name)
+                                            for f in dataclasses.fields(DemoContext)}))
             if gnn_rows:
-                gctx = {k: np.asarray(v).copy() for k, v in c["gctx"].items()}
-                for wi, arr in gnn_rows.items():
-                    for k in gctx:
-                        gctx[k][wi] = arr[k]
                 rows = jnp.asarray(list(gnn_rows))
                 now = jnp.where(c["grip"][rows] > 0.5, 1.0, -1.0)     # the gripper as it is commanded now
-                c = dict(c, gctx={k: jnp.asarray(v) for k, v in gctx.items()}, ggrip=c["ggrip"].at[rows].set(now))
+                c = dict(c, gctx={k: set_rows(v, gnn_rows, k) for k, v in c["gctx"].items()},
+                         ggrip=c["ggrip"].at[rows].set(now))
             if new_forward:
                 # Plan start: goals 'back to initial' refer to this state; anchors are the object clouds now.
                 nfw = np.zeros(w, bool)

@@ -149,6 +149,10 @@ def main() -> int:
                "D": s["dual_storage_D"], "E": s["single_storage_E"], "time_by_phase_s": s["time_by_phase_s"],
                "host_max_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
                "host_rss_growth_mb": round((resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - rss0) / 1024, 1)}
+        if steady_wall < 0.5 * dur:   # setup and compile ate the bound: too little loop to be a rate
+            row["void"] = (f"the loop ran {steady_wall:.1f} s of the {dur:.0f} s bound (setup + first-tick compile "
+                           f"{ph['setup'] + first:.1f} s); rerun with a larger --duration")
+            print(f"warning: W={w}: {row['void']}", file=sys.stderr, flush=True)
         rows.append(row)
         print(json.dumps(row), flush=True)
         write_json(args.out, out)

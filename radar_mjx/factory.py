@@ -18,6 +18,11 @@ IK, physics substeps, subtask-end detection); on `cpu` the same functions run ar
 C stepping. Worlds of different tasks have different models, so each task is a *group* with
 its own engine; all groups share the planner rounds, the FSM logic and the writer.
 
+Two host rules keep worlds productive over many loops: a forward plan that starts with the arm
+away from home first runs a homing motion (lift, then a joint move home; part of the episode),
+and a world whose forward failed MAX_FORWARD_FAILURES times in a row is respawned (counted in
+the summary's `respawn_causes` with physics blow-ups and exhausted re-plans).
+
 Run folder:
     <out>/config.json         the resolved config
     <out>/ledger.jsonl        append-only: a commit row per episode, fsynced BEFORE its rename (ledger.py)

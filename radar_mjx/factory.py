@@ -133,8 +133,8 @@ class FactoryConfig:
     rerun_worlds: str = "0,1"
     """Comma-separated world indices for --rerun."""
     writer_processes: int = -1
-    """Processes that encode MCAP episodes (-1: auto = min(8, CPUs - 2) on a machine with more
-    than 4 CPUs, else 0 = encode in the writer thread). Files are identical either way."""
+    """Processes that encode MCAP episodes (-1: auto = min(8, max(1, CPUs - 2)), 0 on a one-CPU
+    machine; 0 = encode in the writer thread). Files are identical either way."""
 
     def validate(self) -> None:
         if self.worlds <= 0:
@@ -181,8 +181,11 @@ class FactoryConfig:
     def writer_process_count(self) -> int:
         if self.writer_processes >= 0:
             return self.writer_processes
+        # Measured on the 2-core VM (container_block, 64 worlds, side by side, both orders): one
+        # encoder process gave 5.43 -> 6.21 and 5.27 -> 5.65 validated episodes/s over encoding in
+        # the writer thread, whose pure-Python JSON encoding holds the loop's GIL.
         cpus = os.cpu_count() or 1
-        return min(8, cpus - 2) if cpus > 4 else 0
+        return min(8, max(1, cpus - 2)) if cpus >= 2 else 0
 
     def executor_name(self) -> str:
         return "retarget" if self.executor == "auto" else self.executor
@@ -505,8 +508,10 @@ class Writer:
             import multiprocessing
 
             # spawn, not fork: the parent holds JAX (and CUDA) threads that a forked child must not inherit.
+            from radar_mjx import encoder
+
             self.procs = concurrent.futures.ProcessPoolExecutor(
-                max_workers=processes, mp_context=multiprocessing.get_context("spawn"))
+                max_workers=processes, mp_context=multiprocessing.get_context("spawn"), initializer=encoder.init_worker)
         self.lock = threading.Lock()
         # Backpressure: at most this many episodes between submit and commit (each holds its arrays).
         self.in_flight = threading.BoundedSemaphore(4 * max(1, processes) + 16)

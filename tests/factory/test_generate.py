@@ -83,17 +83,21 @@ def test_bad_flags_exit_2_and_write_nothing(tmp_path, capsys, args, msg):
     assert not out.exists()
 
 
-def test_sigint_leaves_manifest_consistent_with_files(tmp_path):
-    """Ctrl-C finishes the files being written; every manifest row has its file and vice versa."""
+@pytest.mark.parametrize("writer_processes", [0, 1])
+def test_sigint_leaves_manifest_consistent_with_files(tmp_path, writer_processes):
+    """Ctrl-C finishes the files being written; every manifest row has its file and vice versa. The
+    signal goes to the whole process group, as a terminal's Ctrl-C does, so encoder processes get
+    it too."""
     out = str(tmp_path / "int")
     proc = subprocess.Popen([sys.executable, "-m", "radar_mjx.cli", "generate", "--worlds", "2", "--task",
                              "container_block", "--episodes", "0", "--duration", "300", "--no-progress",
-                             "--out", out], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                             "--writer-processes", str(writer_processes), "--out", out],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     deadline = time.time() + 240
     man = os.path.join(out, "manifest.jsonl")
     while time.time() < deadline and not (os.path.exists(man) and os.path.getsize(man) > 0):
         time.sleep(1)
-    proc.send_signal(signal.SIGINT)
+    os.killpg(proc.pid, signal.SIGINT)
     stdout, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 0, stderr[-2000:]
     summary = json.loads(stdout.strip().splitlines()[-1])

@@ -1,0 +1,31 @@
+"""Set-up of the factory's MCAP encoder processes (kept free of heavy imports: a spawned worker
+imports this module, then radar_mjx.datasets.episode, nothing else)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+import time
+
+PARENT_POLL_S = 1.0
+
+
+def init_worker() -> None:
+    """Run first in each encoder process.
+
+    SIGINT is ignored: a terminal's Ctrl-C reaches every process of the foreground group, and the
+    parent, which decides when to stop, still needs its workers to encode the episodes being
+    finished. A worker whose parent is gone (killed with SIGKILL: no shutdown reaches the pool)
+    exits within PARENT_POLL_S instead of lingering. JAX, should anything import it here, stays off
+    the accelerator."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    os.environ.setdefault("JAX_PLATFORMS", "cpu")
+    parent = os.getppid()
+
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(PARENT_POLL_S)
+        os._exit(0)
+
+    threading.Thread(target=watch, name="radar-encoder-parent-watch", daemon=True).start()

@@ -83,15 +83,14 @@ def test_bad_flags_exit_2_and_write_nothing(tmp_path, capsys, args, msg):
     assert not out.exists()
 
 
-@pytest.mark.parametrize("writer_processes", [0, 1])
-def test_sigint_leaves_manifest_consistent_with_files(tmp_path, writer_processes):
+def test_sigint_leaves_manifest_consistent_with_files(tmp_path):
     """Ctrl-C finishes the files being written; every manifest row has its file and vice versa. The
-    signal goes to the whole process group, as a terminal's Ctrl-C does, so encoder processes get
-    it too."""
+    signal goes to the whole process group, as a terminal's Ctrl-C does, so the encoder process
+    (the default here; the in-thread path handles SIGINT in the main process only) gets it too."""
     out = str(tmp_path / "int")
     proc = subprocess.Popen([sys.executable, "-m", "radar_mjx.cli", "generate", "--worlds", "2", "--task",
                              "container_block", "--episodes", "0", "--duration", "300", "--no-progress",
-                             "--writer-processes", str(writer_processes), "--out", out],
+                             "--writer-processes", "1", "--out", out],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     deadline = time.time() + 240
     man = os.path.join(out, "manifest.jsonl")

@@ -25,6 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from radar_mjx.envs import objects as objs
+from radar_mjx.envs.math import min_jerk
 from radar_mjx.envs.predicates import Readout, quat_yaw
 from radar_mjx.envs.scene import SceneInfo
 from radar_mjx.envs.tasks import INITIAL, Subtask
@@ -250,7 +251,7 @@ def track(prog: Program, t) -> tuple[jax.Array, jax.Array, jax.Array]:
     t0 = jnp.take_along_axis(ends, (i - 1)[:, None], 1)[:, 0]
     dur = jnp.take_along_axis(prog.dur, i[:, None], 1)[:, 0]
     s = jnp.clip((t - t0) / jnp.maximum(dur, 1e-6), 0.0, 1.0)
-    s = s * s * s * (10 - 15 * s + 6 * s * s)                         # minimum-jerk
+    s = min_jerk(s)
     done = t >= ends[:, -1]
     s = jnp.where(done, 1.0, s)
     take = lambda a, j: jnp.take_along_axis(a, j.reshape(j.shape + (1,) * (a.ndim - 1)), 1)[:, 0]  # noqa: E731

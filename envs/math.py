@@ -44,6 +44,12 @@ def matvec(A: jax.Array, v: jax.Array) -> jax.Array:
     return jnp.sum(A * v[..., None, :], axis=-1)
 
 
+def min_jerk(s: jax.Array) -> jax.Array:
+    """Minimum-jerk time law: progress in [0, 1] at normalised time s in [0, 1] (zero velocity and
+    acceleration at both ends)."""
+    return s * s * s * (10 - 15 * s + 6 * s * s)
+
+
 def quat_to_mat(q: jax.Array) -> jax.Array:
     """Rotation matrix [..., 3, 3] of quaternion q [..., 4] (w, x, y, z); q is normalized first."""
     q = _normalize(q)

@@ -36,7 +36,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from radar_mjx.envs.math import so3_exp, so3_log
+from radar_mjx.envs.math import min_jerk, so3_exp, so3_log
 
 REF_OBJ, REF_DEST, REF_PAIR = 0, 1, 2
 YAW_COARSE = 36          # 10 deg grid, on COARSE_POINTS of each cloud
@@ -301,7 +301,7 @@ def _world_act(st: RetargetState, ee, cur_obj, cur_obj_ok, cur_dest, cur_dest_ok
         j = jnp.clip(jnp.sum(demo.t <= tt), 1, L - 1)
         t0, t1 = demo.t[j - 1], demo.t[j]
         s = jnp.clip((tt - t0) / jnp.maximum(t1 - t0, 1e-6), 0, 1)
-        s = s * s * s * (10 - 15 * s + 6 * s * s)
+        s = min_jerk(s)
         Ta = _mapped(T_ref, fix, demo, j - 1, st.flip)
         Tb = _mapped(T_ref, fix, demo, j, st.flip)
         T = _interp_pose(Ta, Tb, jnp.where(tt >= demo.t[-1], 1.0, s))

@@ -56,7 +56,7 @@ from radar_mjx.datasets.episode import Episode, Replay, encode_episode, write_ep
 from radar_mjx.datasets.library import Library, demo_waypoints
 from radar_mjx.envs import engines as engines_lib
 from radar_mjx.envs import ik, kinematics, observation, predicates, scene as scene_lib, spawn, tasks as tasks_lib
-from radar_mjx.envs.math import quat_to_mat
+from radar_mjx.envs.math import min_jerk, quat_to_mat
 from radar_mjx.envs.tasks import INITIAL
 from radar_mjx.errors import UsageError
 from radar_mjx.planner.rounds import Planner, PlannerConfig
@@ -337,8 +337,7 @@ class Group:
             moving = (homing > 0) & ~lifting
             target = jnp.where(lifting[:, None, None], c["home_lift"], tg)
             q_ik, _, _ = ik.solve_batch(chain, c["q_cmd"], target, iters=8)
-            u = jnp.clip((HOME_MOVE_STEPS - homing + 1) / HOME_MOVE_STEPS, 0.0, 1.0)[:, None]
-            u = u * u * u * (10 - 15 * u + 6 * u * u)
+            u = min_jerk(jnp.clip((HOME_MOVE_STEPS - homing + 1) / HOME_MOVE_STEPS, 0.0, 1.0))[:, None]
             q_home = jnp.asarray(scene_lib.Q_HOME, c["q_cmd"].dtype)
             q_move = c["home_from"] + u * (q_home - c["home_from"])
             q = jnp.where(moving[:, None], q_move, jnp.where((run | lifting)[:, None], q_ik, c["q_cmd"]))
@@ -507,9 +506,9 @@ class Writer:
         if processes > 0:
             import multiprocessing
 
-            # spawn, not fork: the parent holds JAX (and CUDA) threads that a forked child must not inherit.
             from radar_mjx import encoder
 
+            # spawn, not fork: the parent holds JAX (and CUDA) threads that a forked child must not inherit.
             self.procs = concurrent.futures.ProcessPoolExecutor(
                 max_workers=processes, mp_context=multiprocessing.get_context("spawn"), initializer=encoder.init_worker)
         self.lock = threading.Lock()
@@ -536,7 +535,7 @@ class Writer:
         return idx
 
     def _encode(self, build, idx: int):
-        """(episode, manifest row without file fields, (bytes, WriteResult)) for episode idx."""
+        """(num_steps, manifest row without file fields, (bytes, WriteResult)) of episode idx."""
         t0 = time.perf_counter()
         ep, row = build(idx)
         if self.procs is not None:

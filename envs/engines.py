@@ -208,6 +208,14 @@ def _check_nsub(nsub) -> None:
         raise ValueError(f"nsub must be an int >= 1, got {nsub!r}")
 
 
+def _valid_inputs(qpos, qvel, mocap_pos, mocap_quat, ctrl) -> bool:
+    """One world's inputs may be passed to MuJoCo C: all finite, and qpos/qvel within mjMAXVAL."""
+    parts = (qpos, qvel, mocap_pos, mocap_quat, ctrl)
+    if not all(np.all(np.isfinite(p)) for p in parts):
+        return False
+    return bool(np.all(np.abs(qpos) < _MAXVAL) and np.all(np.abs(qvel) < _MAXVAL))
+
+
 def _readonly(x: np.ndarray) -> np.ndarray:
     x.flags.writeable = False
     return x
@@ -341,7 +349,11 @@ class CpuEngine:
     # -- reset
 
     def _reset_rows(self, q, v, mpos, mquat, ctrl, rows):
-        """Forward pass of the given worlds from mj_resetData defaults; returns (state, sensordata)."""
+        """Forward pass of the given worlds from mj_resetData defaults; returns (state, sensordata).
+
+        A row whose inputs are not valid (`_valid_inputs`) gets no forward pass: its state holds the
+        given values and its sensordata is NaN, so `is_finite` reports it and `reset_where` repairs it.
+        """
         m, d = self.model, self._scratch
         state = np.empty((len(rows), self._nstate))
         sens = np.empty((len(rows), m.nsensordata))
@@ -352,9 +364,12 @@ class CpuEngine:
             d.mocap_pos[:] = mpos[w]
             d.mocap_quat[:] = mquat[w]
             d.ctrl[:] = ctrl[w]
-            mujoco.mj_forward(m, d)
+            if _valid_inputs(q[w], v[w], mpos[w], mquat[w], ctrl[w]):
+                mujoco.mj_forward(m, d)
+                sens[k] = d.sensordata
+            else:
+                sens[k] = np.nan
             mujoco.mj_getState(m, d, state[k], FULLPHYSICS)
-            sens[k] = d.sensordata
         return state, sens
 
     def reset(self, init: SimInit) -> CpuSim:
@@ -395,19 +410,27 @@ class CpuEngine:
 
     # -- step
 
+    def _new_buffers(self, n: int, nsub: int):
+        """(control, state, sensordata) rollout buffers for n worlds and nsub substeps."""
+        return (
+            np.zeros((n, nsub, self._ncontrol)),  # ctrl | mocap_pos | mocap_quat per substep
+            np.empty((n, nsub, self._nstate)),
+            np.empty((n, nsub, self.model.nsensordata)),
+        )
+
     def _buffers_for(self, nsub: int):
+        """The reused all-world buffers for nsub substeps."""
         buf = self._buffers.get(nsub)
         if buf is None:
-            W, m = self.nworld, self.model
-            buf = (
-                np.zeros((W, nsub, self._ncontrol)),  # ctrl | mocap_pos | mocap_quat per substep
-                np.empty((W, nsub, self._nstate)),
-                np.empty((W, nsub, m.nsensordata)),
-            )
-            self._buffers[nsub] = buf
+            buf = self._buffers[nsub] = self._new_buffers(self.nworld, nsub)
         return buf
 
     def step(self, sim: CpuSim, ctrl: Array, nsub: int) -> CpuSim:
+        """Hold ``ctrl`` for ``nsub`` substeps. Worlds whose state or inputs are not valid (NaN/inf, or
+        qpos/qvel beyond mjMAXVAL, or non-finite ctrl/mocap) are not passed to MuJoCo: they keep their
+        state, count as stalled and read as not finite until `reset_where` replaces them. (MuJoCo 4.1's
+        capsule-box collider recurses without bound on a NaN pose and overflows the stack, so a blown-up
+        world stepped again would take the whole process down.)"""
         _check_nsub(nsub)
         nsub = int(nsub)
         m, W = self.model, self.nworld
@@ -416,35 +439,59 @@ class CpuEngine:
             raise ValueError(f"ctrl: expected shape ({W}, {m.nu}), got {ctrl.shape}")
         if self._rollout is None:
             raise RuntimeError("CpuEngine.step after close()")
-        control, state_out, sens_out = self._buffers_for(nsub)
-        nu, nmp = m.nu, 3 * m.nmocap
-        control[:, :, :nu] = ctrl[:, None, :]
-        control[:, :, nu : nu + nmp] = sim.mocap_pos.reshape(W, 1, nmp)
-        control[:, :, nu + nmp :] = sim.mocap_quat.reshape(W, 1, 4 * m.nmocap)
-        self._rollout.rollout(
-            self._models,
-            self._datas,
-            sim.state,
-            control,
-            control_spec=CONTROL_SPEC,
-            skip_checks=True,
-            nstep=nsub,
-            state=state_out,
-            sensordata=sens_out,
-            chunk_size=self.chunk_size,
-        )
-        state = state_out[:, -1].copy()
+        valid = self._valid_worlds(sim, ctrl)
+        if valid.all():
+            state_in, rows = sim.state, None
+            control, state_out, sens_out = self._buffers_for(nsub)
+        else:
+            rows = np.flatnonzero(valid)
+            state_in = sim.state[rows]
+            control, state_out, sens_out = self._new_buffers(len(rows), nsub)
+        if state_in.shape[0]:
+            sel = slice(None) if rows is None else rows
+            nu, nmp, n = m.nu, 3 * m.nmocap, state_in.shape[0]
+            control[:, :, :nu] = ctrl[sel, None, :]
+            control[:, :, nu : nu + nmp] = sim.mocap_pos[sel].reshape(n, 1, nmp)
+            control[:, :, nu + nmp :] = sim.mocap_quat[sel].reshape(n, 1, 4 * m.nmocap)
+            self._rollout.rollout(
+                self._models[:n],
+                self._datas,
+                state_in,
+                control,
+                control_spec=CONTROL_SPEC,
+                skip_checks=True,
+                nstep=nsub,
+                state=state_out,
+                sensordata=sens_out,
+                chunk_size=self.chunk_size if rows is None else max(1, n // (10 * self.nthread)),
+            )
+        if rows is None:
+            state, sens = state_out[:, -1].copy(), sens_out[:, -1].copy()
+        else:
+            state, sens = sim.state.copy(), sim.sensordata.copy()
+            state[rows], sens[rows] = state_out[:, -1], sens_out[:, -1]
         # rollout stops stepping a world at its first MuJoCo warning and repeats that state: its
-        # clock then falls short of nsub substeps.
+        # clock then falls short of nsub substeps. Worlds held back here stall the same way.
         stalled = state[:, 0] < sim.state[:, 0] + (nsub - 0.5) * m.opt.timestep
+        stalled |= ~valid
         return CpuSim(
             state=_readonly(state),
             ctrl=_readonly(ctrl.copy()),
             mocap_pos=sim.mocap_pos,
             mocap_quat=sim.mocap_quat,
-            sensordata=_readonly(sens_out[:, -1].copy()),
+            sensordata=_readonly(sens),
             stalled=_readonly(stalled),
         )
+
+    def _valid_worlds(self, sim: CpuSim, ctrl: np.ndarray) -> np.ndarray:
+        """[W] bool: the world's state and inputs may be passed to MuJoCo (see `_valid_inputs`)."""
+        W = self.nworld
+        ok = np.all(np.isfinite(sim.state), axis=1)
+        ok &= np.all(np.abs(sim.state[:, 1 : 1 + self.model.nq + self.model.nv]) < _MAXVAL, axis=1)
+        ok &= np.all(np.isfinite(ctrl), axis=1)
+        ok &= np.all(np.isfinite(sim.mocap_pos.reshape(W, -1)), axis=1)
+        ok &= np.all(np.isfinite(sim.mocap_quat.reshape(W, -1)), axis=1)
+        return ok
 
     # -- read-outs (read-only numpy views into the sim)
 

@@ -9,6 +9,9 @@ substeps, sharing one engine (one compile) through a module fixture.
 from __future__ import annotations
 
 import functools
+import subprocess
+import sys
+import textwrap
 from pathlib import Path
 
 import mujoco
@@ -296,6 +299,76 @@ def test_cpu_is_finite_flags_blown_up_world_and_reset_where_repairs_it(tmp_path,
     sim = eng.step(sim, _hold(W), _NSUB)
     assert eng.is_finite(sim).all()
     np.testing.assert_allclose(eng.time(sim), [0.125, 0.025], atol=1e-9)
+
+
+@pytest.mark.parametrize("field", ["qpos", "qpos_huge", "ctrl", "mocap_pos", "blows_up"])
+def test_cpu_never_steps_an_invalid_world(field, tmp_path, monkeypatch):
+    """A world with a NaN arm pose (the state that crashed MuJoCo 4.1's capsule-box collider), a qpos
+    beyond mjMAXVAL, a NaN ctrl, a NaN mocap pose, or one that blows up in its first step (arm speed
+    1e9 rad/s, valid until integrated) is held back: it keeps its state, reads as not finite, the
+    other world steps on bit-exact as if alone, and reset_where repairs it."""
+    monkeypatch.chdir(tmp_path)
+    m, W = _scene(), 2
+    eng = CpuEngine(m, W, nthread=2)
+    init = _init(m, W)
+    q, mpos, ctrl = init.qpos.copy(), init.mocap_pos.copy(), _hold(W)
+    if field == "qpos":
+        q[1, 0] = np.nan                     # arm joint 1: every link capsule pose becomes NaN
+    elif field == "qpos_huge":
+        q[1, 9] = 1e11
+    elif field == "mocap_pos":
+        mpos[1, 0, 0] = np.nan
+    v = np.zeros((W, m.nv))
+    if field == "blows_up":
+        v[1, 0] = 1e9
+    sim = eng.reset(SimInit(qpos=q, qvel=v, mocap_pos=mpos, mocap_quat=init.mocap_quat, ctrl=init.ctrl))
+    good = CpuEngine(m, 1, nthread=1)
+    ref = good.reset(SimInit(qpos=init.qpos[:1], mocap_pos=init.mocap_pos[:1],
+                             mocap_quat=init.mocap_quat[:1], ctrl=init.ctrl[:1]))
+    if field == "ctrl":
+        ctrl[1, 0] = np.nan
+    if field == "blows_up":
+        sim = eng.step(sim, ctrl, _NSUB)
+        ref = good.step(ref, _hold(1), _NSUB)
+        assert not eng.is_finite(sim)[1] and np.abs(eng.qpos(sim)[1]).max() > 1e10
+    held = sim.state[1].copy()
+    for _ in range(4 - (field == "blows_up")):
+        sim = eng.step(sim, ctrl, _NSUB)
+        ref = good.step(ref, _hold(1), _NSUB)
+    np.testing.assert_array_equal(eng.is_finite(sim), [True, False])
+    np.testing.assert_array_equal(sim.state[0], ref.state[0])        # bit-exact, as if alone
+    if field != "ctrl":
+        np.testing.assert_array_equal(sim.state[1], held)            # never stepped
+    sim = eng.reset_where(sim, ~eng.is_finite(sim), init)
+    sim = eng.step(sim, _hold(W), _NSUB)
+    assert eng.is_finite(sim).all()
+    np.testing.assert_allclose(eng.time(sim), [0.125, 0.025], atol=1e-9)
+
+
+def test_cpu_nan_world_does_not_kill_the_process(tmp_path):
+    """In a child process on the installed MuJoCo, the scenario that segfaulted MuJoCo 4.1.0: a world
+    with a NaN velocity (its next step makes qpos NaN, and the step after that crashed in the
+    capsule-box collider). 20 control steps must neither crash nor disturb the other world."""
+    code = textwrap.dedent(f"""
+        import sys, numpy as np
+        sys.path.insert(0, {str(Path(__file__).parent)!r})
+        from test_engines import _scene, _init, _hold, _NSUB
+        from radar_mjx.envs.engines import CpuEngine, SimInit
+        m, W = _scene(), 2
+        eng = CpuEngine(m, W, nthread=2)
+        init = _init(m, W)
+        v = np.zeros((W, m.nv)); v[1, 0] = np.nan
+        sim = eng.reset(SimInit(qpos=init.qpos, qvel=v, mocap_pos=init.mocap_pos,
+                                mocap_quat=init.mocap_quat, ctrl=init.ctrl))
+        for _ in range(20):
+            sim = eng.step(sim, _hold(W), _NSUB)
+        assert list(eng.is_finite(sim)) == [True, False]
+        print("contained", eng.time(sim)[0])
+    """)
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path,
+                         timeout=300)
+    assert res.returncode == 0, f"exit {res.returncode}: {res.stderr[-1500:]}"
+    assert "contained 0.5" in res.stdout
 
 
 def test_cpu_rejects_bad_shapes_naming_the_field():

@@ -85,6 +85,59 @@ class OpenAIConfig:
         return dataclasses.replace(self, base_url=url, model=model, api_key=key)
 
 
+class VlmUnreachable(RuntimeError):
+    """The server at the configured URL did not answer a probe; the message names the URL and the cause."""
+
+
+def probe(config: OpenAIConfig, timeout_s: float = 10.0) -> list[str]:
+    """One GET of ``{base_url}/models`` (no retries): the models the server lists.
+
+    Called once before a run so that a wrong URL, a server that is down, or one that accepts the
+    connection but never answers ends the command at once with a clear message instead of a run that
+    waits on retries. A server without a /models route (404/405) counts as reachable and lists none.
+
+    Raises:
+      VlmUnreachable: connection refused, DNS failure, no answer within ``timeout_s``, or an HTTP
+        error other than 404/405 (401: the API key), naming the URL and the cause; also when the
+        server lists models and ``config.model`` is not among them.
+    """
+    import socket
+    import urllib.error
+    import urllib.request
+
+    c = config.resolved()
+    if not c.base_url:
+        return []            # the SDK's default endpoint (api.openai.com): not probed
+    url = c.base_url.rstrip("/") + "/models"
+    req = urllib.request.Request(url, headers={"Authorization": f"Bearer {c.api_key}"})
+    try:
+        with urllib.request.urlopen(req, timeout=timeout_s) as resp:
+            body = resp.read(1 << 20)
+    except urllib.error.HTTPError as e:
+        if e.code in (404, 405):
+            return []
+        raise VlmUnreachable(f"VLM server at {c.base_url} answered GET /models with HTTP {e.code} "
+                             f"{e.reason}" + (" (check OPENAI_API_KEY)" if e.code in (401, 403) else "")) from None
+    except (socket.timeout, TimeoutError):
+        raise VlmUnreachable(f"VLM server at {c.base_url} accepted the connection but sent no answer within "
+                             f"{timeout_s:g} s") from None
+    except urllib.error.URLError as e:
+        cause = e.reason
+        if isinstance(cause, (socket.timeout, TimeoutError)):
+            raise VlmUnreachable(f"VLM server at {c.base_url}: no answer within {timeout_s:g} s") from None
+        raise VlmUnreachable(f"cannot reach the VLM server at {c.base_url}: {getattr(cause, 'strerror', None) or cause}") from None
+    except (ConnectionError, OSError) as e:
+        raise VlmUnreachable(f"cannot reach the VLM server at {c.base_url}: {e.strerror or e}") from None
+    try:
+        models = [str(m.get("id")) for m in json.loads(body).get("data", []) if isinstance(m, dict)]
+    except (ValueError, AttributeError):
+        return []            # an answer that is not a model list: reachable, nothing to check
+    if models and c.model not in models:
+        shown = ", ".join(models[:8]) + (" ..." if len(models) > 8 else "")
+        raise VlmUnreachable(f"VLM server at {c.base_url} does not serve model {c.model!r} (it lists: {shown})")
+    return models
+
+
 def _error_reason(e: BaseException) -> str:
     import openai
 

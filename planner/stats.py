@@ -33,10 +33,26 @@ class RoundStats:
     retries: int = 0
 
 
+TRANSPORT_ERRORS = ("connection", "timeout", "budget")
+"""Reply errors that mean the server was not reached or did not answer (besides http_5xx)."""
+
+
+def is_transport_error(reason: str) -> bool:
+    """True for a reply error that says nothing about the model, only that the server failed."""
+    return reason in TRANSPORT_ERRORS or (reason.startswith("http_5") and len(reason) == 8)
+
+
 class RoundLog:
-    """Every round of a run (the last `keep` kept in full) plus per-stage totals."""
+    """Every round of a run (the last `keep` kept in full) plus per-stage totals.
+
+    `unreachable_streak` counts the rounds in a row in which every request failed with a transport
+    error (server down or silent, after the client's retries); any round with an answer resets it.
+    `last_transport_error` is the reason of the last such failure.
+    """
 
     def __init__(self, keep: int = 10000):
+        self.unreachable_streak = 0
+        self.last_transport_error = ""
         self.rounds: collections.deque[RoundStats] = collections.deque(maxlen=keep)
         self._tot = {s: {"rounds": 0, "requests": 0, "latency_s": 0.0, "max_latency_s": 0.0, "retries": 0,
                          "errors": collections.Counter(), "rejections": collections.Counter()} for s in STAGES}
@@ -53,6 +69,12 @@ class RoundLog:
             t["retries"] += r.retries
             t["errors"].update(r.errors)
             t["rejections"].update(r.rejections)
+            transport = {k: n for k, n in r.errors.items() if is_transport_error(k)}
+            if r.requests and sum(transport.values()) == r.requests:
+                self.unreachable_streak += 1
+                self.last_transport_error = max(transport, key=transport.get)
+            elif r.requests:
+                self.unreachable_streak = 0
 
     def summary(self) -> dict:
         """Per stage: rounds, requests, requests_per_round, mean/max round latency (s),

@@ -93,6 +93,9 @@ class FactoryConfig:
     """Stop after this many stored episodes (0: no limit)."""
     duration: float = 420.0
     """Stop after this many seconds of wall time, compile included (0: no limit)."""
+    max_control_steps: int = 0
+    """Stop after this many control steps per world (0: no limit): a bound by work, the same on any
+    machine (tests and reproducible runs use it; --duration depends on the machine's speed)."""
     engine: Literal["auto", "cpu", "mjx"] = "auto"
     """Physics engine: `auto` = mjx on a GPU/TPU, else cpu."""
     vlm: Literal["scene-oracle", "openai"] = "scene-oracle"
@@ -103,6 +106,9 @@ class FactoryConfig:
     """Model name on that server (or RADAR_VLM_MODEL)."""
     vlm_timeout_s: float = 30.0
     """openai only: seconds per HTTP attempt (the client retries twice, then the world re-plans or idles)."""
+    vlm_max_failed_rounds: int = 6
+    """openai only: end the run cleanly, keeping what it stored, after this many request rounds in a row
+    in which the server answered nothing (down or silent, after the client's retries)."""
     vqa_false_positive: float = 0.0
     """scene-oracle only: rate of wrong 'success' verdicts (label-noise studies)."""
     vqa_false_negative: float = 0.0
@@ -123,7 +129,7 @@ class FactoryConfig:
     resume: str = ""
     """Continue the run folder RESUME (killed or finished): recover it from its ledger, re-run it from its
     seed and config.json (committed episodes are re-derived and checked by sha256, not rewritten), go on
-    to the bound. Give only bounds (--episodes, --duration) or display flags with it."""
+    to the bound. Give only bounds (--episodes, --duration, --max-control-steps) or display flags with it."""
     overwrite: bool = False
     """Delete an existing run folder first."""
     progress: bool = True
@@ -139,10 +145,11 @@ class FactoryConfig:
     def validate(self) -> None:
         if self.worlds <= 0:
             raise UsageError(f"--worlds must be a positive integer, got {self.worlds}")
-        if self.episodes < 0 or self.duration < 0:
-            raise UsageError("--episodes and --duration must be >= 0")
-        if self.episodes == 0 and self.duration == 0:
-            raise UsageError("give a bound: --episodes N or --duration SECONDS (both 0 would run forever)")
+        if self.episodes < 0 or self.duration < 0 or self.max_control_steps < 0:
+            raise UsageError("--episodes, --duration and --max-control-steps must be >= 0")
+        if self.episodes == 0 and self.duration == 0 and self.max_control_steps == 0:
+            raise UsageError("give a bound: --episodes N, --duration SECONDS or --max-control-steps N "
+                             "(all 0 would run forever)")
         for t in self.task_ids():
             if t not in tasks_lib.TASKS:
                 raise UsageError(f"--task: unknown task {t!r}; known tasks: {', '.join(tasks_lib.TASK_IDS)}, all")
@@ -162,6 +169,13 @@ class FactoryConfig:
             raise UsageError("--resume and --overwrite exclude each other")
         if self.vlm_timeout_s <= 0:
             raise UsageError(f"--vlm-timeout-s must be > 0, got {self.vlm_timeout_s}")
+        if self.vlm_max_failed_rounds < 1:
+            raise UsageError(f"--vlm-max-failed-rounds must be >= 1, got {self.vlm_max_failed_rounds}")
+        if self.vlm == "openai":
+            try:
+                self.openai_config()
+            except ValueError as e:
+                raise UsageError(str(e)) from None
         for name in ("vqa_false_positive", "vqa_false_negative"):
             v = getattr(self, name)
             if not 0.0 <= v <= 1.0:
@@ -176,6 +190,14 @@ class FactoryConfig:
             raise UsageError("--gnn-weights only applies to --executor gnn")
         if self.writer_processes < -1:
             raise UsageError(f"--writer-processes must be -1 (auto), 0 or a positive count, got {self.writer_processes}")
+
+    def openai_config(self):
+        """The resolved OpenAIConfig of --vlm openai (flags, then RADAR_VLM_URL / RADAR_VLM_MODEL);
+        ValueError names the missing flag."""
+        from radar_mjx.planner.openai_backend import OpenAIConfig
+
+        return OpenAIConfig(base_url=self.vlm_url or None, model=self.vlm_model or None,
+                            timeout_s=self.vlm_timeout_s).resolved()
 
     @property
     def writer_process_count(self) -> int:
@@ -637,6 +659,7 @@ class Factory:
                                    recovery=recovery.report() if recovery else None)
         self._demo_cache: dict[str, dict] = {}
         self.stop = False
+        self.stop_reason = ""   # why the loop ended: episodes | duration | max_control_steps | interrupted | vlm_unreachable
         # setup: spawn, warm-up steps and their compile; drain: writing what is queued after the loop stops.
         self.timing = {"setup": 0.0, "compile_first_tick": 0.0, "physics_and_control": 0.0, "planner": 0.0,
                        "host_routing": 0.0, "drain": 0.0}
@@ -695,6 +718,7 @@ class Factory:
 
         def on_sigint(signum, frame):  # finish the files being written, keep the manifest consistent
             self.stop = True
+            self.stop_reason = self.stop_reason or "interrupted"
         signal.signal(signal.SIGINT, on_sigint)
         first = True
         self.timing["setup"] = time.perf_counter() - t_start
@@ -730,9 +754,15 @@ class Factory:
                         f"{int((ph == 2).sum())} fwd={fo[0]}/{fo[1]} rev={ro_[0]}/{ro_[1]} "
                         f"steps/s={self.control_steps * cfg.worlds * scene_lib.N_SUBSTEPS / el:,.0f}")
                     bar.refresh()
-                if cfg.episodes and stored >= cfg.episodes:
+                if self.stop_reason:
                     break
-                if cfg.duration and time.perf_counter() - t_start >= cfg.duration:
+                if cfg.episodes and stored >= cfg.episodes:
+                    self.stop_reason = "episodes"
+                elif cfg.duration and time.perf_counter() - t_start >= cfg.duration:
+                    self.stop_reason = "duration"
+                elif cfg.max_control_steps and self.control_steps >= cfg.max_control_steps:
+                    self.stop_reason = "max_control_steps"
+                if self.stop_reason:
                     break
         finally:
             signal.signal(signal.SIGINT, prev_int)
@@ -745,7 +775,7 @@ class Factory:
             if bar is not None:
                 bar.close()
         wall = time.perf_counter() - t_start
-        summary = self._summary(state, wall, interrupted=self.stop)
+        summary = self._summary(state, wall, interrupted=self.stop_reason == "interrupted")
         with open(os.path.join(self.run_dir, "summary.json.tmp"), "w") as f:
             json.dump(summary, f, indent=1)
         os.replace(os.path.join(self.run_dir, "summary.json.tmp"), os.path.join(self.run_dir, "summary.json"))
@@ -788,6 +818,7 @@ class Factory:
         t_plan = time.perf_counter() - t1
         self.counts["vqa_checks"] += len(checks)
         self.counts["plan_requests"] += len(plan_states)
+        self._check_vlm_alive()
         for gi, (g, s) in enumerate(zip(self.groups, state)):
             self._route(g, s, [(w, v) for (gj, w), v in zip(owners_v, vqa) if gj == gi],
                         [(w, p) for (gj, w), p in zip(owners_p, plans) if gj == gi])
@@ -795,6 +826,17 @@ class Factory:
         # storage and configuring the executors of new subtasks.
         self.timing["planner"] += t_plan
         self.timing["host_routing"] += time.perf_counter() - t0 - t_plan
+
+    def _check_vlm_alive(self) -> None:
+        """Stop the run (cleanly: queued episodes are written, the manifest stays consistent) once the
+        VLM server has answered nothing for `vlm_max_failed_rounds` request rounds in a row."""
+        log = self.planner.log
+        if self.cfg.vlm != "openai" or log.unreachable_streak < self.cfg.vlm_max_failed_rounds or self.stop:
+            return
+        self.stop, self.stop_reason = True, "vlm_unreachable"
+        self.log(f"radar-mjx generate: the VLM server at {self.cfg.openai_config().base_url} answered none of the "
+                 f"last {log.unreachable_streak} request rounds ({log.last_transport_error}, after retries); "
+                 f"stopping with {self.counts['stored']} episodes stored")
 
     def _render(self, g: Group, s: dict, rows):
         """Camera images of worlds `rows` of group g now (only for backends that need images)."""
@@ -1127,6 +1169,7 @@ class Factory:
             "vqa_checks": self.counts["vqa_checks"], "plan_requests": self.counts["plan_requests"],
             "verdict_confusion": self.confusion,
             "bytes_written": self.writer.bytes, "interrupted": interrupted,
+            "stop_reason": self.stop_reason or ("stopped" if self.stop else ""),
             "resumed": None if self.recovery is None else {**self.writer.resume_counts,
                                                            "recovery": self.recovery.report()},
         }

@@ -15,6 +15,22 @@ class Handler(BaseHTTPRequestHandler):
     def log_message(self, *a):
         pass
 
+    served_models = ("test-vlm",)
+
+    def do_GET(self):
+        """GET /v1/models: the model list the client probes before a run."""
+        if self.path.rstrip("/").endswith("/models"):
+            payload = json.dumps({"object": "list", "data": [{"id": m, "object": "model"}
+                                                             for m in self.served_models]}).encode()
+            self.send_response(200)
+            self.send_header("Content-Type", "application/json")
+        else:
+            payload = b'{"error": {"message": "not found"}}'
+            self.send_response(404)
+        self.send_header("Content-Length", str(len(payload)))
+        self.end_headers()
+        self.wfile.write(payload)
+
     def request_json(self) -> tuple[dict, str]:
         body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
         return body, body["response_format"]["json_schema"]["name"]

@@ -18,6 +18,17 @@ from __future__ import annotations
 from radar_mjx.factory import FactoryConfig as GenerateConfig
 
 
+def _probe_vlm(cfg: GenerateConfig) -> None:
+    """One request to the server before anything is written; UsageError (exit 2) naming URL and cause."""
+    from radar_mjx.errors import UsageError
+    from radar_mjx.planner.openai_backend import VlmUnreachable, probe
+
+    try:
+        probe(cfg.openai_config(), timeout_s=min(cfg.vlm_timeout_s, 10.0))
+    except (VlmUnreachable, ValueError) as e:
+        raise UsageError(f"--vlm-url: {e}") from None
+
+
 def run(cfg: GenerateConfig) -> dict:
     import sys
 
@@ -26,10 +37,11 @@ def run(cfg: GenerateConfig) -> dict:
 
     if cfg.resume:
         cfg = resume_config(cfg)
-    if cfg.vlm == "openai":   # the VLM sees rendered images
+    if cfg.vlm == "openai":
+        _probe_vlm(cfg)        # before the run folder exists: a dead server leaves nothing behind
         from radar_mjx import headless
 
-        headless.prefer_headless()
+        headless.prefer_headless()   # the VLM sees rendered images
     run_dir = prepare_run_dir(cfg)
     recovery = ledger.recover(run_dir) if cfg.resume else None
     fac = Factory(cfg, run_dir, log=lambda *a: print(*a, file=sys.stderr), recovery=recovery)
@@ -43,5 +55,5 @@ def run(cfg: GenerateConfig) -> dict:
             print(f"radar-mjx generate: --rerun not written: {e}", file=sys.stderr)
     keys = ("run", "worlds", "tasks", "engine", "episodes_stored", "dual_storage_D", "single_storage_E",
             "discarded_forward", "forward_success", "reverse_success", "physics_steps_per_s", "episodes_per_s",
-            "wall_s", "interrupted", "resumed", "rerun")
+            "wall_s", "interrupted", "stop_reason", "resumed", "rerun")
     return {k: s[k] for k in keys if k in s}

@@ -11,13 +11,14 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 from mcap.reader import make_reader
 
 from radar_mjx import cli
 from radar_mjx.datasets.episode import read_episode
 
-from factory_common import ARGS  # the reference run `run_a` is a session fixture (conftest.py)
+from factory_common import ARGS, assert_consistent  # the reference run `run_a` is a session fixture (conftest.py)
 
 
 def _manifest(run):
@@ -75,7 +76,8 @@ def test_existing_run_folder_is_refused(run_a, capsys):
 
 @pytest.mark.parametrize("args,msg", [(["--worlds", "0"], "--worlds must be a positive"),
                                       (["--task", "nope"], "unknown task"),
-                                      (["--episodes", "0", "--duration", "0"], "give a bound")])
+                                      (["--episodes", "0", "--duration", "0"], "give a bound"),
+                                      (["--max-control-steps", "-1"], "must be >= 0")])
 def test_bad_flags_exit_2_and_write_nothing(tmp_path, capsys, args, msg):
     out = tmp_path / "never"
     assert cli.main(["generate", *args, "--out", str(out)]) == 2
@@ -89,7 +91,8 @@ def test_sigint_leaves_manifest_consistent_with_files(tmp_path):
     (the default here; the in-thread path handles SIGINT in the main process only) gets it too."""
     out = str(tmp_path / "int")
     proc = subprocess.Popen([sys.executable, "-m", "radar_mjx.cli", "generate", "--worlds", "2", "--task",
-                             "container_block", "--episodes", "0", "--duration", "300", "--no-progress",
+                             "container_block", "--episodes", "0", "--duration", "0", "--max-control-steps", "100000",
+                             "--no-progress",
                              "--writer-processes", "1", "--out", out],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     deadline = time.time() + 240
@@ -112,7 +115,8 @@ def test_physics_blowup_resets_world_and_counts_cause(tmp_path, monkeypatch):
     """A world reported non-finite is reset, its episode discarded, the cause counted; the run goes on."""
     from radar_mjx import factory
 
-    cfg = factory.FactoryConfig(worlds=2, task="container_block", episodes=2, duration=240, progress=False,
+    cfg = factory.FactoryConfig(worlds=2, task="container_block", episodes=2, duration=0, max_control_steps=6000,
+                                progress=False,
                                 out=str(tmp_path / "blow"))
     cfg.validate()
     run_dir = factory.prepare_run_dir(cfg)
@@ -134,6 +138,44 @@ def test_physics_blowup_resets_world_and_counts_cause(tmp_path, monkeypatch):
     assert s["discarded_forward"] >= 1
     rows = _manifest(run_dir)
     assert len(rows) >= 2
+
+
+def test_real_nan_world_is_contained_respawned_and_loses_no_episode(tmp_path):
+    """A NaN velocity written into world 0's physics state mid-run (a real blow-up, not a patched
+    read-out): on every MuJoCo version (4.1.0 segfaulted here) the run goes on to its bound, world 0
+    is respawned with the cause counted, its open forward is discarded, and every committed episode
+    is on disk, in the manifest and finite."""
+    import dataclasses
+
+    from radar_mjx import factory
+
+    cfg = factory.FactoryConfig(worlds=2, task="container_block", episodes=4, duration=0, max_control_steps=6000,
+                                progress=False, out=str(tmp_path / "nan"))
+    cfg.validate()
+    run_dir = factory.prepare_run_dir(cfg)
+    fac = factory.Factory(cfg, run_dir)
+    eng = fac.groups[0].engine
+    real_step, calls = eng.step, {"n": 0}
+
+    def step(sim, ctrl, nsub):
+        calls["n"] += 1
+        if calls["n"] == 200:                       # ~190 control steps in: world 0 is mid-forward
+            state = np.array(sim.state)
+            state[0, 1 + eng.model.nq] = np.nan     # qvel of the first arm joint
+            sim = dataclasses.replace(sim, state=state)
+        return real_step(sim, ctrl, nsub)
+
+    eng.step = step
+    s = fac.run()
+    assert calls["n"] > 200 and s["stop_reason"] == "episodes"
+    assert s["failures"]["physics_blowup"] == 1 and s["respawn_causes"]["physics"] == 1
+    assert s["discarded_forward"] >= 1
+    assert_consistent(run_dir)
+    rows = _manifest(run_dir)
+    assert len(rows) >= 4
+    for r in rows:
+        ep = read_episode(os.path.join(run_dir, r["file"]))
+        assert np.isfinite(ep.joint_pos).all()
 
 
 def test_view_writes_rrd(run_a, tmp_path):

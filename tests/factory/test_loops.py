@@ -17,7 +17,7 @@ def looped(tmp_path_factory):
     """2 worlds of container_block until each has looped B -> C -> B at least once."""
     out = str(tmp_path_factory.mktemp("loops") / "run")
     assert cli.main(["generate", "--worlds", "2", "--task", "container_block", "--episodes", "8",
-                     "--duration", "300", "--no-progress", "--out", out]) == 0
+                     "--duration", "0", "--max-control-steps", "12000", "--no-progress", "--out", out]) == 0
     return out
 
 
@@ -51,7 +51,8 @@ def test_scene_failing_forward_twice_is_respawned_with_arm_home(tmp_path):
     """An executor that cannot grasp (its demos' gripper never closes) fails every forward with
     the scene left as it was: after MAX_FORWARD_FAILURES failures in a row the world is
     respawned, the cause counted, and its held arm command is home again."""
-    cfg = factory.FactoryConfig(worlds=2, task="container_block", episodes=0, duration=240, progress=False,
+    cfg = factory.FactoryConfig(worlds=2, task="container_block", episodes=0, duration=0, max_control_steps=12000,
+                                progress=False,
                                 out=str(tmp_path / "fail"))
     cfg.validate()
     fac = factory.Factory(cfg, factory.prepare_run_dir(cfg))

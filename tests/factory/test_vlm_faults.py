@@ -1,15 +1,15 @@
 """Whole `generate` runs against a faulty OpenAI-compatible server on 127.0.0.1 (factory_vlm_server.py).
 
 Every fault kind is injected in one run (5xx, timeouts, malformed and truncated JSON, hallucinated
-objects, non-LIFO plans) on a fixed schedule, a second run loses its server mid-run. Both must end normally (exit 0),
+objects, non-LIFO plans) on a fixed schedule, a second run loses its server mid-run and must end by
+itself. Both must end normally (exit 0),
 count the faults as reasons, store no episode on a verdict that was not received, and leave the
 manifest equal to the files on disk.
 """
 
 import json
 import os
-import signal
-import threading
+import re
 
 import pytest
 from factory_common import assert_consistent, manifest
@@ -24,9 +24,12 @@ ARGS = ["--worlds", "2", "--task", "container_block", "--no-progress", "--vlm", 
         "--vlm-model", "test-vlm", "--vlm-timeout-s", "0.4"]
 
 
-def _run(srv, out, duration_s, episodes=0):
-    rc = cli.main(["generate", *ARGS, "--vlm-url", srv.url, "--duration", str(duration_s), "--episodes", str(episodes),
-                   "--out", out])
+MAX_STEPS = 20000    # a bound by work: a run that stops by itself ends far below it
+
+
+def _run(srv, out, episodes=0, extra=()):
+    rc = cli.main(["generate", *ARGS, "--vlm-url", srv.url, "--duration", "0", "--max-control-steps", str(MAX_STEPS),
+                   "--episodes", str(episodes), *extra, "--out", out])
     with open(os.path.join(out, "summary.json")) as f:
         return rc, json.load(f)
 
@@ -58,7 +61,7 @@ def test_every_fault_kind_in_one_run_never_crashes(tmp_path):
     srv = FaultyServer(schedule=SCHEDULE, stall_s=1.0)
     try:
         out = str(tmp_path / "faults")
-        rc, s = _run(srv, out, 240, episodes=1)
+        rc, s = _run(srv, out, episodes=1)
     finally:
         srv.close()
     assert rc == 0
@@ -74,26 +77,25 @@ def test_every_fault_kind_in_one_run_never_crashes(tmp_path):
     _stored_on_received_verdicts_only(out)
 
 
-def test_server_disappearing_mid_run_never_crashes(tmp_path):
-    """The server dies after 12 requests (mid-reverse); 8 s later the run is stopped with Ctrl-C (SIGINT,
-    handled by the factory), so the test does not depend on how fast this machine compiles."""
+def test_server_disappearing_mid_run_ends_the_run_cleanly(tmp_path, capsys):
+    """The server dies after 12 requests (mid-reverse). After --vlm-max-failed-rounds request rounds
+    without an answer the run ends by itself (no signal, no wall-time bound): exit 0, the reason in the
+    summary and on stderr, the faults counted, every committed episode on disk and in the manifest."""
     srv = FaultyServer({}, disappear_after=12)
     out = str(tmp_path / "gone")
-    done = threading.Event()
-
-    def stop_later():
-        if srv.gone.wait(timeout=250) and not done.wait(timeout=8):
-            os.kill(os.getpid(), signal.SIGINT)
-    threading.Thread(target=stop_later, daemon=True).start()
     try:
-        rc, s = _run(srv, out, 300)
+        rc, s = _run(srv, out, episodes=0, extra=["--vlm-max-failed-rounds", "2"])
     finally:
-        done.set()
         if not srv.gone.is_set():
             srv.close()
-    assert rc == 0 and srv.gone.is_set() and s["interrupted"] is True
+    err = capsys.readouterr().err
+    assert rc == 0 and srv.gone.is_set()
+    assert s["stop_reason"] == "vlm_unreachable" and s["interrupted"] is False
+    assert s["control_steps_per_world"] < MAX_STEPS          # it stopped by itself, not at the bound
+    assert re.search(r"answered none of the last \d+ request rounds \(connection", err), err
     errs, _ = _errors(s)
     assert errs.get("connection", 0) > 0, errs
     assert s["failures"]["plan_rejected"] + s["failures"]["vlm_no_verdict"] > 0
     assert_consistent(out)
+    assert len(manifest(out)) == s["episodes_stored"]
     _stored_on_received_verdicts_only(out)

@@ -208,12 +208,16 @@ def _check_nsub(nsub) -> None:
         raise ValueError(f"nsub must be an int >= 1, got {nsub!r}")
 
 
-def _valid_inputs(qpos, qvel, mocap_pos, mocap_quat, ctrl) -> bool:
-    """One world's inputs may be passed to MuJoCo C: all finite, and qpos/qvel within mjMAXVAL."""
-    parts = (qpos, qvel, mocap_pos, mocap_quat, ctrl)
-    if not all(np.all(np.isfinite(p)) for p in parts):
-        return False
-    return bool(np.all(np.abs(qpos) < _MAXVAL) and np.all(np.abs(qvel) < _MAXVAL))
+def _valid_worlds(qpos, qvel, mocap_pos, mocap_quat, ctrl, other=None) -> np.ndarray:
+    """[n] bool: the worlds' inputs may be passed to MuJoCo C: every value finite, |qpos| and |qvel|
+    below mjMAXVAL. Arguments are [n, ...] arrays; `other` ([n, k], e.g. time and act) must be finite too."""
+    n = len(qpos)
+    ok = np.ones(n, bool)
+    for x in (qpos, qvel, mocap_pos, mocap_quat, ctrl) + (() if other is None else (other,)):
+        ok &= np.all(np.isfinite(np.reshape(x, (n, -1))), axis=1)
+    for x in (qpos, qvel):
+        ok &= np.all(np.abs(np.reshape(x, (n, -1))) < _MAXVAL, axis=1)
+    return ok
 
 
 def _readonly(x: np.ndarray) -> np.ndarray:
@@ -351,12 +355,14 @@ class CpuEngine:
     def _reset_rows(self, q, v, mpos, mquat, ctrl, rows):
         """Forward pass of the given worlds from mj_resetData defaults; returns (state, sensordata).
 
-        A row whose inputs are not valid (`_valid_inputs`) gets no forward pass: its state holds the
+        A row whose inputs are not valid (`_valid_worlds`) gets no forward pass: its state holds the
         given values and its sensordata is NaN, so `is_finite` reports it and `reset_where` repairs it.
         """
         m, d = self.model, self._scratch
         state = np.empty((len(rows), self._nstate))
         sens = np.empty((len(rows), m.nsensordata))
+        rows = np.asarray(rows)
+        valid = _valid_worlds(q[rows], v[rows], mpos[rows], mquat[rows], ctrl[rows])
         for k, w in enumerate(rows):
             mujoco.mj_resetData(m, d)
             d.qpos[:] = q[w]
@@ -364,7 +370,7 @@ class CpuEngine:
             d.mocap_pos[:] = mpos[w]
             d.mocap_quat[:] = mquat[w]
             d.ctrl[:] = ctrl[w]
-            if _valid_inputs(q[w], v[w], mpos[w], mquat[w], ctrl[w]):
+            if valid[k]:
                 mujoco.mj_forward(m, d)
                 sens[k] = d.sensordata
             else:
@@ -439,7 +445,10 @@ class CpuEngine:
             raise ValueError(f"ctrl: expected shape ({W}, {m.nu}), got {ctrl.shape}")
         if self._rollout is None:
             raise RuntimeError("CpuEngine.step after close()")
-        valid = self._valid_worlds(sim, ctrl)
+        nq, nv = m.nq, m.nv
+        st = sim.state
+        valid = _valid_worlds(st[:, 1 : 1 + nq], st[:, 1 + nq : 1 + nq + nv], sim.mocap_pos, sim.mocap_quat, ctrl,
+                              other=st)
         if valid.all():
             state_in, rows = sim.state, None
             control, state_out, sens_out = self._buffers_for(nsub)
@@ -482,16 +491,6 @@ class CpuEngine:
             sensordata=_readonly(sens),
             stalled=_readonly(stalled),
         )
-
-    def _valid_worlds(self, sim: CpuSim, ctrl: np.ndarray) -> np.ndarray:
-        """[W] bool: the world's state and inputs may be passed to MuJoCo (see `_valid_inputs`)."""
-        W = self.nworld
-        ok = np.all(np.isfinite(sim.state), axis=1)
-        ok &= np.all(np.abs(sim.state[:, 1 : 1 + self.model.nq + self.model.nv]) < _MAXVAL, axis=1)
-        ok &= np.all(np.isfinite(ctrl), axis=1)
-        ok &= np.all(np.isfinite(sim.mocap_pos.reshape(W, -1)), axis=1)
-        ok &= np.all(np.isfinite(sim.mocap_quat.reshape(W, -1)), axis=1)
-        return ok
 
     # -- read-outs (read-only numpy views into the sim)
 

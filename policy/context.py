@@ -3,13 +3,21 @@
 Builds `executor.DemoContext` for the IP-S policy exactly as training builds it from
 pseudo-demos: L = cfg.n_waypoints waypoints picked by `waypoints.select` on the demo's EE
 trajectory (start, end, grip toggles, path-length spread), each with the segmented cloud of the
-subtask's relevant objects recorded nearest that step, P = cfg.n_points points.
+subtask's relevant objects *at that step*: the stored cloud nearest the step (clouds are kept
+every ~10 control steps) with each point moved rigidly by its body's pose change between the
+cloud's step and the waypoint's step (`cloud_at`), so a carried object sits in the gripper
+instead of up to 10 steps (~2.7 cm) behind it. P = cfg.n_points points.
 
     ctx = demo_context([lib.episode(i) for i in ids], cfg)           # N = cfg.n_demos demos
     ex.begin(ctx, worlds=W)
 
-Conventions: world frame, metres; grips +1 = open, -1 = closed (episodes store the command as
-1 open .. 0 closed).
+Conventions: world frame, metres; grips are continuous, +1 = open, -1 = closed (episodes store
+the command as 1 open .. 0 closed); a partial grip such as the hook grip of open_lid (command 0.2)
+is -0.6 here and comes back as 0.2 (`grip_pm` / `grip_cmd` are exact inverses on [0, 1]).
+
+LIFO reset: when a subtask's destination is the object's initial place, the scene holds nothing
+there; `add_anchor` writes the object's plan-start points into the policy's cloud (as the
+retargeting executor gets them), so the goal is visible.
 """
 
 from __future__ import annotations
@@ -22,14 +30,60 @@ from radar_mjx.policy import executor, waypoints
 from radar_mjx.policy.config import IPConfig
 
 
-def grip_pm(grip_cmd: np.ndarray) -> np.ndarray:
-    """Episode gripper command (1 open .. 0 closed) -> policy convention (+1 open, -1 closed)."""
-    return np.where(np.asarray(grip_cmd) > 0.5, 1.0, -1.0).astype(np.float32)
+GRIP_SNAP = 0.08
+"""Commands within this of 0 or 1 snap to fully closed / open (`grip_cmd`): a trained policy's
+-0.9 means closed, not 5 % open; partial grips (0.2) lie well inside."""
 
 
-def grip_cmd(grip: np.ndarray) -> np.ndarray:
-    """Policy grip (+1 open, -1 closed) -> the control command (1 open, 0 closed)."""
-    return (np.asarray(grip) > 0).astype(np.float32)
+def grip_pm(grip_cmd):
+    """Episode gripper command [...] (1 open .. 0 closed) -> policy grip 2 c - 1 (+1 open, -1
+    closed), continuous: the open_lid hook grip 0.2 is -0.6 (numpy in, numpy out; jnp likewise)."""
+    xp = jnp if isinstance(grip_cmd, jax.Array) else np
+    return (2.0 * xp.clip(xp.asarray(grip_cmd, xp.float32), 0.0, 1.0) - 1.0).astype(xp.float32)
+
+
+def grip_cmd(grip):
+    """Policy grip [...] (+1 open, -1 closed, continuous) -> the control command (g + 1) / 2 in
+    [0, 1], snapped to 0 / 1 within GRIP_SNAP (numpy in, numpy out; jnp likewise, jittable)."""
+    xp = jnp if isinstance(grip, jax.Array) else np
+    c = xp.clip((xp.asarray(grip, xp.float32) + 1.0) / 2.0, 0.0, 1.0)
+    return xp.where(c < GRIP_SNAP, 0.0, xp.where(c > 1.0 - GRIP_SNAP, 1.0, c)).astype(xp.float32)
+
+
+def add_anchor(points, valid, anchor_pts, anchor_ok, use):
+    """Write anchor points into the free (invalid) slots of a masked cloud, one world at a time.
+
+    points [W, P, 3] world m, valid [W, P]; anchor_pts [W, A, 3], anchor_ok [W, A] (the object's
+    points at the plan start: its initial place); use [W] bool (the subtask's destination is the
+    initial place). Returns (points, valid) [W, P, 3], [W, P]: where `use`, the k-th valid anchor
+    point goes to the k-th invalid slot (as many as fit); if the cloud is full, the anchor takes
+    the last min(A_valid, P // 3) slots so the goal is never invisible. Other worlds unchanged.
+    Pure jnp, jittable, vmapped inside.
+    """
+    P = points.shape[1]
+
+    def one(p, v, ap, aok, u):
+        A = ap.shape[0]
+        n_a = jnp.sum(aok)
+        n_free = P - jnp.sum(v)
+        # reserve: keep at least min(n_a, P // 3) anchor points, evicting the last valid slots.
+        need = jnp.minimum(n_a, P // 3)
+        evict = jnp.maximum(need - n_free, 0)
+        rank_v = jnp.cumsum(v[::-1])[::-1]                 # 1 for the last valid slot, 2 before it ...
+        v = v & ~(rank_v <= evict)
+        free = ~v
+        slot_rank = jnp.cumsum(free) - 1                   # k-th free slot
+        a_order = jnp.argsort(~aok, stable=True)           # valid anchors first
+        k = jnp.clip(slot_rank, 0, A - 1)
+        src = a_order[k]
+        take = free & (slot_rank < n_a) & u
+        return jnp.where(take[:, None], ap[src], p), v | take
+
+    out_p, out_v = jax.vmap(one)(jnp.asarray(points, jnp.float32), jnp.asarray(valid, bool),
+                                 jnp.asarray(anchor_pts, jnp.float32), jnp.asarray(anchor_ok, bool),
+                                 jnp.asarray(use, bool))
+    keep = jnp.asarray(use, bool)[:, None]
+    return jnp.where(keep[..., None], out_p, points), jnp.where(keep, out_v, valid)
 
 
 def fit_points(points, valid, n: int):
@@ -50,8 +104,82 @@ def relevant_ids(ep) -> tuple[int, ...]:
     return tuple(int(i) for i in (sub["obj_id"], sub.get("dest_id", 0)) if int(i) > 0)
 
 
+def _quat_mat(q: np.ndarray) -> np.ndarray:
+    """(w, x, y, z) quaternions [..., 4] -> rotation matrices [..., 3, 3] (normalised first)."""
+    q = np.asarray(q, np.float64)
+    q = q / np.maximum(np.linalg.norm(q, axis=-1, keepdims=True), 1e-12)
+    w, x, y, z = np.moveaxis(q, -1, 0)
+    return np.stack([np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+                     np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+                     np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], -2)
+
+
+def body_poses_at(ep, t) -> np.ndarray:
+    """Tracked-body poses [B, 4, 4] (world, m) at a possibly fractional control step t: positions
+    lerped, quaternions nlerped (sign-aligned) between the two recorded steps around t."""
+    T = len(ep.time_s)
+    t = float(np.clip(t, 0, T - 1))
+    a = int(np.floor(t))
+    b = min(a + 1, T - 1)
+    u = t - a
+    pos = (1 - u) * ep.body_pos[a] + u * ep.body_pos[b]
+    qa, qb = ep.body_quat[a], ep.body_quat[b]
+    qb = np.where(np.sum(qa * qb, -1, keepdims=True) < 0, -qb, qb)
+    R = _quat_mat((1 - u) * qa + u * qb)
+    out = np.tile(np.eye(4), (len(ep.body_names), 1, 1))
+    out[:, :3, :3], out[:, :3, 3] = R, pos
+    return out
+
+
+def object_bodies(ep) -> dict[int, list[int]]:
+    """Object id -> rows of `ep.body_names` that belong to it (its own body and `<name>_*` parts,
+    e.g. box and box_lid)."""
+    out = {}
+    for o in ep.meta.get("objects", []):
+        name = o.get("name", "")
+        out[int(o["id"])] = [b for b, bn in enumerate(ep.body_names) if bn == name or bn.startswith(name + "_")]
+    return out
+
+
+def cloud_at(ep, t, ids, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """The segmented cloud of objects `ids` at control step t (float allowed): points [n, 3] f32
+    world m, valid [n] bool (padding invalid).
+
+    The stored cloud nearest t (clouds are kept every ~10 steps) is moved point by point with its
+    body from the cloud's step to t: p_t = T_b(t) T_b(s)^-1 p_s, the body b of a point being the
+    object's only body or, for objects with several (a box and its lid), the one whose origin is
+    nearest the point at step s. At most n points are kept (a random subset)."""
+    steps = np.asarray(ep.points_step)
+    j = int(np.abs(steps - t).argmin())
+    sel = np.nonzero(np.isin(ep.point_ids[j], ids))[0]
+    if len(sel) > n:
+        sel = np.sort(rng.choice(sel, n, replace=False))
+    p = ep.points[j][sel].astype(np.float64)
+    oid = ep.point_ids[j][sel]
+    if abs(float(steps[j]) - float(t)) > 1e-9 and len(ep.body_names):
+        Ts, Tt = body_poses_at(ep, steps[j]), body_poses_at(ep, t)
+        move = Tt @ np.linalg.inv(Ts)                                   # [B, 4, 4]
+        bodies = object_bodies(ep)
+        for i in np.unique(oid):
+            rows = bodies.get(int(i), [])
+            if not rows:
+                continue
+            m = oid == i
+            if len(rows) == 1:
+                b = np.full(m.sum(), rows[0])
+            else:
+                d = np.linalg.norm(p[m][:, None] - Ts[rows, :3, 3][None], axis=-1)
+                b = np.asarray(rows)[d.argmin(1)]
+            p[m] = np.einsum("nij,nj->ni", move[b, :3, :3], p[m]) + move[b, :3, 3]
+    pts = np.zeros((n, 3), np.float32)
+    ok = np.zeros(n, bool)
+    pts[:len(sel)], ok[:len(sel)] = p, True
+    return pts, ok
+
+
 def demo_arrays(ep, cfg: IPConfig, *, ids: tuple[int, ...] | None = None, seed: int = 0) -> dict:
-    """One episode -> points [L, P, 3] f32, valid [L, P], poses [L, 4, 4] f32, grips [L] (+-1).
+    """One episode -> points [L, P, 3] f32, valid [L, P], poses [L, 4, 4] f32, grips [L] (continuous,
+    +1 open .. -1 closed); each waypoint's cloud is the objects' cloud at that very step (`cloud_at`).
 
     ids: object ids kept in the clouds (default: the subtask's object and destination; pass
     every id for the unmasked ablation)."""
@@ -60,17 +188,12 @@ def demo_arrays(ep, cfg: IPConfig, *, ids: tuple[int, ...] | None = None, seed: 
     grips = grip_pm(ep.grip_cmd)
     idx = np.asarray(waypoints.select(jnp.asarray(poses), jnp.asarray(grips), jnp.asarray(len(poses)),
                                       n=cfg.n_waypoints))
-    near = np.abs(np.asarray(ep.points_step)[None, :] - idx[:, None]).argmin(1)
     rng = np.random.default_rng(seed)
     P = cfg.n_points
     pts = np.zeros((len(idx), P, 3), np.float32)
     ok = np.zeros((len(idx), P), bool)
-    for i, j in enumerate(near):
-        sel = np.nonzero(np.isin(ep.point_ids[j], ids))[0]
-        if len(sel) > P:
-            sel = rng.choice(sel, P, replace=False)
-        pts[i, :len(sel)] = ep.points[j][sel].astype(np.float32)
-        ok[i, :len(sel)] = True
+    for i, t in enumerate(idx):
+        pts[i], ok[i] = cloud_at(ep, int(t), ids, P, rng)
     return {"points": pts, "valid": ok, "poses": poses[idx], "grips": grips[idx]}
 
 

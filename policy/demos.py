@@ -45,44 +45,113 @@ def load(path) -> dict:
     return d
 
 
+def _rot_log(R: np.ndarray) -> np.ndarray:
+    """Rotation matrices [..., 3, 3] -> rotation vectors [..., 3] (rad)."""
+    c = np.clip((np.trace(R, axis1=-2, axis2=-1) - 1) / 2, -1, 1)
+    ang = np.arccos(c)
+    v = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], -1)
+    s = np.sin(ang)
+    k = np.where(s > 1e-6, ang / np.maximum(2 * s, 1e-12), 0.5)
+    return v * k[..., None]
+
+
+def _rot_exp(w: np.ndarray) -> np.ndarray:
+    """Rotation vectors [..., 3] -> matrices [..., 3, 3] (Rodrigues)."""
+    th = np.linalg.norm(w, axis=-1, keepdims=True)
+    k = w / np.maximum(th, 1e-12)
+    K = np.zeros(w.shape[:-1] + (3, 3))
+    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -k[..., 2], k[..., 1], -k[..., 0]
+    K = K - np.swapaxes(K, -1, -2)
+    th = th[..., None]
+    return np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * (K @ K)
+
+
+def interp_poses(poses: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Poses [T, 4, 4] at fractional steps t [n]: translation lerp, rotation slerp (geodesic)."""
+    T = len(poses)
+    t = np.clip(np.asarray(t, np.float64), 0, T - 1)
+    a = np.floor(t).astype(int)
+    b = np.minimum(a + 1, T - 1)
+    u = (t - a)[:, None]
+    Pa, Pb = poses[a].astype(np.float64), poses[b].astype(np.float64)
+    out = np.tile(np.eye(4), (len(t), 1, 1))
+    out[:, :3, 3] = (1 - u) * Pa[:, :3, 3] + u * Pb[:, :3, 3]
+    rel = _rot_log(np.swapaxes(Pa[:, :3, :3], -1, -2) @ Pb[:, :3, :3])
+    out[:, :3, :3] = Pa[:, :3, :3] @ _rot_exp(rel * u)
+    return out
+
+
+def step_sizes(poses: np.ndarray, trans_step_m: float = 0.01, rot_step_deg: float = 3.0) -> np.ndarray:
+    """Per-step size [T - 1] of a pose track in normalisation units: max(|dp| / 1 cm, angle / 3 deg)."""
+    d = np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=-1) / trans_step_m
+    R = np.swapaxes(poses[:-1, :3, :3], -1, -2) @ poses[1:, :3, :3]
+    a = np.linalg.norm(_rot_log(R), axis=-1) / np.deg2rad(rot_step_deg)
+    return np.maximum(d, a)
+
+
+def respace_times(poses: np.ndarray, grips: np.ndarray, time_s: np.ndarray | None = None, *,
+                  trans_step_m: float = 0.01, rot_step_deg: float = 3.0, hold_s: float = 0.5,
+                  hold_steps: int = 8) -> np.ndarray:
+    """Fractional recorded-step times [n] of a re-spaced demo whose every step is <= 1 unit
+    (1 cm / 3 deg), adding interpolated steps where the recording is coarser and thinning where
+    it is denser.
+
+    The track is cut at every grip change (both the step before and the step of the change are
+    kept) and at the ends; each piece is sampled uniformly in a path measure that counts, per
+    recorded step, max(|dp| / trans_step, angle / rot_step, dt / hold_s * hold_steps): the last
+    term keeps a stationary wait (the expert's ~0.5 s for the fingers after a toggle) as about
+    `hold_steps` steps, the length of the pseudo-demos' grip hold. Sub-steps of one recorded
+    step are proportional (lerp + slerp), so no output step exceeds 1 unit.
+    """
+    poses = np.asarray(poses, np.float64)
+    n = len(poses)
+    if n == 1:
+        return np.zeros(1)
+    seg = step_sizes(poses, trans_step_m, rot_step_deg)
+    if time_s is not None:
+        seg = np.maximum(seg, np.diff(np.asarray(time_s, np.float64)) / hold_s * hold_steps)
+    grips = np.asarray(grips)
+    change = np.nonzero(grips[1:] != grips[:-1])[0] + 1
+    bounds = sorted({0, n - 1, *change.tolist(), *(change - 1).tolist()})
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
+    out = [0.0]
+    for b0, b1 in zip(bounds[:-1], bounds[1:]):
+        length = cum[b1] - cum[b0]
+        k = max(1, int(np.ceil(length - 1e-9)))
+        if length <= 1e-12:
+            out.append(float(b1))
+            continue
+        targets = cum[b0] + length * np.arange(1, k + 1) / k
+        # invert the piecewise-linear measure: recorded step i + fraction
+        i = np.clip(np.searchsorted(cum, targets, side="left") - 1, b0, b1 - 1)
+        frac = np.where(seg[i] > 0, (targets - cum[i]) / np.maximum(seg[i], 1e-12), 1.0)
+        ts = i + np.clip(frac, 0.0, 1.0)
+        ts[-1] = b1
+        out.extend(ts.tolist())
+    return np.asarray(out)
+
+
 def respace_indices(poses: np.ndarray, grips: np.ndarray, trans_step_m: float = 0.01,
                     rot_step_deg: float = 3.0) -> np.ndarray:
-    """Indices of a subsequence of a dense recording whose consecutive poses are at most one step
-    (1 cm / 3 deg) apart, as long as the recording allows: greedily keep the last index still
-    within a step of the previous kept one; keep every grip change and the final index."""
-    n = len(poses)
-    keep = [0]
-    rot_step = np.deg2rad(rot_step_deg)
-
-    def far(i, j):
-        d = np.linalg.norm(poses[j, :3, 3] - poses[i, :3, 3]) / trans_step_m
-        R = poses[i, :3, :3].T @ poses[j, :3, :3]
-        a = np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1)) / rot_step
-        return max(d, a) > 1.0 + 1e-6
-
-    last = 0
-    for j in range(1, n):
-        if grips[j] != grips[last] or far(last, j):
-            if j - 1 > last:  # the last index still within a step (or before the grip change)
-                keep.append(j - 1)
-                last = j - 1
-            if grips[j] != grips[last] or far(last, j):  # still too far: the recording is coarser
-                keep.append(j)
-                last = j
-    if last != n - 1:
-        keep.append(n - 1)
-    return np.asarray(keep, np.int32)
+    """Integer subsequence of a dense recording with steps of at most one unit where the
+    recording allows (kept for recordings whose steps are all finer than 1 cm / 3 deg; coarser
+    ones need `respace_times`, which adds interpolated steps)."""
+    t = respace_times(poses, grips, trans_step_m=trans_step_m, rot_step_deg=rot_step_deg)
+    return np.unique(np.round(t).astype(np.int32))
 
 
-def from_episodes(episodes, cfg: IPConfig, *, t_max: int = 256, seed: int = 0) -> dict:
+def from_episodes(episodes, cfg: IPConfig, *, t_max: int = 256, seed: int = 0, hold_steps: int = 8) -> dict:
     """Recorded episodes (library demos, factory episodes) -> a demo set (the layout above).
 
-    Each episode is re-spaced to ~1 cm / 3 deg steps (`respace_indices`) and truncated to t_max;
-    each kept step gets the subtask's object and destination points of the stored cloud nearest
-    it (cfg.n_points, padding invalid). Episodes with the same skills and relevant object kinds
-    share a `task` id, so their context is drawn from each other as in training.
+    Each episode is re-spaced to <= 1 cm / 3 deg steps (`respace_times`: interpolated steps are
+    added where the recording is coarser); an episode that still needs more than t_max steps
+    is refused (ValueError) rather than cut mid-motion. Each step's cloud is the relevant
+    objects' cloud at that step (`context.cloud_at`: the nearest stored cloud moved with its
+    bodies), cfg.n_points slots, padding invalid. Grips are continuous (+1 open .. -1 closed).
+    Episodes with the same skills and relevant object kinds share a `task` id, so their context
+    is drawn from each other as in training.
     """
-    from radar_mjx.policy import context   # grip conventions, relevant ids
+    from radar_mjx.policy import context   # grip conventions, relevant ids, clouds
 
     episodes = list(episodes)
     if not episodes:
@@ -98,19 +167,20 @@ def from_episodes(episodes, cfg: IPConfig, *, t_max: int = 256, seed: int = 0) -
         ids = context.relevant_ids(ep)
         key = (tuple(ep.meta.get("skills", ())), tuple(objs.get(i) for i in ids))
         out["task"][d] = kinds.setdefault(key, len(kinds))
-        poses = np.asarray(ep.ee_pose, np.float32)
+        poses = np.asarray(ep.ee_pose, np.float64)
         grips = context.grip_pm(ep.grip_cmd)
-        idx = respace_indices(poses, grips)[:t_max]
-        near = np.abs(np.asarray(ep.points_step)[None, :] - idx[:, None]).argmin(1)
-        for i, j in enumerate(near):
-            sel = np.nonzero(np.isin(ep.point_ids[j], ids))[0]
-            if len(sel) > P:
-                sel = rng.choice(sel, P, replace=False)
-            out["points"][d, i, :len(sel)] = ep.points[j][sel]
-            out["valid"][d, i, :len(sel)] = True
-        n = len(idx)
-        out["poses"][d, :n], out["grips"][d, :n], out["length"][d] = poses[idx], grips[idx], n
-        out["poses"][d, n:], out["grips"][d, n:] = poses[idx[-1]], grips[idx[-1]]   # hold the last pose
+        ts = respace_times(poses, grips, ep.time_s, trans_step_m=cfg.trans_step_m, rot_step_deg=cfg.rot_step_deg,
+                           hold_steps=hold_steps)
+        if len(ts) > t_max:
+            raise ValueError(f"episode {ep.meta.get('demo_id', d)} needs {len(ts)} steps at 1 cm / 3 deg, "
+                             f"more than t_max={t_max}: raise t_max rather than cut it mid-motion")
+        for i, t in enumerate(ts):
+            out["points"][d, i], out["valid"][d, i] = context.cloud_at(ep, t, ids, P, rng)
+        n = len(ts)
+        out["poses"][d, :n] = interp_poses(poses, ts)
+        out["grips"][d, :n] = grips[np.floor(ts + 1e-9).astype(int)]
+        out["length"][d] = n
+        out["poses"][d, n:], out["grips"][d, n:] = out["poses"][d, n - 1], out["grips"][d, n - 1]
     return out
 
 
@@ -211,6 +281,7 @@ def sample_batch(key, real: dict, n_tasks: int, cfg: IPConfig, *, samples_per_ta
 
         c_pts, c_valid, c_g, T_gt, g_gt = jax.vmap(live_one)(jax.random.split(k_s, samples_per_task))
         return {"demo": {"points": d_pts, "valid": d_valid, "T": d_T, "g": d_g, "mask": mask},
-                "cur": {"points": c_pts, "valid": c_valid, "g": c_g}, "T_gt": T_gt, "g_gt": g_gt}
+                "cur": {"points": c_pts, "valid": c_valid, "g": c_g}, "T_gt": T_gt, "g_gt": g_gt,
+                "ok": jnp.asarray(True)}
 
     return jax.vmap(one)(jax.random.split(key, n_tasks))

@@ -65,6 +65,13 @@ def denormalise(x: jax.Array, cfg: IPConfig) -> jax.Array:
     return geo.vec_to_pose(jnp.concatenate([x[..., :3] * tb[:, None], x[..., 3:] * rb[:, None]], -1))
 
 
+def clip_actions(T_EA: jax.Array, cfg: IPConfig) -> jax.Array:
+    """Relative actions [..., T, 4, 4] clipped into the normalisation box (each 6-D component of
+    step j within 1 cm (j+1) / 3 deg (j+1)): what `add_noise` noises, hence what the labels must
+    point at, so input and label agree for out-of-range targets."""
+    return denormalise(jnp.clip(normalise(T_EA, cfg), -1.0, 1.0), cfg)
+
+
 def add_noise(key: jax.Array, T_gt: jax.Array, g_gt: jax.Array, k: jax.Array, cfg: IPConfig
               ) -> tuple[jax.Array, jax.Array]:
     """Noisy actions at step k [] int: (T_noisy [T, 4, 4], g_noisy [T]), both clamped to the box."""
@@ -117,7 +124,7 @@ DenoiseFn = Callable[[jax.Array, jax.Array, jax.Array], jax.Array]
 
 def sample(denoise_fn: DenoiseFn, key: jax.Array, cfg: IPConfig, *, num_steps: int = 4,
            mode: str = "ddim", spacing: str = "leading") -> tuple[jax.Array, jax.Array]:
-    """Denoise from a clamped Gaussian: relative actions T_EA [T, 4, 4] and grip [T] in {-1, +1}.
+    """Denoise from a clamped Gaussian: relative actions T_EA [T, 4, 4] and grip [T] in [-1, +1].
 
     One `lax.scan` over the K timesteps, so `denoise_fn` is traced once. mode: "ddim" (eta = 0)
     or "x0" (jump to the prediction every step, the official behaviour).
@@ -150,4 +157,6 @@ def sample(denoise_fn: DenoiseFn, key: jax.Array, cfg: IPConfig, *, num_steps: i
         return (x, g), None
 
     (x, g), _ = jax.lax.scan(step, (x, g), (jnp.asarray(ts), ab_t, ab_p))
-    return denormalise(x, cfg), jnp.where(g >= 0, 1.0, -1.0)
+    # The grip stays continuous in [-1, 1] (a hook grip is -0.6); `context.grip_cmd` maps it to
+    # the command and snaps near-full values to 0 / 1.
+    return denormalise(x, cfg), g

@@ -12,7 +12,7 @@ Inputs (world frame, metres; grips +1 = open, -1 = closed):
   Observation: points [W, P, 3] masked to the relevant objects, valid [W, P] bool, ee_pose
                [W, 4, 4], grip [W].
 Outputs: EE targets [W, H, 4, 4] (world; T_WE @ T_EA[j], each <= 1 cm / 3 deg from the previous),
-  gripper [W, H] in {+1, -1}, done [W] bool: the policy predicts staying still (every target
+  gripper [W, H] in [-1, +1] (continuous: -0.6 is the hook grip; `context.grip_cmd` -> command), done [W] bool: the policy predicts staying still (every target
   within `done_trans_m` / `done_rot_deg` of the current pose, grip unchanged), which is what the
   final-pose padding of the training targets teaches at the end of a demo.
 
@@ -99,7 +99,7 @@ def act_world(params: dict, cache: dict, obs: dict, key: jax.Array, cfg: IPConfi
     T_EA, g = T_EA[:H], g[:H]
     still = (jnp.max(jnp.linalg.norm(T_EA[:, :3, 3], axis=-1)) < done_trans_m) & (
         jnp.max(geo.rot_angle(T_EA[:, :3, :3])) < jnp.deg2rad(done_rot_deg))
-    same_grip = jnp.all(g == jnp.where(obs["grip"] >= 0, 1.0, -1.0))
+    same_grip = jnp.all(jnp.abs(g - obs["grip"]) < 0.25)   # continuous grips: unchanged within 0.25
     return T_WE @ T_EA, g, still & same_grip
 
 

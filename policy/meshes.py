@@ -2,7 +2,10 @@
 
 Each bank entry is a small rigid object made of 1-4 convex parts: boxes, cylinders, spheres,
 capsules, cones, random convex hulls, and unions (mug = cylinder + capsule handle, lid box = base +
-lid + knob, L/T shapes of two boxes, random 2-3 primitive unions), 2-15 cm in size. Every part is
+lid + knob, L/T shapes of two boxes, random 2-3 primitive unions), 2-15 cm in size; and the task
+scenes' fixtures at their sizes: hollow open-top containers (20-28 cm), trays (28-38 cm), boxes
+with a hinge barrel whose lid is a separate `lid` plate (16-24 cm; lids 12-26 cm), the parts the
+pseudo-demo lid template opens and closes. Every part is
 convex, so occupancy is exact and cheap: a point is inside the object iff it is inside all the
 face half-spaces of at least one part (no mesh booleans, no ray casting). Surface samples of a
 union are drawn from each part's surface and kept only where no other part contains them, so they
@@ -26,7 +29,10 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-KINDS = ("box", "cylinder", "sphere", "capsule", "cone", "hull", "mug", "lidbox", "twobox", "union")
+KINDS = ("box", "cylinder", "sphere", "capsule", "cone", "hull", "mug", "lidbox", "twobox", "union",
+         "container", "tray", "hingebox", "lid")
+# Kinds sized like the task scenes' fixtures rather than 6-15 cm parts: (min, max) largest extent, m.
+SIZES = {"container": (0.20, 0.28), "tray": (0.28, 0.38), "hingebox": (0.16, 0.24), "lid": (0.12, 0.26)}
 DEFAULT_PATH = Path(__file__).parent / "assets" / "mesh_bank.npz"
 
 
@@ -83,6 +89,28 @@ def _parts(rng, kind: str) -> list[trimesh.Trimesh]:
         knob = trimesh.creation.cylinder(radius=u(0.006, 0.012), height=u(0.01, 0.025), sections=16)
         knob.apply_translation([u(-0.3, 0.3) * ex, u(-0.3, 0.3) * ey, ez / 2 + lt + knob.extents[2] / 2])
         return [base, lid, knob]
+    if kind in ("container", "tray", "hingebox"):
+        # Hollow and open-topped: a floor and four walls (five convex boxes), so the cloud shows
+        # the inside as the task scenes' container (24 cm), tray (35 cm) and box (20 cm) do.
+        ex, ey = u(0.8, 1.0), u(0.6, 1.0)
+        ez = {"container": u(0.35, 0.6), "tray": u(0.08, 0.18), "hingebox": u(0.4, 0.7)}[kind]
+        t = u(0.02, 0.04)                       # wall thickness, relative (scaled with the object)
+        parts = [trimesh.creation.box(extents=[ex, ey, t]).apply_translation([0, 0, t / 2])]
+        for sx in (-1, 1):
+            parts.append(trimesh.creation.box(extents=[t, ey, ez]).apply_translation([sx * (ex - t) / 2, 0, ez / 2]))
+        for sy in (-1, 1):
+            parts.append(trimesh.creation.box(extents=[ex - 2 * t, t, ez]).apply_translation([0, sy * (ey - t) / 2, ez / 2]))
+        if kind == "hingebox":                  # the hinge barrel along one top edge
+            barrel = trimesh.creation.cylinder(radius=t, height=ex * 0.9, sections=12)
+            barrel.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0]))
+            parts.append(barrel.apply_translation([0, -(ey - t) / 2, ez]))
+        return parts
+    if kind == "lid":
+        # A flat plate with a rim-side handle bar (relative sizes; scaled by SIZES).
+        ex, ey, t = u(0.8, 1.0), u(0.6, 1.0), u(0.03, 0.06)
+        plate = trimesh.creation.box(extents=[ex, ey, t]).apply_translation([0, 0, t / 2])
+        bar = trimesh.creation.box(extents=[ex * u(0.2, 0.5), 0.05, 0.05]).apply_translation([0, ey * 0.35, t + 0.025])
+        return [plate, bar]
     if kind == "twobox":
         a = trimesh.creation.box(extents=[u(0.02, 0.12), u(0.02, 0.05), u(0.02, 0.06)])
         b = trimesh.creation.box(extents=[u(0.02, 0.05), u(0.02, 0.12), u(0.02, 0.06)])
@@ -115,11 +143,12 @@ def _segment(p, q, r) -> trimesh.Trimesh:
     return m
 
 
-def _normalise(parts: list[trimesh.Trimesh], max_size: float) -> list[trimesh.Trimesh]:
-    """Scale down to max_size if larger, then move to the object frame (bottom z = 0, xy centred)."""
+def _normalise(parts: list[trimesh.Trimesh], max_size: float, exact: bool = False) -> list[trimesh.Trimesh]:
+    """Scale down to max_size if larger (exact: to max_size), then move to the object frame
+    (bottom z = 0, xy centred)."""
     lo = np.min([m.bounds[0] for m in parts], 0)
     hi = np.max([m.bounds[1] for m in parts], 0)
-    s = min(1.0, max_size / np.max(hi - lo))
+    s = max_size / np.max(hi - lo) if exact else min(1.0, max_size / np.max(hi - lo))
     shift = -np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, lo[2]])
     out = []
     for m in parts:
@@ -168,7 +197,8 @@ def build(n_meshes: int = 512, n_surface: int = 1024, n_queries: int = 1024, see
     out = {k: [] for k in ("points", "normals", "queries", "occ", "extents", "kind")}
     for i in range(n_meshes):
         kind = KINDS[i % len(KINDS)]
-        parts = _normalise(_parts(rng, kind), max_size=rng.uniform(0.06, 0.15))
+        lo, hi = SIZES.get(kind, (0.06, 0.15))
+        parts = _normalise(_parts(rng, kind), max_size=rng.uniform(lo, hi), exact=kind in SIZES)
         p, n, q, o = _sample_object(parts, n_surface, n_queries, rng)
         lo = np.min([m.bounds[0] for m in parts], 0)
         hi = np.max([m.bounds[1] for m in parts], 0)

@@ -17,15 +17,24 @@ Program families (`p_template` of the tasks use the templates, equally often; th
   3 arc          pre-grasp, grasp, three waypoints on an arc about a horizontal (30-80 deg, lifting
                  the far edge) or vertical (+-30-100 deg) hinge at the object's edge (the object
                  turns with it), release, retreat upwards
-  4 random       2-6 waypoints at surface points pushed out along the normal, approach between
+  4 lid          slot 1 (a `lid` plate of the bank) lies on slot 0 (a container, tray or box),
+                 hinged at one top edge: grasp near the far edge, three arc waypoints (40-100 deg),
+                 release, retreat; half the tasks open it, half start open and close it
+  5 random       2-6 waypoints at surface points pushed out along the normal, approach between
                  -normal and straight down, random roll, random grips with >= 1 toggle
+Grips are continuous (+1 open, -1 closed): `p_partial_grip` of the template tasks close to the
+hook grip `partial_grip` (-0.6, the open_lid expert's 0.2). A toggle holds the pose for
+`grip_hold_steps` steps (the expert waits ~0.5 s for the fingers). Plans fit the T_max buffer:
+a long one starts closer to its first waypoint; one that still does not fit is marked `ok`
+False and left out of the loss (never cut mid-motion).
 Augmentations: `p_recover` of the live samples start from a perturbed pose (<= 4 cm, 15 deg) and
 their targets return to the reference at the step spacing first (recovery); `p_flip` of the
 samples get their *input* grip flipped; `p_one_demo` of the tasks mask all but one context demo.
 
 Clouds: every object's bank samples moved by its pose, back-face culled against the virtual
-cameras (a sample is kept when its normal faces at least one), then P drawn without replacement
-by Gumbel-top-k over the kept ones; slots beyond the kept count repeat valid slots and are
+cameras (a sample is kept when its normal faces at least one), then up to a random budget
+U{valid_points_lo..valid_points_hi} (48-320 of P = 512: library demo waypoints hold 60-260 valid
+points, live observations ~256) drawn without replacement by Gumbel-top-k over the kept ones; slots beyond the kept count repeat valid slots and are
 invalid (the `envs.observation` padding rule). Then expressed in the EE frame of that step
 (`geometry.to_frame`, the same call the executor makes).
 
@@ -34,6 +43,8 @@ Output of `sample_batch` (B tasks, S samples per task), the layout `train.py` co
         g [B, N, L] (+1 open, -1 closed), mask [B, N] bool
   cur:  points [B, S, P, 3] (EE frame), valid [B, S, P], g [B, S] (input grip, maybe flipped)
   T_gt [B, S, T, 4, 4] (targets in the current EE frame), g_gt [B, S, T]
+  ok [B] bool (every demo fits the buffer; False tasks get zero loss weight), kind [B],
+  need [B, N + 1] steps each demo's plan needs (diagnostics)
 """
 
 from __future__ import annotations
@@ -51,8 +62,11 @@ from radar_mjx.policy.config import IPConfig
 # DEFAULT_CAMERAS` (copied, since `policy` does not import the env package beyond its math).
 CAMERAS = ((1.3, 0.0, 0.9), (0.3, 0.9, 0.9), (0.3, -0.9, 0.9))
 
-N_TEMPLATES = 4
-RANDOM = 4
+N_TEMPLATES = 5
+# Mesh-bank kinds (meshes.KINDS indices) the lid template uses: bases and lids.
+BASE_KINDS = (7, 10, 11, 12)      # lidbox, container, tray, hingebox
+LID_KIND = 13                     # lid
+RANDOM = 5
 
 
 @dataclasses.dataclass(frozen=True)
@@ -97,17 +111,36 @@ class PseudoConfig:
     """Max rotation of a recovery perturbation (deg)."""
     cameras: tuple[tuple[float, float, float], ...] = CAMERAS
     """Virtual cameras for back-face culling, world frame (m)."""
+    valid_points_lo: int = 48
+    """Fewest valid points of a training cloud: each cloud keeps U{lo..hi} of its visible points
+    (clipped to P), as library demo waypoints hold 60-260 and live observations ~256 of 512."""
+    valid_points_hi: int = 320
+    """Most valid points of a training cloud (see valid_points_lo)."""
+    grip_hold_steps: int = 25
+    """Steps a grip toggle holds the pose (the expert waits ~0.5 s = 25 control steps at 50 Hz
+    for the fingers); `demos.from_episodes` keeps real waits the same length."""
+    p_partial_grip: float = 0.15
+    """Fraction of template tasks whose closes are the partial hook grip (`partial_grip`)."""
+    partial_grip: float = -0.6
+    """The hook grip in the policy convention (the open_lid expert's command 0.2 = 2 * 0.2 - 1)."""
 
     def __post_init__(self):
         if self.max_waypoints < 6:
             raise ValueError(f"max_waypoints must be >= 6 (the longest template), got {self.max_waypoints}")
         if len(self.object_count_probs) != self.n_objects:
             raise ValueError("object_count_probs needs one probability per object count 1..n_objects")
+        if not 1 <= self.valid_points_lo <= self.valid_points_hi:
+            raise ValueError("need 1 <= valid_points_lo <= valid_points_hi")
+        if self.grip_hold_steps < 1:
+            raise ValueError(f"grip_hold_steps must be >= 1, got {self.grip_hold_steps}")
 
 
 def bank_to_device(bank: dict) -> dict:
-    """The arrays of a mesh bank that the generator uses, as jnp float32."""
-    return {k: jnp.asarray(bank[k], jnp.float32) for k in ("points", "normals", "extents")}
+    """The arrays of a mesh bank that the generator uses: geometry as jnp float32, kind int32."""
+    out = {k: jnp.asarray(bank[k], jnp.float32) for k in ("points", "normals", "extents")}
+    if "kind" in bank:
+        out["kind"] = jnp.asarray(bank["kind"], jnp.int32)
+    return out
 
 
 # ----------------------------------------------------------------------------------------------
@@ -202,9 +235,16 @@ def _n_steps(T0, T1, cfg: IPConfig):
 # ----------------------------------------------------------------------------------------------
 
 
-def _program(ref, poses, grips, push, n, g0):
+def _program(ref, poses, grips, push, n, g0, lid=False, lid0=0.0, hinge_p=None, hinge_a=None):
+    """A program dict: ref [K] slot per waypoint, pose [K, 4, 4] (in the slot's rest frame), grip
+    [K], push [K], n [] used waypoints, g0 [] start grip; lid [] (slot 1 is a lid hinged on slot
+    0's top: hinge point hinge_p [3] and axis hinge_a [3] in the lid's frame, opened lid0 [] rad
+    at the start)."""
+    z3 = jnp.zeros(3)
     return {"ref": jnp.asarray(ref, jnp.int32), "pose": jnp.stack(poses), "grip": jnp.asarray(grips, jnp.float32),
-            "push": jnp.asarray(push, bool), "n": jnp.asarray(n, jnp.int32), "g0": jnp.asarray(g0, jnp.float32)}
+            "push": jnp.asarray(push, bool), "n": jnp.asarray(n, jnp.int32), "g0": jnp.asarray(g0, jnp.float32),
+            "lid": jnp.asarray(lid, bool), "lid0": jnp.asarray(lid0, jnp.float32),
+            "hinge_p": z3 if hinge_p is None else hinge_p, "hinge_a": z3 if hinge_a is None else hinge_a}
 
 
 def _pad(lst, K):
@@ -296,6 +336,30 @@ def _tpl_arc(r: _Rand, ext, K):
     return _program([0] * K, _pad(poses, K), _pad([1.0, -1.0, -1.0, -1.0, 1.0, 1.0], K), [False] * K, 6, 1.0)
 
 
+def _tpl_lid(r: _Rand, ext, K):
+    """Open or close a lid: slot 1 lies on slot 0's top, hinged along one of its top edges (x or
+    y); grasp near the far edge, three waypoints on the arc (40-100 deg), release, retreat up.
+    Closing starts with the lid open by the arc's angle and turns it back down."""
+    e = ext[1]
+    g, _ = _grasp(r, e)
+    along_x = r.bernoulli()
+    sgn = jnp.where(r.bernoulli(), 1.0, -1.0)
+    zero = jnp.zeros_like(sgn)
+    point = jnp.where(along_x, jnp.stack([zero, -sgn * e[1] / 2, zero]), jnp.stack([-sgn * e[0] / 2, zero, zero]))
+    axis = jnp.where(along_x, jnp.array([1.0, 0.0, 0.0]), jnp.array([0.0, 1.0, 0.0]))
+    gp = jnp.where(along_x, jnp.stack([zero, sgn * 0.35 * e[1], zero]), jnp.stack([sgn * 0.35 * e[0], zero, zero]))
+    g = _offset_world(g, gp)
+    theta = jnp.deg2rad(r.uniform(40.0, 100.0))
+    theta = theta * jnp.where(jnp.cross(axis, g[:3, 3] - point)[2] >= 0, 1.0, -1.0)  # the far edge goes up
+    close = r.bernoulli()
+    turn = jnp.where(close, -theta, theta)
+    arcs = [_rotate_about(g, point, axis, turn * f) for f in (1 / 3, 2 / 3, 1.0)]
+    retreat = _offset_world(arcs[-1], _up(r.uniform(0.05, 0.08)))
+    poses = [_approach(r, g), g] + arcs + [retreat]
+    return _program([1] * K, _pad(poses, K), _pad([1.0, -1.0, -1.0, -1.0, 1.0, 1.0], K), [False] * K, 6, 1.0,
+                    lid=True, lid0=jnp.where(close, theta, 0.0), hinge_p=point, hinge_a=axis)
+
+
 def _tpl_random(r: _Rand, bank, ids, n_present, K):
     n = r.randint(2, K + 1)
     obj = r.randint(0, n_present, (K,))
@@ -315,18 +379,21 @@ def _tpl_random(r: _Rand, bank, ids, n_present, K):
     k = r.randint(0, n)
     none = jnp.all(jnp.where(jnp.arange(K) < n, grips == g0, True))
     grips = jnp.where(none & (jnp.arange(K) >= k), -g0, grips)
-    return {"ref": obj.astype(jnp.int32), "pose": poses, "grip": grips, "push": jnp.zeros((K,), bool),
-            "n": n.astype(jnp.int32), "g0": g0}
+    return _program(obj, list(poses), grips, jnp.zeros((K,), bool), n, g0)
 
 
 def sample_program(key, bank, ids, n_present, kind, pcfg: PseudoConfig):
     """One waypoint program (dict of [K] arrays) of family `kind` (0..4) for objects ids [n_obj]."""
     K = pcfg.max_waypoints
     ext = bank["extents"][ids]
-    r = _Rand(key, n_uniform=128, n_normal=16)
+    r = _Rand(key, n_uniform=160, n_normal=16)
     progs = [_tpl_grasp(r, ext, K), _tpl_pick_place(r, ext, K), _tpl_push(r, ext, K),
-             _tpl_arc(r, ext, K), _tpl_random(r, bank, ids, n_present, K)]
-    return jax.tree.map(lambda *xs: jnp.stack(xs)[kind], *progs)
+             _tpl_arc(r, ext, K), _tpl_lid(r, ext, K), _tpl_random(r, bank, ids, n_present, K)]
+    prog = jax.tree.map(lambda *xs: jnp.stack(xs)[kind], *progs)
+    # Hook grips: some template tasks close partially (the open_lid expert's 0.2 command).
+    partial = (kind < RANDOM) & r.bernoulli(pcfg.p_partial_grip)
+    prog["grip"] = jnp.where(partial & (prog["grip"] < 0), pcfg.partial_grip, prog["grip"])
+    return prog
 
 
 # ----------------------------------------------------------------------------------------------
@@ -376,6 +443,10 @@ def make_demo(key, bank, ids, present, prog, cfg: IPConfig, pcfg: PseudoConfig) 
     ext = bank["extents"][ids]
     r = _Rand(key, n_uniform=ids.shape[0] * 17 + 8, n_normal=6 * K + 8)
     objs = _place_objects(r, ext, pcfg)
+    # A lid program: slot 1 sits on slot 0's top, turned open by lid0 about its hinge.
+    lid_pose = objs[0] @ geo.make_pose(jnp.eye(3), _up(ext[0][2]))
+    lid_pose = lid_pose @ _rotate_about(jnp.eye(4), prog["hinge_p"], prog["hinge_a"], prog["lid0"])
+    objs = jnp.where(prog["lid"] & (jnp.arange(ids.shape[0]) == 1)[:, None, None], lid_pose[None], objs)
     objs0 = objs
     rest = objs
     start = _start_pose(r, pcfg)
@@ -399,7 +470,7 @@ def make_demo(key, bank, ids, present, prog, cfg: IPConfig, pcfg: PseudoConfig) 
         # grip toggle at the waypoint: a close grabs the nearest object within the capture radius
         g_new = jnp.where(valid, prog["grip"][i], g)
         toggled = g_new != g
-        closing, opening = toggled & (g_new < 0), toggled & (g_new > 0)
+        closing, opening = toggled & (g_new < g), toggled & (g_new > g)
         pts, _ = _surface_world(bank, ids, objs)
         dmin = jnp.min(jnp.linalg.norm(pts - W[:3, 3], axis=-1), axis=-1)
         dmin = jnp.where(present, dmin, jnp.inf)
@@ -409,7 +480,7 @@ def make_demo(key, bank, ids, present, prog, cfg: IPConfig, pcfg: PseudoConfig) 
         rest = jnp.where((slots == att)[:, None, None] & released, objs, rest)
         att = jnp.where(grab, cand, jnp.where(opening, -1, att))
         rel = jnp.where(grab, geo.pose_inv(W) @ objs[cand], rel)
-        seg_toggle = (W, W, jnp.where(toggled, 1, 0), g_new, att, rel, objs)
+        seg_toggle = (W, W, jnp.where(toggled, pcfg.grip_hold_steps, 0), g_new, att, rel, objs)
         segs = jax.tree.map(lambda a, b: jnp.stack([a, b]), seg_move, seg_toggle)
         return (objs, rest, att, rel, jnp.where(valid, W, P), g_new), segs
 
@@ -418,8 +489,20 @@ def make_demo(key, bank, ids, present, prog, cfg: IPConfig, pcfg: PseudoConfig) 
     names = ("T0", "T1", "n", "grip", "att", "rel", "objs")
     out = {k: v.reshape((2 * K,) + v.shape[2:]) for k, v in zip(names, segs)}
     out["n"] = out["n"].astype(jnp.int32)
-    out.update(start=start, g0=prog["g0"], objs0=objs0,
-               length=jnp.minimum(1 + jnp.sum(out["n"]), pcfg.t_max).astype(jnp.int32))
+    # Fit the buffer: a plan longer than t_max starts closer to its first waypoint (the start moves
+    # along the first segment's own path), so no demo is cut mid-motion; one that still does not
+    # fit is marked (`fits` False) and its task is left out of the loss.
+    need = 1 + jnp.sum(out["n"])
+    excess = need - pcfg.t_max
+    n0 = out["n"][0]
+    n0_new = jnp.maximum(n0 - jnp.maximum(excess, 0), 1)
+    start_new = geo.interpolate(out["T1"][0], out["T0"][0], (n0_new / jnp.maximum(n0, 1)).astype(jnp.float32))
+    start = jnp.where(excess > 0, start_new, start)
+    out["T0"] = out["T0"].at[0].set(start)
+    out["n"] = out["n"].at[0].set(jnp.where(excess > 0, _n_steps(start, out["T1"][0], cfg), n0))
+    need = 1 + jnp.sum(out["n"])
+    out.update(start=start, g0=prog["g0"], objs0=objs0, need=need.astype(jnp.int32), fits=need <= pcfg.t_max,
+               length=jnp.minimum(need, pcfg.t_max).astype(jnp.int32))
     return out
 
 
@@ -442,8 +525,9 @@ def state_at(demo: dict, t: jax.Array):
     return T, grip, objs, att, rel
 
 
-def render(key, bank, ids, present, objs, P: int, cameras=CAMERAS):
-    """Culled, segmented cloud of the scene: points [P, 3] world (m), valid [P] bool."""
+def render(key, bank, ids, present, objs, P: int, cameras=CAMERAS, cap=None):
+    """Culled, segmented cloud of the scene: points [P, 3] world (m), valid [P] bool; at most
+    `cap` [] int valid points (default P)."""
     pts, nrm = _surface_world(bank, ids, objs)  # [n, S, 3]
     cams = jnp.asarray(cameras, jnp.float32)
     vis = jnp.any(jnp.einsum("nsd,nscd->nsc", nrm, cams[None, None] - pts[:, :, None]) > 0, -1)
@@ -451,10 +535,16 @@ def render(key, bank, ids, present, objs, P: int, cameras=CAMERAS):
     pts = pts.reshape(-1, 3)
     scores = jnp.where(ok, jax.random.gumbel(key, ok.shape), -jnp.inf)
     _, order = jax.lax.top_k(scores, P)
-    n_valid = jnp.minimum(jnp.sum(ok), P)
+    n_valid = jnp.minimum(jnp.sum(ok), P if cap is None else jnp.clip(cap, 1, P))
     slot = jnp.arange(P)
     idx = order[slot % jnp.maximum(n_valid, 1)]
     return pts[idx], slot < n_valid
+
+
+def point_cap(key, P: int, pcfg: PseudoConfig) -> jax.Array:
+    """A random valid-point budget [] int32 ~ U{lo..hi} clipped to P (pcfg.valid_points_lo/hi)."""
+    lo, hi = min(pcfg.valid_points_lo, P), min(pcfg.valid_points_hi, P)
+    return jax.random.randint(key, (), lo, hi + 1)
 
 
 def dense_track(demo: dict, t_max: int):
@@ -478,7 +568,16 @@ def sample_task(key, bank: dict, cfg: IPConfig, pcfg: PseudoConfig) -> dict:
     kind = jnp.where(r.uniform() < pcfg.p_template, r.randint(0, N_TEMPLATES), RANDOM)
     cdf = jnp.cumsum(jnp.asarray(pcfg.object_count_probs))
     n_present = 1 + jnp.sum(r.uniform() > cdf[:-1])
-    n_present = jnp.where(kind == 1, jnp.maximum(n_present, 2), n_present)
+    n_present = jnp.where((kind == 1) | (kind == 4), jnp.maximum(n_present, 2), n_present)
+    # A lid task: slot 0 a base (container, tray, box), slot 1 a lid, when the bank has them.
+    if "kind" in bank:
+        kb = bank["kind"]
+        base_ok = jnp.isin(kb, jnp.asarray(BASE_KINDS))
+        lid_ok = kb == LID_KIND
+        gb = jax.random.gumbel(jax.random.fold_in(k_task, 1), (2, kb.shape[0]))
+        use = (kind == 4) & jnp.any(base_ok) & jnp.any(lid_ok)
+        ids = jnp.where(use, ids.at[0].set(jnp.argmax(jnp.where(base_ok, gb[0], -jnp.inf)))
+                        .at[1].set(jnp.argmax(jnp.where(lid_ok, gb[1], -jnp.inf))), ids)
     present = jnp.arange(n_obj) < n_present
     n_ctx = jnp.where(r.uniform() < pcfg.p_one_demo, 1, N)
     d_mask = jnp.arange(N) < n_ctx
@@ -493,8 +592,10 @@ def sample_task(key, bank: dict, cfg: IPConfig, pcfg: PseudoConfig) -> dict:
         idx = waypoints.select(Td, gd, demo["length"], L, trans_step_m=cfg.trans_step_m,
                                rot_step_deg=cfg.rot_step_deg)
         T, g, objs, _, _ = jax.vmap(lambda t: state_at(demo, t))(idx)
-        pts, valid = jax.vmap(lambda k, o: render(k, bank, ids, present, o, P, pcfg.cameras))(
-            jax.random.split(key, L), objs)
+        ks = jax.random.split(key, 2 * L).reshape(2, L, -1)
+        caps = jax.vmap(lambda k: point_cap(k, P, pcfg))(ks[1])
+        pts, valid = jax.vmap(lambda k, o, c: render(k, bank, ids, present, o, P, pcfg.cameras, c))(
+            ks[0], objs, caps)
         return geo.to_frame(pts, T), valid, T, g
 
     d_pts, d_valid, d_T, d_g = jax.vmap(context_one)(ctx_demos, jax.random.split(k_ctx, N))
@@ -519,14 +620,15 @@ def sample_task(key, bank: dict, cfg: IPConfig, pcfg: PseudoConfig) -> dict:
         T_ref, g_ref, _, _, _ = jax.vmap(lambda tt: state_at(live, tt))(t + jnp.maximum(j - n_r, 0))
         T_tgt = jnp.where((j <= n_r)[:, None, None], back, T_ref)
         g_tgt = jnp.where(j <= n_r, g_t, g_ref)
-        pts, valid = render(k_c, bank, ids, present, objs, P, pcfg.cameras)
+        k_c, k_cap = jax.random.split(k_c)
+        pts, valid = render(k_c, bank, ids, present, objs, P, pcfg.cameras, point_cap(k_cap, P, pcfg))
         g_in = jnp.where(r.uniform() < pcfg.p_flip, -g_t, g_t)
         return geo.to_frame(pts, T_cur), valid, g_in, geo.relative(T_cur, T_tgt), g_tgt
 
     c_pts, c_valid, c_g, T_gt, g_gt = jax.vmap(live_one)(jax.random.split(k_live, S))
     return {"demo": {"points": d_pts, "valid": d_valid, "T": d_T, "g": d_g, "mask": d_mask},
             "cur": {"points": c_pts, "valid": c_valid, "g": c_g},
-            "T_gt": T_gt, "g_gt": g_gt, "kind": kind}
+            "T_gt": T_gt, "g_gt": g_gt, "ok": jnp.all(demos["fits"]), "kind": kind, "need": demos["need"]}
 
 
 def sample_batch(key, bank: dict, n_tasks: int, cfg: IPConfig, pcfg: PseudoConfig) -> dict:

@@ -63,6 +63,12 @@ class TrainConfig:
     """Live samples per task (the context is encoded once for them)."""
     t_max: int = 256
     """Pseudo-demo trajectory buffer (steps)."""
+    grip_hold_steps: int = 25
+    """Steps a pseudo-demo grip toggle holds still (the expert's ~0.5 s finger wait)."""
+    valid_points_lo: int = 48
+    """Fewest valid points per training cloud (a random budget per cloud, see pseudo.py)."""
+    valid_points_hi: int = 320
+    """Most valid points per training cloud."""
     real_demos: str = ""
     """Optional real demos mixed into every batch: a demo-set npz (policy/demos.py), an
     affordance-library folder, or a run folder of factory episodes."""
@@ -128,7 +134,9 @@ class TrainConfig:
         return dataclasses.replace(base, compute_dtype=self.compute_dtype)
 
     def pseudo_config(self) -> pseudo.PseudoConfig:
-        return pseudo.PseudoConfig(samples_per_task=self.samples_per_task, t_max=self.t_max)
+        return pseudo.PseudoConfig(samples_per_task=self.samples_per_task, t_max=self.t_max,
+                                   grip_hold_steps=self.grip_hold_steps, valid_points_lo=self.valid_points_lo,
+                                   valid_points_hi=self.valid_points_hi)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -154,18 +162,35 @@ def policy_loss(pp: dict, enc: dict, batch: dict, key: jax.Array, cfg: ipconfig.
             Tn, gn = diffusion.add_noise(k2, T_gt, g_gt, kd, cfg)
             st = model.encode_current(params, ctx, cur, cfg)
             pred = model.denoise(params, st, Tn, gn, kd, cfg)
-            lab = diffusion.flow_labels(Tn, T_gt, g_gt, cfg)
+            # Labels point at the clipped target, the one add_noise noised (steps beyond 1 cm / 3 deg).
+            lab = diffusion.flow_labels(Tn, diffusion.clip_actions(T_gt, cfg), g_gt, cfg)
             return jnp.mean(jnp.abs(pred - lab), axis=(0, 1))  # [7]
 
         return jax.vmap(one)(tb["cur"], tb["T_gt"], tb["g_gt"], jax.random.split(key, S))
 
     errs = jax.vmap(task)(batch, jax.random.split(key, B))  # [B, S, 7]
-    comp = jnp.mean(errs, axis=(0, 1))
+    # Tasks whose plan does not fit the buffer (pseudo.py marks them) carry no weight.
+    w = batch["ok"].astype(jnp.float32) if "ok" in batch else jnp.ones((B,), jnp.float32)
+    comp = jnp.sum(errs * w[:, None, None], axis=(0, 1)) / jnp.maximum(jnp.sum(w) * S, 1.0)
     return jnp.mean(comp), {"l1_t": jnp.mean(comp[:3]), "l1_r": jnp.mean(comp[3:6]), "l1_g": comp[6]}
 
 
 def _strip(batch: dict) -> dict:
-    return {k: v for k, v in batch.items() if k != "kind"}
+    """The training record without the generator's diagnostics (kind, need)."""
+    return {k: v for k, v in batch.items() if k not in ("kind", "need")}
+
+
+def batch_stats(batch: dict) -> dict:
+    """What a batch showed the policy: valid points per live cloud (mean / min / max) and per demo
+    waypoint cloud (mean / min), the fraction of tasks that fit the buffer, grip values below -0.9
+    (closed), in (-0.9, 0) (partial) of the targets."""
+    cur = jnp.sum(batch["cur"]["valid"], -1).astype(jnp.float32)
+    dem = jnp.sum(batch["demo"]["valid"], -1).astype(jnp.float32)
+    g = batch["g_gt"]
+    return {"cur_pts_mean": jnp.mean(cur), "cur_pts_min": jnp.min(cur), "cur_pts_max": jnp.max(cur),
+            "demo_pts_mean": jnp.mean(dem), "demo_pts_min": jnp.min(dem),
+            "ok_frac": jnp.mean(batch["ok"].astype(jnp.float32)) if "ok" in batch else jnp.float32(1),
+            "grip_partial_frac": jnp.mean(((g > -0.9) & (g < 0)).astype(jnp.float32))}
 
 
 def _policy_hparams(tc: TrainConfig) -> dict:
@@ -200,7 +225,7 @@ def _policy_chunk(cfg, pcfg, tasks_per_step, steps_per_call, n_real):
             batch = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), batch, rb)
         (loss, aux), grads = jax.value_and_grad(policy_loss, has_aux=True)(pp, enc, batch, k_loss, cfg)
         pp, opt, stats = update(grads, opt, pp)
-        return (pp, opt, key), {"loss": loss, **aux, **stats}
+        return (pp, opt, key), {"loss": loss, **aux, **stats, **batch_stats(batch)}
 
     @functools.partial(jax.jit, donate_argnums=(0, 1))
     def chunk(pp, opt, key, enc, bank, real, hp):
@@ -268,15 +293,15 @@ def make_eval(cfg: ipconfig.IPConfig, num_steps: int):
         preds = jax.vmap(task)(batch, jax.random.split(key, B))
         # Reference: staying still with the current grip (what an uninformed policy scores).
         stay = jnp.broadcast_to(jnp.eye(4), batch["T_gt"].shape)
-        preds["baseline_stay"] = (stay, jnp.broadcast_to(jnp.where(batch["cur"]["g"] >= 0, 1.0, -1.0)[..., None],
-                                                         batch["g_gt"].shape))
+        preds["baseline_stay"] = (stay, jnp.broadcast_to(batch["cur"]["g"][..., None], batch["g_gt"].shape))
         out = {}
         for name, (T_p, g_p) in preds.items():
             d = geo.relative(batch["T_gt"], T_p)  # [B, S, T, 4, 4]
             out[name] = {
                 "trans_cm": 100 * jnp.mean(jnp.linalg.norm(d[..., :3, 3], axis=-1), axis=(0, 1)),
                 "rot_deg": jnp.rad2deg(jnp.mean(geo.rot_angle(d[..., :3, :3]), axis=(0, 1))),
-                "grip_acc": jnp.mean((g_p == jnp.where(batch["g_gt"] >= 0, 1.0, -1.0)).astype(jnp.float32), axis=(0, 1)),
+                # continuous grips: right within 0.25 (closed -1, hook -0.6, open +1 stay apart)
+                "grip_acc": jnp.mean((jnp.abs(g_p - batch["g_gt"]) < 0.25).astype(jnp.float32), axis=(0, 1)),
             }
         return out
 
@@ -463,7 +488,8 @@ def train(tc: TrainConfig) -> dict:
                 t_train += dt
                 steps_run += tc.steps_per_call
             chunk_s = dt
-            metrics = {k: float(np.mean(v)) for k, v in m.items()}
+            red = lambda k: np.min if k.endswith("_min") else (np.max if k.endswith("_max") else np.mean)  # noqa: E731
+            metrics = {k: float(red(k)(v)) for k, v in m.items()}
             metrics.update(lr=float(m["lr"][-1]), loss_first=float(m["loss"][0]), loss_last=float(m["loss"][-1]))
             sps = samples_per_step * steps_run / t_train if t_train > 0 else None
             steps_per_s = round(steps_run / t_train, 3) if t_train > 0 else None

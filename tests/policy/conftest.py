@@ -35,7 +35,7 @@ def tiny_bank(tiny_bank_np):
 
 @pytest.fixture(scope="session")
 def tiny_pcfg():
-    return pseudo.PseudoConfig(samples_per_task=2, t_max=64)
+    return pseudo.PseudoConfig(samples_per_task=2, t_max=64, grip_hold_steps=4)
 
 
 @pytest.fixture(scope="session")

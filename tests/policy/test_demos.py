@@ -3,6 +3,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from radar_mjx.policy import demos
 
@@ -50,22 +51,26 @@ def test_sample_batch_layout_and_targets(tiny_cfg):
 def test_library_episodes_become_a_demo_set_training_can_sample(tiny_cfg, tmp_path):
     """The shipped library -> demo set: re-spaced steps, only the relevant objects' points, demos
     grouped by skill and object kinds; saved and loaded back identically; sampled with the same
-    layout as pseudo-demos (same D and Tn as the line set above, so no new compile)."""
+    layout as pseudo-demos; a t_max too short for a demo is refused, not cut."""
     from radar_mjx.datasets.library import Library
     from radar_mjx.policy import context
 
     lib = Library.load()
     infos = lib.list()[:3]
     eps = [lib.episode(d.id) for d in infos]
-    ds = demos.from_episodes(eps, tiny_cfg, t_max=40)
+    with pytest.raises(ValueError, match="t_max"):       # never cut mid-motion
+        demos.from_episodes(eps, tiny_cfg, t_max=40)
+    ds = demos.from_episodes(eps, tiny_cfg, t_max=256)
     D, P = len(eps), tiny_cfg.n_points
-    assert ds["points"].shape == (D, 40, P, 3) and ds["valid"].shape == (D, 40, P)
-    assert np.all(ds["length"] > 1) and np.all(ds["length"] <= 40)
+    assert ds["points"].shape == (D, 256, P, 3) and ds["valid"].shape == (D, 256, P)
+    assert np.all(ds["length"] > 40) and np.all(ds["length"] <= 256)
     for d, ep in enumerate(eps):
         n = int(ds["length"][d])
         np.testing.assert_allclose(ds["poses"][d, 0], ep.ee_pose[0], atol=1e-6)
         assert ds["valid"][d, :n].any(1).all()                    # every kept step sees its objects
-        assert set(np.unique(ds["grips"][d, :n]).tolist()) <= {-1.0, 1.0}
+        g = ds["grips"][d, :n]
+        assert np.all(np.abs(g) <= 1.0) and g.max() == 1.0 and g.min() < 0   # open and (maybe partly) closed
+        assert demos.step_sizes(ds["poses"][d, :n].astype(np.float64)).max() <= 1.0 + 1e-4
         assert set(context.relevant_ids(ep)) <= {o["id"] for o in ep.meta["objects"]}
     same = [(tuple(e.meta["skills"]), tuple(context.relevant_ids(e))) for e in eps]
     for i in range(D):

@@ -34,14 +34,14 @@ def _obs(cfg, W, seed=1):
 
 
 def test_act_shapes_and_finiteness(ex, tiny_cfg):
-    """act() returns EE targets [W, H, 4, 4] (rigid, finite), grips [W, H] in {-1, 1}, done [W] bool."""
+    """act() returns EE targets [W, H, 4, 4] (rigid, finite), grips [W, H] in [-1, 1], done [W] bool."""
     W = 3
     ex.begin(_ctx(tiny_cfg), W)
     obs = _obs(tiny_cfg, W)
     T, g, done = ex.act(obs, jax.random.PRNGKey(0))
     assert T.shape == (W, tiny_cfg.horizon, 4, 4) and g.shape == (W, tiny_cfg.horizon) and done.shape == (W,)
     assert done.dtype == bool and bool(jnp.all(jnp.isfinite(T)))
-    assert set(np.unique(np.asarray(g))) <= {-1.0, 1.0}
+    assert np.all(np.abs(np.asarray(g)) <= 1.0)
     R = T[..., :3, :3]
     np.testing.assert_allclose(R @ jnp.swapaxes(R, -1, -2), np.broadcast_to(np.eye(3), R.shape), atol=1e-4)
     # targets stay inside the normalisation box around the current pose: <= sqrt(3) * 1 cm * (j + 1)

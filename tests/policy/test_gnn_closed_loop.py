@@ -17,10 +17,11 @@ def lib():
 
 
 def test_grip_conventions_round_trip():
+    """Commands map to continuous policy grips 2c - 1 and back (0.2, the hook grip, is kept)."""
     cmd = np.array([1.0, 0.0, 1.0, 0.2, 0.9])
     pm = context.grip_pm(cmd)
-    assert pm.tolist() == [1, -1, 1, -1, 1]
-    assert context.grip_cmd(pm).tolist() == [1, 0, 1, 0, 1]
+    np.testing.assert_allclose(pm, [1, -1, 1, -0.6, 0.8], atol=1e-6)
+    np.testing.assert_allclose(context.grip_cmd(pm), [1, 0, 1, 0.2, 0.9], atol=1e-6)
 
 
 def test_demo_context_keeps_only_the_subtasks_objects_and_the_grip_toggles(lib, tiny_cfg):
@@ -59,4 +60,5 @@ def test_run_executor_drives_the_gnn_policy_closed_loop(lib, tiny_cfg, tiny_para
     assert len(steps) == 2 * tiny_cfg.horizon                     # two calls of H control steps
     tg = np.stack([t[2] for t in steps])
     assert np.isfinite(tg).all() and np.isfinite(np.stack([t[1] for t in steps])).all()
-    assert set(np.unique(np.stack([t[3] for t in steps])).tolist()) <= {0.0, 1.0}
+    gr = np.stack([t[3] for t in steps])
+    assert np.all((gr >= 0.0) & (gr <= 1.0))                     # continuous commands in [0, 1]

@@ -20,9 +20,9 @@ def bank_path(tmp_path_factory, tiny_bank_np):
 
 def _tc(ckpt_dir, bank_path, **kw):
     base = dict(ckpt_dir=str(ckpt_dir), model="tiny", compute_dtype="float32", mesh_bank=bank_path,
-                tasks_per_step=1, samples_per_task=2, t_max=64, pretrain_steps=0, pretrain_batch=2,
+                tasks_per_step=1, samples_per_task=2, t_max=256, pretrain_steps=0, pretrain_batch=2,
                 pretrain_queries=32, steps_per_call=25, eval_tasks=0, moments_dtype="float32",
-                time_budget_s=600.0, ckpt_every_s=1e9)
+                time_budget_s=600.0, ckpt_every_s=1e9, grip_hold_steps=4)
     base.update(kw)
     return train.TrainConfig(**base)
 

@@ -97,27 +97,7 @@ def save(ckpt_dir: str | os.PathLike, tree, *, step: int, meta: dict | None = No
         dt = next((np.dtype(ml_dtypes.bfloat16) if d == "bfloat16" else np.dtype(d)
                    for pre, d in cast.items() if path == pre or path.startswith(pre + "/")), None)
         arrays[path] = _to_numpy(leaf, dt)
-    # Greedy sharding in path order; an array larger than a shard is split along axis 0.
-    shards: list[dict] = [{}]
-    size = 0
-    for path, a in arrays.items():
-        enc, dtype = _encode(a)
-        pieces = [enc]
-        if enc.nbytes > max_shard_bytes and enc.ndim > 0:
-            rows = max(1, max_shard_bytes // max(1, enc.nbytes // enc.shape[0]))
-            pieces = [enc[i:i + rows] for i in range(0, enc.shape[0], rows)]
-        entry = {"shape": list(a.shape), "dtype": dtype, "pieces": []}
-        for j, piece in enumerate(pieces):
-            if size + piece.nbytes > max_shard_bytes and shards[-1]:
-                shards.append({})
-                size = 0
-            key = f"a{len(shards[-1])}"
-            shards[-1][key] = piece
-            size += piece.nbytes
-            entry["pieces"].append([len(shards) - 1, key])
-        manifest[path] = entry
-    for i, sh in enumerate(shards):
-        np.savez(tmp / f"shard_{i:03d}.npz", **sh)
+    manifest = write_shards(tmp, "shard_{:03d}.npz", arrays, max_shard_bytes)
     with open(tmp / "manifest.json", "w") as f:
         json.dump({"step": int(step), "meta": meta or {}, "arrays": manifest}, f)
     if final.exists():
@@ -126,6 +106,54 @@ def save(ckpt_dir: str | os.PathLike, tree, *, step: int, meta: dict | None = No
     for old in sorted(root.glob("ckpt_*"))[:-keep] if keep > 0 else []:
         shutil.rmtree(old, ignore_errors=True)
     return final
+
+
+def _plan_shards(arrays: dict, budget: int):
+    """Greedy sharding in path order; an array larger than a shard is split along axis 0.
+    Returns (shards: list of {key: array}, manifest: {path: {"shape", "dtype", "pieces"}})."""
+    shards: list[dict] = [{}]
+    size = 0
+    manifest = {}
+    for path, a in arrays.items():
+        enc, dtype = _encode(a)
+        pieces = [enc]
+        if enc.nbytes > budget and enc.ndim > 0:
+            rows = max(1, budget // max(1, enc.nbytes // max(enc.shape[0], 1)))
+            pieces = [enc[i:i + rows] for i in range(0, enc.shape[0], rows)]
+        entry = {"shape": list(a.shape), "dtype": dtype, "pieces": []}
+        for piece in pieces:
+            if size + piece.nbytes > budget and shards[-1]:
+                shards.append({})
+                size = 0
+            key = f"a{len(shards[-1])}"
+            shards[-1][key] = piece
+            size += piece.nbytes
+            entry["pieces"].append([len(shards) - 1, key])
+        manifest[path] = entry
+    return shards, manifest
+
+
+def write_shards(folder: Path, name: str, arrays: dict, max_file_bytes: int = MAX_SHARD_BYTES,
+                 extra0: dict | None = None) -> dict:
+    """Write arrays as uncompressed npz files `name.format(i)` in folder, each at most
+    max_file_bytes ON DISK (npz headers and zip entries included: the written sizes are measured
+    and the arrays re-split with a smaller budget until every file fits). extra0: arrays added to
+    file 0 (e.g. a JSON header). Returns the manifest {path: {"shape", "dtype", "pieces"}}."""
+    folder = Path(folder)
+    budget = max_file_bytes - 256 * 1024
+    for _ in range(8):
+        shards, manifest = _plan_shards(arrays, budget)
+        for old in folder.glob(name.replace("{:03d}", "*")):
+            old.unlink()
+        sizes = []
+        for i, sh in enumerate(shards):
+            f = folder / name.format(i)
+            np.savez(f, **({**(extra0 or {}), **sh} if i == 0 else sh))
+            sizes.append(f.stat().st_size)
+        if max(sizes) <= max_file_bytes:
+            return manifest
+        budget -= max(sizes) - max_file_bytes + 64 * 1024
+    raise RuntimeError(f"could not shard under {max_file_bytes} bytes per file")
 
 
 def load(path: str | os.PathLike) -> tuple[dict, int, dict]:
@@ -180,25 +208,83 @@ def config_from_dict(cls, d: dict):
 
 
 def save_weights(path: str | os.PathLike, params: dict, cfg, meta: dict | None = None,
-                 dtype: str | None = None) -> Path:
-    """One npz with params (optionally cast, e.g. "bfloat16"), the config and meta as JSON."""
+                 dtype: str | None = None, max_file_bytes: int = MAX_SHARD_BYTES) -> Path:
+    """Shipped weights: params (optionally cast, e.g. "bfloat16"), the config and meta as JSON.
+
+    Written as `path` (the header and the first arrays) plus `<stem>.part1.npz`, ... beside it
+    when one file would exceed max_file_bytes on disk (every file is measured after writing).
+    bfloat16 IP-S weights (7.56M params) are ~15 MB: one file. Returns `path`."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     arrays = {}
-    dtypes = {}
     for p, leaf in _flatten(params).items():
-        a = _to_numpy(leaf, None if dtype is None else (_BF16 if dtype == "bfloat16" else np.dtype(dtype)))
-        arrays[p], dtypes[p] = _encode(a)
-    header = {"config": config_to_dict(cfg), "meta": meta or {}, "dtypes": dtypes}
-    tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez(tmp, __header__=np.frombuffer(json.dumps(header).encode(), np.uint8), **arrays)
-    os.replace(tmp, path)
+        arrays[p] = _to_numpy(leaf, None if dtype is None else (_BF16 if dtype == "bfloat16" else np.dtype(dtype)))
+    tmpdir = path.parent / f".tmp_weights_{path.stem}_{os.getpid()}"
+    if tmpdir.exists():
+        shutil.rmtree(tmpdir)
+    tmpdir.mkdir()
+    name = path.stem + ".part{:03d}.npz"
+    header = {"config": config_to_dict(cfg), "meta": meta or {}}
+    # The header names the pieces; it is written with file 0, so plan first, then write.
+    pad = np.zeros(512 * 1024, np.uint8)             # room for the header within file 0's budget
+    man = write_shards(tmpdir, name, {"__pad__": pad, **arrays}, max_file_bytes)
+    man.pop("__pad__")
+    n_files = 1 + max(si for e in man.values() for si, _ in e["pieces"])
+    files = [path.name] + [path.stem + f".part{i}.npz" for i in range(1, n_files)]
+    header["n_files"], header["arrays"] = n_files, man
+    hb = np.frombuffer(json.dumps(header).encode(), np.uint8)
+    for i in range(n_files):
+        src = tmpdir / name.format(i)
+        with np.load(src) as z:
+            content = {k: z[k] for k in z.files if k != "a0" or i != 0}
+        if i == 0:
+            content = {k: v for k, v in content.items()}
+            content["__header__"] = hb
+        np.savez(tmpdir / f"final{i}.npz", **content)
+    for i in range(n_files):
+        if (tmpdir / f"final{i}.npz").stat().st_size > max_file_bytes:
+            raise RuntimeError(f"weights file {files[i]} exceeds {max_file_bytes} bytes")
+    for i in range(n_files - 1, -1, -1):              # parts first, the header file last
+        os.replace(tmpdir / f"final{i}.npz", path.parent / files[i])
+    for stale in path.parent.glob(path.stem + ".part*.npz"):
+        if stale.name not in files:
+            stale.unlink()
+    shutil.rmtree(tmpdir, ignore_errors=True)
     return path
 
 
-def load_weights(path: str | os.PathLike, *, dtype=np.float32):
-    """Read `save_weights` output -> (params tree of numpy arrays in `dtype`, config dict, meta)."""
+def _part_files(path: Path, n_files: int) -> list[Path]:
+    """`path` itself, then `<stem>.part1.npz` ... beside it (names follow the header file, so a
+    single-file set may be copied or renamed freely; a split set is copied with its parts)."""
+    return [path] + [path.parent / f"{path.stem}.part{i}.npz" for i in range(1, n_files)]
+
+
+def weight_files(path: str | os.PathLike) -> list[Path]:
+    """The files of a shipped-weight set (the header file first)."""
+    path = Path(path)
     with np.load(path) as z:
         header = json.loads(bytes(z["__header__"]).decode())
-        flat = {k: _decode(z[k], header["dtypes"][k]).astype(dtype) for k in z.files if k != "__header__"}
+    return _part_files(path, int(header.get("n_files", 1)))
+
+
+def load_weights(path: str | os.PathLike, *, dtype=np.float32):
+    """Read `save_weights` output -> (params tree of numpy arrays in `dtype`, config dict, meta).
+    Reads single-file weights of earlier versions (arrays by path, a "dtypes" map) as well."""
+    path = Path(path)
+    with np.load(path) as z:
+        header = json.loads(bytes(z["__header__"]).decode())
+        if "arrays" not in header:                   # the earlier one-file layout
+            flat = {k: _decode(z[k], header["dtypes"][k]).astype(dtype) for k in z.files if k != "__header__"}
+            return _unflatten(flat), header["config"], header["meta"]
+    files = _part_files(path, int(header["n_files"]))
+    opened = [np.load(f) for f in files]
+    try:
+        flat = {}
+        for p, entry in header["arrays"].items():
+            parts = [opened[si][key] for si, key in entry["pieces"]]
+            a = parts[0] if len(parts) == 1 else np.concatenate(parts, 0)
+            flat[p] = _decode(a, entry["dtype"]).reshape(entry["shape"]).astype(dtype)
+    finally:
+        for z in opened:
+            z.close()
     return _unflatten(flat), header["config"], header["meta"]

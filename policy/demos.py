@@ -201,7 +201,7 @@ def load_source(path, cfg: IPConfig, *, t_max: int = 256) -> dict:
 
     path = str(path)
     if os.path.isfile(path):
-        return load(path)
+        return fit_points(load(path), cfg.n_points)
     if not os.path.isdir(path):
         raise ValueError(f"--real-demos {path}: no such file or folder")
     from radar_mjx.datasets.episode import read_episode
@@ -218,6 +218,22 @@ def load_source(path, cfg: IPConfig, *, t_max: int = 256) -> dict:
         raise ValueError(f"--real-demos {path}: no episodes found (expected a library folder or a run folder)")
     out = from_episodes(eps, cfg, t_max=t_max)
     out["points"] = out["points"].astype(np.float32)
+    return out
+
+
+def fit_points(demo_set: dict, n: int) -> dict:
+    """A demo set with n cloud slots per step: stored clouds with fewer points (compact task data,
+    e.g. 128) are padded with invalid slots, larger ones keep their first n (random) points."""
+    P = demo_set["points"].shape[2]
+    if P == n:
+        return demo_set
+    out = dict(demo_set)
+    if P > n:
+        out["points"], out["valid"] = demo_set["points"][:, :, :n], demo_set["valid"][:, :, :n]
+        return out
+    pad = [(0, 0), (0, 0), (0, n - P)]
+    out["points"] = np.pad(demo_set["points"], pad + [(0, 0)])
+    out["valid"] = np.pad(demo_set["valid"], pad)
     return out
 
 

@@ -22,6 +22,8 @@ and the K denoising steps (a `lax.scan`) rerun only sigma on the T action blocks
 
 For use inside a jitted control loop, the pure functions `context_cache(params, ctx, cfg)` and
 `act_world(params, cache, obs, key, cfg, ...)` are one-world versions; vmap them over worlds.
+`recache_rows(params, ctx, begin, cache, cfg)` re-encodes only the worlds that begin (the
+factory tick's context cache).
 """
 
 from __future__ import annotations
@@ -101,6 +103,35 @@ def act_world(params: dict, cache: dict, obs: dict, key: jax.Array, cfg: IPConfi
         jnp.max(geo.rot_angle(T_EA[:, :3, :3])) < jnp.deg2rad(done_rot_deg))
     same_grip = jnp.all(jnp.abs(g - obs["grip"]) < 0.25)   # continuous grips: unchanged within 0.25
     return T_WE @ T_EA, g, still & same_grip
+
+
+def recache_rows(params: dict, ctx: dict, begin: jax.Array, cache: dict, cfg: IPConfig, *, rows: int = 8) -> dict:
+    """Per-world context caches [W, ...] re-encoded only for the worlds that begin a subtask.
+
+    ctx: world-frame contexts with a world axis (points [W, N, L, P, 3], valid, poses, grips,
+    mask); begin [W] bool; cache: the current caches (`context_cache` vmapped, [W, ...]).
+    Returns caches where rows with begin are `context_cache(params, ctx[w])` and the others are
+    `cache[w]` bit for bit. Work is proportional to the number of beginning worlds: a
+    `lax.while_loop` encodes them `rows` at a time (gathered by index, scattered back), so a tick
+    where 3 of 4096 worlds begin encodes 8 contexts, not 4096, and a tick where none does
+    encodes nothing. Pure and jittable (inside the factory tick)."""
+    W = begin.shape[0]
+    order = jnp.argsort(~begin, stable=True)          # beginning worlds first, in world order
+    n = jnp.sum(begin)
+
+    def body(carry):
+        i, cache = carry
+        slot = i * rows + jnp.arange(rows)
+        live = slot < n
+        idx = order[jnp.clip(slot, 0, W - 1)]
+        sub = jax.tree.map(lambda x: x[idx], ctx)
+        new = jax.vmap(lambda c: context_cache(params, c, cfg))(sub)
+        # Slots past n are dropped (index W is out of range), so no world is written twice.
+        dst = jnp.where(live, idx, W)
+        return i + 1, jax.tree.map(lambda a, b: a.at[dst].set(b.astype(a.dtype), mode="drop"), cache, new)
+
+    _, out = jax.lax.while_loop(lambda c: c[0] * rows < n, body, (jnp.asarray(0), cache))
+    return out
 
 
 def cast_params(params: dict, compute_dtype: str) -> dict:

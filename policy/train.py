@@ -17,9 +17,21 @@ checkpoint folder gets one line per chunk (loss, lr, grad norm, samples/s) and p
 rotation error in degrees per horizon step, grip accuracy; `baseline_stay` is the same for
 "do not move, keep the grip", the score of an uninformed policy).
 
-Files: <ckpt-dir>/ckpt_<phase*10^7+step>/ (sharded npz, each <= 16 MiB; params float32, AdamW
-moments bfloat16: ~59 MB for IP-S, under a 64 MiB carry), <ckpt-dir>/log.jsonl, and the shipped
-weights <ckpt-dir>_weights.npz beside the folder (encoder + policy, float32, ~30 MB).
+Files: <ckpt-dir>/ckpt_<phase*10^7+step>/ (sharded npz, every file <= 16 MiB measured on disk;
+params float32, AdamW moments bfloat16: ~59 MB for IP-S), <ckpt-dir>/log.jsonl, and the shipped
+weights (encoder + policy, bfloat16 by default: IP-S is one ~15 MB file; a larger set is split
+into <stem>.partN.npz files, each < 16 MiB) at <weights-dir>/ip_s.npz, or --weights-out, or
+<ckpt-dir>_weights.npz beside the folder.
+
+A GPU window resumes from committed weights instead of a checkpoint:
+
+    python -m radar_mjx.policy.train --ckpt-dir runs/w2 --weights-dir $OUT/weights \
+        --init-weights policy/assets/ip_s.npz --time-budget-s 540 --steps 6000
+
+(--init-weights: policy phase from those weights, no pretraining, fresh AdamW with
+--init-warmup-steps of warm-up.) Every chunk's log line also says what the batch showed the
+policy: valid points per live / demo cloud (cur_pts_mean/min/max, demo_pts_mean/min), the
+fraction of tasks that fit the buffer (ok_frac) and of partial (hook) grip targets.
 """
 
 from __future__ import annotations
@@ -111,6 +123,16 @@ class TrainConfig:
     """Checkpoints kept in --ckpt-dir (writes are atomic, so one is safe)."""
     weights_out: str = ""
     """Shipped-weight file written at every stop (default: <ckpt-dir>_weights.npz, beside the folder)."""
+    weights_dir: str = ""
+    """Folder for the shipped weights (<weights-dir>/ip_s.npz [+ .partN.npz]); overrides --weights-out."""
+    weights_dtype: Literal["bfloat16", "float32"] = "bfloat16"
+    """Dtype of the shipped weights (bfloat16: IP-S is one ~15 MB file, under the 16 MiB return limit)."""
+    init_weights: str = ""
+    """Start the policy phase from these shipped weights (encoder + policy) with a fresh AdamW and
+    --init-warmup-steps of warm-up, instead of from scratch (no encoder pretraining). Ignored when
+    --ckpt-dir already holds a checkpoint: that one resumes."""
+    init_warmup_steps: int = 100
+    """Warm-up steps of the fresh AdamW after --init-weights."""
     compile_cache_dir: str = ""
     """Persistent JAX compilation cache folder (empty: off)."""
     compile_reserve_s: float = 180.0
@@ -126,6 +148,8 @@ class TrainConfig:
             raise ValueError(f"--real-frac must be in [0, 1], got {self.real_frac}")
         if self.real_frac > 0 and not self.real_demos:
             raise ValueError("--real-frac > 0 needs --real-demos PATH")
+        if self.init_weights and not Path(self.init_weights).is_file():
+            raise ValueError(f"--init-weights {self.init_weights}: no such file")
         if self.tasks_per_step < 1 or self.samples_per_task < 1 or self.steps_per_call < 1:
             raise ValueError("--tasks-per-step, --samples-per-task and --steps-per-call must be >= 1")
 
@@ -196,7 +220,8 @@ def batch_stats(batch: dict) -> dict:
 def _policy_hparams(tc: TrainConfig) -> dict:
     """Schedule and optimizer settings as traced scalars (changing them does not recompile)."""
     f = lambda v: jnp.asarray(v, jnp.float32)  # noqa: E731
-    return {"lr": f(tc.lr), "warmup": f(tc.warmup_steps), "total": f(tc.steps), "lr_final": f(tc.lr_final),
+    warmup = tc.init_warmup_steps if tc.init_weights else tc.warmup_steps
+    return {"lr": f(tc.lr), "warmup": f(warmup), "total": f(tc.steps), "lr_final": f(tc.lr_final),
             "wd": f(tc.weight_decay), "clip": f(tc.clip_norm), "fixed": jnp.asarray(tc.overfit_one_batch)}
 
 
@@ -318,6 +343,19 @@ def _init_state(tc: TrainConfig, cfg: ipconfig.IPConfig) -> dict:
     params = model.init(k_model, cfg)
     dec = encoder.decoder_init(k_dec, cfg)
     p_init, _ = optim.adamw(1.0)
+    if tc.init_weights:   # committed weights: policy phase, fresh AdamW (short warm-up via hparams)
+        loaded, cfg_d, _ = checkpoint.load_weights(tc.init_weights)
+        mine = checkpoint.config_to_dict(cfg)
+        diff = sorted(k for k in mine if k != "compute_dtype" and k in cfg_d
+                      and (list(cfg_d[k]) if isinstance(cfg_d[k], (list, tuple)) else cfg_d[k])
+                      != (list(mine[k]) if isinstance(mine[k], (list, tuple)) else mine[k]))
+        if diff:
+            raise ValueError(f"--init-weights {tc.init_weights} has another model config (differs in {diff})")
+        want = jax.tree.structure(params)
+        if jax.tree.structure(loaded) != want:
+            raise ValueError(f"--init-weights {tc.init_weights}: parameter tree differs from the model's")
+        params = jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), loaded)
+        return {"phase": 1, "step": 0, "key": k_run, "params": params, "opt": p_init(params["policy"])}
     phase = 0 if tc.pretrain_steps > 0 else 1
     ed = {"encoder": params["encoder"], "decoder": dec}
     opt = p_init(ed) if phase == 0 else p_init(params["policy"])
@@ -348,6 +386,8 @@ def _load(path: Path) -> dict:
 
 
 def _weights_path(tc: TrainConfig) -> Path:
+    if tc.weights_dir:
+        return Path(tc.weights_dir) / "ip_s.npz"
     if tc.weights_out:
         return Path(tc.weights_out)
     d = Path(tc.ckpt_dir)
@@ -392,6 +432,7 @@ def train(tc: TrainConfig) -> dict:
             raise ValueError(f"--ckpt-dir {ckdir} holds a run with another model config (differs in {diff}); "
                              "use the same --model or a new --ckpt-dir")
     state = _load(last) if last else _init_state(tc, cfg)
+    step0 = (int(state["phase"]), int(state["step"]))
     if state["phase"] == 2 and state["step"] < tc.steps:  # a finished run asked for more steps
         state["phase"] = 1
     log({"event": "start", "resumed_from": str(last) if last else None, "phase": state["phase"],
@@ -512,17 +553,25 @@ def train(tc: TrainConfig) -> dict:
     elif state["phase"] == 2:
         stop_reason = "done"
 
-    weights = None
+    weights, weight_bytes = None, {}
     if state["phase"] >= 1:
         params = {"encoder": state["params"]["encoder"], "policy": state["params"]["policy"]}
         meta = {"policy_steps": int(state["step"] if state["phase"] == 1 else tc.steps),
                 "samples_seen": int((state["step"] if state["phase"] == 1 else tc.steps) * samples_per_step),
                 "device": str(jax.devices()[0]), "eval": eval_out, "train_config": dataclasses.asdict(tc)}
-        weights = str(checkpoint.save_weights(_weights_path(tc), params, cfg, meta))
+        meta["init_weights"] = tc.init_weights or None
+        wpath = checkpoint.save_weights(_weights_path(tc), params, cfg, meta, dtype=tc.weights_dtype)
+        weights = str(wpath)
+        weight_bytes = {f.name: f.stat().st_size for f in checkpoint.weight_files(wpath)}
+    steps_this_call = int(state["step"]) - (step0[1] if step0[0] == int(state["phase"]) or step0[0] == 1 else 0)
     summary = {"done": state["phase"] == 2, "phase": state["phase"], "step": state["step"],
                "stop": stop_reason, "wall_s": round(time.time() - t0, 1), "steps_per_s": steps_per_s,
                "samples_per_s": round(steps_per_s * samples_per_step, 1) if steps_per_s else None, "metrics": metrics,
-               "eval": eval_out, "checkpoint": str(checkpoint.latest(ckdir)), "weights": weights}
+               "eval": eval_out, "checkpoint": str(checkpoint.latest(ckdir)), "weights": weights,
+               "weight_files_bytes": weight_bytes, "steps_this_call": steps_this_call,
+               "samples": int((state["step"] if state["phase"] == 1 else tc.steps) * samples_per_step),
+               "init_weights": tc.init_weights or None,
+               "checkpoint_files_bytes": checkpoint.files_size(checkpoint.latest(ckdir)) if checkpoint.latest(ckdir) else {}}
     log({"event": "end", **summary})
     logf.close()
     return summary

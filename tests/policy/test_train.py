@@ -93,8 +93,8 @@ def test_train_policy_command_trains_resumes_and_ships(tmp_path, bank_path, monk
     shipped.parent.mkdir()
     monkeypatch.setattr(executor, "DEFAULT_WEIGHTS", shipped)
     args = ["train-policy", "--ckpt-dir", str(tmp_path / "run"), "--model", "tiny", "--compute-dtype", "float32",
-            "--mesh-bank", bank_path, "--tasks-per-step", "1", "--samples-per-task", "2", "--t-max", "64",
-            "--pretrain-steps", "0", "--pretrain-batch", "2", "--pretrain-queries", "32", "--steps-per-call", "25",
+            "--mesh-bank", bank_path, "--tasks-per-step", "1", "--samples-per-task", "2", "--t-max", "256",
+            "--grip-hold-steps", "4", "--pretrain-steps", "0", "--pretrain-batch", "2", "--pretrain-queries", "32", "--steps-per-call", "25",
             "--eval-tasks", "0", "--moments-dtype", "float32", "--time-budget-s", "600", "--ckpt-every-s", "1e9",
             "--steps", "25", "--ship"]
     assert cli.main(args) == 0
@@ -112,3 +112,45 @@ def test_train_policy_command_rejects_bad_flags_with_exit_2(tmp_path, capsys):
     assert cli.main(["train-policy", "--ckpt-dir", str(tmp_path / "x"), "--real-frac", "0.5"]) == 2
     assert "--real-demos" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+
+
+def test_cli_trains_tiny_end_to_end_then_resumes_from_committed_weights(tmp_path, bank_path, capsys):
+    """The GPU-window command on the tiny config: from scratch it writes bf16 weights (< 16 MiB
+    per file) into --weights-dir and ends with a JSON line (steps, samples, losses, validation
+    errors); a second run from --init-weights starts the policy phase at step 0 from those weights
+    with a fresh AdamW. Same shapes as the overfit test (one compile); on an idle 2-core CPU the
+    whole test takes well under a minute, on a loaded one (load 5-6) a few minutes."""
+    common = ["--model", "tiny", "--compute-dtype", "float32", "--mesh-bank", bank_path, "--tasks-per-step", "1",
+              "--samples-per-task", "2", "--t-max", "256", "--grip-hold-steps", "4", "--pretrain-steps", "0",
+              "--steps-per-call", "25", "--eval-tasks", "1", "--time-budget-s", "500", "--compile-reserve-s", "5",
+              "--lr", "3e-3", "--lr-final", "1e-3", "--warmup-steps", "5"]
+    w1 = tmp_path / "w1"
+    assert train.main(common + ["--ckpt-dir", str(tmp_path / "run1"), "--weights-dir", str(w1), "--steps", "25",
+                                "--eval-every", "25"]) == 0
+    out1 = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out1["done"] and out1["step"] == 25 and out1["samples"] == 50 and out1["steps_this_call"] == 25
+    assert np.isfinite(out1["metrics"]["loss"]) and "trans_cm" in out1["eval"]["ddim_leading"]
+    assert 0 < max(out1["weight_files_bytes"].values()) < 16 * 2 ** 20
+    assert out1["metrics"]["cur_pts_max"] <= 64 and out1["metrics"]["cur_pts_min"] >= 1
+    params, cfg_d, meta = checkpoint.load_weights(w1 / "ip_s.npz")
+    with np.load(w1 / "ip_s.npz") as z:
+        header = json.loads(bytes(z["__header__"]).decode())
+    assert set(e["dtype"] for e in header["arrays"].values()) == {"bfloat16"}
+    assert train.main(common + ["--ckpt-dir", str(tmp_path / "run2"), "--weights-dir", str(tmp_path / "w2"),
+                                "--steps", "25", "--init-weights", str(w1 / "ip_s.npz"),
+                                "--init-warmup-steps", "5"]) == 0
+    out2 = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out2["step"] == 25 and out2["init_weights"] == str(w1 / "ip_s.npz")
+    starts = [r for r in _log(tmp_path / "run2") if r.get("event") == "start"]
+    assert starts[-1]["phase"] == 1 and starts[-1]["step"] == 0
+    tree, _, _ = checkpoint.load(checkpoint.latest(tmp_path / "run2"))
+    assert int(tree["opt"]["count"]) == 25
+    # The frozen encoder is the committed one (bf16-rounded), not a fresh initialisation.
+    np.testing.assert_allclose(jax_leaf(tree["params"]["encoder"]), jax_leaf(params["encoder"]), atol=1e-6)
+
+
+def jax_leaf(tree):
+    """The first leaf of a nested dict (sorted keys)."""
+    while isinstance(tree, dict):
+        tree = tree[sorted(tree)[0]]
+    return np.asarray(tree, np.float32)

@@ -25,8 +25,9 @@ Program families (`p_template` of the tasks use the templates, equally often; th
 Grips are continuous (+1 open, -1 closed): `p_partial_grip` of the template tasks close to the
 hook grip `partial_grip` (-0.6, the open_lid expert's 0.2). A toggle holds the pose for
 `grip_hold_steps` steps (the expert waits ~0.5 s for the fingers). Plans fit the T_max buffer:
-a long one starts closer to its first waypoint; one that still does not fit is marked `ok`
-False and left out of the loss (never cut mid-motion).
+a long one starts closer to its first waypoint, then holds its toggles shorter (down to 5
+steps); one that still does not fit is marked `ok` False and left out of the loss (never cut
+mid-motion).
 Augmentations: `p_recover` of the live samples start from a perturbed pose (<= 4 cm, 15 deg) and
 their targets return to the reference at the step spacing first (recovery); `p_flip` of the
 samples get their *input* grip flipped; `p_one_demo` of the tasks mask all but one context demo.
@@ -500,6 +501,13 @@ def make_demo(key, bank, ids, present, prog, cfg: IPConfig, pcfg: PseudoConfig) 
     start = jnp.where(excess > 0, start_new, start)
     out["T0"] = out["T0"].at[0].set(start)
     out["n"] = out["n"].at[0].set(jnp.where(excess > 0, _n_steps(start, out["T1"][0], cfg), n0))
+    need = 1 + jnp.sum(out["n"])
+    # Still too long: shorten the grip holds (odd segments; a hold does not move) down to 5 steps.
+    hold = (jnp.arange(2 * K) % 2 == 1) & (out["n"] > 0)
+    n_hold = jnp.maximum(jnp.sum(hold), 1)
+    cut = jnp.ceil(jnp.maximum(need - pcfg.t_max, 0) / n_hold).astype(jnp.int32)
+    short = jnp.maximum(out["n"] - cut, jnp.minimum(out["n"], 5))
+    out["n"] = jnp.where(hold, short, out["n"])
     need = 1 + jnp.sum(out["n"])
     out.update(start=start, g0=prog["g0"], objs0=objs0, need=need.astype(jnp.int32), fits=need <= pcfg.t_max,
                length=jnp.minimum(need, pcfg.t_max).astype(jnp.int32))

@@ -85,3 +85,26 @@ def test_library_episodes_become_a_demo_set_training_can_sample(tiny_cfg, tmp_pa
     b = jax.jit(lambda k: demos.sample_batch(k, real, 2, tiny_cfg, samples_per_task=2, p_recover=0.0,
                                              p_flip=0.0))(jax.random.PRNGKey(0))
     assert np.isfinite(np.asarray(b["T_gt"])).all() and b["cur"]["points"].shape == (2, 2, P, 3)
+
+
+def test_compact_task_data_pads_to_the_model_and_mixes_with_pseudo_batches(tiny_cfg, tiny_batch, tiny_params,
+                                                                           tmp_path):
+    """A demo set stored with fewer cloud points (compact task data) loads padded to the model's
+    P with invalid slots, and its records concatenate with a pseudo batch into one finite loss."""
+    from radar_mjx.policy import train
+
+    ds = _line_demo_set(tiny_cfg)
+    small = dict(ds, points=ds["points"][:, :, :24], valid=ds["valid"][:, :, :24])
+    demos.save(tmp_path / "td.npz", small)
+    real_np = demos.load_source(tmp_path / "td.npz", tiny_cfg)
+    P = tiny_cfg.n_points
+    assert real_np["points"].shape[2] == P and real_np["valid"][:, :, 24:].sum() == 0
+    assert real_np["valid"][:, :, :24].all()
+    real = demos.to_device(real_np)
+    rb = demos.sample_batch(jax.random.PRNGKey(0), real, 2, tiny_cfg, samples_per_task=2)
+    _, pb = tiny_batch
+    pb = train._strip(pb)
+    mixed = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), pb, rb)
+    loss, aux = jax.jit(lambda b: train.policy_loss(tiny_params["policy"], tiny_params["encoder"], b,
+                                                    jax.random.PRNGKey(1), tiny_cfg))(mixed)
+    assert np.isfinite(float(loss)) and mixed["ok"].shape == (4,)

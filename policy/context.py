@@ -177,6 +177,39 @@ def cloud_at(ep, t, ids, n: int, rng: np.random.Generator) -> tuple[np.ndarray, 
     return pts, ok
 
 
+def anchor_cloud(ep, ids, n: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """The reset anchor of a back-to-initial demo (meta["anchor"]: the object's initial pos and
+    quat): the object's points of the first stored cloud moved rigidly to that pose, points [n, 3]
+    f32 world m, valid [n]; None when the episode has no anchor. The factory gives the live cloud
+    the same thing (the object's cloud at plan start), so demo and observation agree."""
+    a = ep.meta.get("anchor")
+    sub = ep.meta.get("subtask", {})
+    obj = int(sub.get("obj_id", 0))
+    if not a or obj <= 0 or obj not in ids:
+        return None
+    rows = object_bodies(ep).get(obj, [])
+    if not rows:
+        return None
+    sel = np.nonzero(ep.point_ids[0] == obj)[0][:n]
+    T0 = body_poses_at(ep, ep.points_step[0])[rows[0]]
+    Ta = np.eye(4)
+    Ta[:3, :3], Ta[:3, 3] = _quat_mat(np.asarray(a["quat"], np.float64)), np.asarray(a["pos"], np.float64)
+    M = Ta @ np.linalg.inv(T0)
+    p = ep.points[0][sel].astype(np.float64) @ M[:3, :3].T + M[:3, 3]
+    pts, ok = np.zeros((n, 3), np.float32), np.zeros(n, bool)
+    pts[:len(sel)], ok[:len(sel)] = p, True
+    return pts, ok
+
+
+def add_anchor_np(points: np.ndarray, valid: np.ndarray, anchor) -> tuple[np.ndarray, np.ndarray]:
+    """Host version of `add_anchor` for one cloud (points [P, 3], valid [P]); anchor = (pts, ok)
+    or None (unchanged)."""
+    if anchor is None:
+        return points, valid
+    p, v = add_anchor(points[None], valid[None], anchor[0][None], anchor[1][None], np.ones(1, bool))
+    return np.asarray(p[0]), np.asarray(v[0])
+
+
 def demo_arrays(ep, cfg: IPConfig, *, ids: tuple[int, ...] | None = None, seed: int = 0) -> dict:
     """One episode -> points [L, P, 3] f32, valid [L, P], poses [L, 4, 4] f32, grips [L] (continuous,
     +1 open .. -1 closed); each waypoint's cloud is the objects' cloud at that very step (`cloud_at`).
@@ -192,8 +225,9 @@ def demo_arrays(ep, cfg: IPConfig, *, ids: tuple[int, ...] | None = None, seed: 
     P = cfg.n_points
     pts = np.zeros((len(idx), P, 3), np.float32)
     ok = np.zeros((len(idx), P), bool)
+    anchor = anchor_cloud(ep, ids, min(128, P))
     for i, t in enumerate(idx):
-        pts[i], ok[i] = cloud_at(ep, int(t), ids, P, rng)
+        pts[i], ok[i] = add_anchor_np(*cloud_at(ep, int(t), ids, P, rng), anchor)
     return {"points": pts, "valid": ok, "poses": poses[idx], "grips": grips[idx]}
 
 

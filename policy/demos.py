@@ -174,8 +174,15 @@ def from_episodes(episodes, cfg: IPConfig, *, t_max: int = 256, seed: int = 0, h
         if len(ts) > t_max:
             raise ValueError(f"episode {ep.meta.get('demo_id', d)} needs {len(ts)} steps at 1 cm / 3 deg, "
                              f"more than t_max={t_max}: raise t_max rather than cut it mid-motion")
-        for i, t in enumerate(ts):
-            out["points"][d, i], out["valid"][d, i] = context.cloud_at(ep, t, ids, P, rng)
+        anchor = context.anchor_cloud(ep, ids, min(128, P // 2))   # back-to-initial: the goal is visible
+        clouds = [context.cloud_at(ep, t, ids, P, rng) for t in ts]
+        if anchor is not None:    # one batched call for all steps
+            cp, cv = context.add_anchor(np.stack([c[0] for c in clouds]), np.stack([c[1] for c in clouds]),
+                                        np.repeat(anchor[0][None], len(ts), 0), np.repeat(anchor[1][None], len(ts), 0),
+                                        np.ones(len(ts), bool))
+            clouds = list(zip(np.asarray(cp), np.asarray(cv)))
+        for i, (cp_i, cv_i) in enumerate(clouds):
+            out["points"][d, i], out["valid"][d, i] = cp_i, cv_i
         n = len(ts)
         out["poses"][d, :n] = interp_poses(poses, ts)
         out["grips"][d, :n] = grips[np.floor(ts + 1e-9).astype(int)]

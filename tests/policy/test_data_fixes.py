@@ -132,3 +132,23 @@ def test_anchor_fills_free_slots_only_where_asked():
     got = {tuple(np.round(x, 5)) for x in p2[0][v2[0]][4:]}
     assert got == {tuple(np.round(x, 5)) for x in ap[0][aok[0]]}
     assert v2[2].sum() == P and np.sum(np.all(p2[2] > 5, -1)) == min(3, P // 3)
+
+
+def test_reverse_demo_context_shows_the_anchor_at_the_initial_place(lib, tiny_cfg):
+    """A back-to-initial (reverse) library demo's clouds hold the object's points at its initial
+    pose (meta['anchor']) in every waypoint, so demo and factory observation (anchored the same
+    way) agree; a forward demo gets no anchor."""
+    rev = next(lib.episode(d.id) for d in lib.list() if "reverse" in d.id and lib.episode(d.id).meta.get("anchor"))
+    a = context.anchor_cloud(rev, context.relevant_ids(rev), 32)
+    assert a is not None and a[1].any()
+    centre = a[0][a[1]].mean(0)
+    assert np.linalg.norm(centre[:2] - np.asarray(rev.meta["anchor"]["pos"])[:2]) < 0.03
+    arr = context.demo_arrays(rev, tiny_cfg)
+    anchor = context.anchor_cloud(rev, context.relevant_ids(rev), min(128, tiny_cfg.n_points))[0]
+    n_a = len(anchor[np.any(anchor != 0, -1)])
+    for i in range(tiny_cfg.n_waypoints):          # full clouds give up P // 3 slots to the anchor
+        kept = arr["points"][i][arr["valid"][i]]
+        hits = np.sum(np.min(np.linalg.norm(kept[:, None] - anchor[None], axis=-1), 1) < 1e-5)
+        assert hits >= min(n_a, tiny_cfg.n_points // 3), (i, hits)
+    fwd = next(lib.episode(d.id) for d in lib.list() if "forward" in d.id and d.id.startswith("pick_place"))
+    assert context.anchor_cloud(fwd, context.relevant_ids(fwd), 32) is None

@@ -17,9 +17,21 @@ checkpoint folder gets one line per chunk (loss, lr, grad norm, samples/s) and p
 rotation error in degrees per horizon step, grip accuracy; `baseline_stay` is the same for
 "do not move, keep the grip", the score of an uninformed policy).
 
-Files: <ckpt-dir>/ckpt_<phase*10^7+step>/ (sharded npz, each <= 16 MiB; params float32, AdamW
-moments bfloat16: ~59 MB for IP-S, under a 64 MiB carry), <ckpt-dir>/log.jsonl, and the shipped
-weights <ckpt-dir>_weights.npz beside the folder (encoder + policy, float32, ~30 MB).
+Files: <ckpt-dir>/ckpt_<phase*10^7+step>/ (sharded npz, every file <= 16 MiB measured on disk;
+params float32, AdamW moments bfloat16: ~59 MB for IP-S), <ckpt-dir>/log.jsonl, and the shipped
+weights (encoder + policy, bfloat16 by default: IP-S is one ~15 MB file; a larger set is split
+into <stem>.partN.npz files, each < 16 MiB) at <weights-dir>/ip_s.npz, or --weights-out, or
+<ckpt-dir>_weights.npz beside the folder.
+
+A GPU window resumes from committed weights instead of a checkpoint:
+
+    python -m radar_mjx.policy.train --ckpt-dir runs/w2 --weights-dir $OUT/weights \
+        --init-weights policy/assets/ip_s.npz --time-budget-s 540 --steps 6000
+
+(--init-weights: policy phase from those weights, no pretraining, fresh AdamW with
+--init-warmup-steps of warm-up.) Every chunk's log line also says what the batch showed the
+policy: valid points per live / demo cloud (cur_pts_mean/min/max, demo_pts_mean/min), the
+fraction of tasks that fit the buffer (ok_frac) and of partial (hook) grip targets.
 """
 
 from __future__ import annotations
@@ -63,6 +75,12 @@ class TrainConfig:
     """Live samples per task (the context is encoded once for them)."""
     t_max: int = 256
     """Pseudo-demo trajectory buffer (steps)."""
+    grip_hold_steps: int = 25
+    """Steps a pseudo-demo grip toggle holds still (the expert's ~0.5 s finger wait)."""
+    valid_points_lo: int = 48
+    """Fewest valid points per training cloud (a random budget per cloud, see pseudo.py)."""
+    valid_points_hi: int = 320
+    """Most valid points per training cloud."""
     real_demos: str = ""
     """Optional real demos mixed into every batch: a demo-set npz (policy/demos.py), an
     affordance-library folder, or a run folder of factory episodes."""
@@ -105,6 +123,16 @@ class TrainConfig:
     """Checkpoints kept in --ckpt-dir (writes are atomic, so one is safe)."""
     weights_out: str = ""
     """Shipped-weight file written at every stop (default: <ckpt-dir>_weights.npz, beside the folder)."""
+    weights_dir: str = ""
+    """Folder for the shipped weights (<weights-dir>/ip_s.npz [+ .partN.npz]); overrides --weights-out."""
+    weights_dtype: Literal["bfloat16", "float32"] = "bfloat16"
+    """Dtype of the shipped weights (bfloat16: IP-S is one ~15 MB file, under the 16 MiB return limit)."""
+    init_weights: str = ""
+    """Start the policy phase from these shipped weights (encoder + policy) with a fresh AdamW and
+    --init-warmup-steps of warm-up, instead of from scratch (no encoder pretraining). Ignored when
+    --ckpt-dir already holds a checkpoint: that one resumes."""
+    init_warmup_steps: int = 100
+    """Warm-up steps of the fresh AdamW after --init-weights."""
     compile_cache_dir: str = ""
     """Persistent JAX compilation cache folder (empty: off)."""
     compile_reserve_s: float = 180.0
@@ -120,6 +148,8 @@ class TrainConfig:
             raise ValueError(f"--real-frac must be in [0, 1], got {self.real_frac}")
         if self.real_frac > 0 and not self.real_demos:
             raise ValueError("--real-frac > 0 needs --real-demos PATH")
+        if self.init_weights and not Path(self.init_weights).is_file():
+            raise ValueError(f"--init-weights {self.init_weights}: no such file")
         if self.tasks_per_step < 1 or self.samples_per_task < 1 or self.steps_per_call < 1:
             raise ValueError("--tasks-per-step, --samples-per-task and --steps-per-call must be >= 1")
 
@@ -128,7 +158,9 @@ class TrainConfig:
         return dataclasses.replace(base, compute_dtype=self.compute_dtype)
 
     def pseudo_config(self) -> pseudo.PseudoConfig:
-        return pseudo.PseudoConfig(samples_per_task=self.samples_per_task, t_max=self.t_max)
+        return pseudo.PseudoConfig(samples_per_task=self.samples_per_task, t_max=self.t_max,
+                                   grip_hold_steps=self.grip_hold_steps, valid_points_lo=self.valid_points_lo,
+                                   valid_points_hi=self.valid_points_hi)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -154,24 +186,42 @@ def policy_loss(pp: dict, enc: dict, batch: dict, key: jax.Array, cfg: ipconfig.
             Tn, gn = diffusion.add_noise(k2, T_gt, g_gt, kd, cfg)
             st = model.encode_current(params, ctx, cur, cfg)
             pred = model.denoise(params, st, Tn, gn, kd, cfg)
-            lab = diffusion.flow_labels(Tn, T_gt, g_gt, cfg)
+            # Labels point at the clipped target, the one add_noise noised (steps beyond 1 cm / 3 deg).
+            lab = diffusion.flow_labels(Tn, diffusion.clip_actions(T_gt, cfg), g_gt, cfg)
             return jnp.mean(jnp.abs(pred - lab), axis=(0, 1))  # [7]
 
         return jax.vmap(one)(tb["cur"], tb["T_gt"], tb["g_gt"], jax.random.split(key, S))
 
     errs = jax.vmap(task)(batch, jax.random.split(key, B))  # [B, S, 7]
-    comp = jnp.mean(errs, axis=(0, 1))
+    # Tasks whose plan does not fit the buffer (pseudo.py marks them) carry no weight.
+    w = batch["ok"].astype(jnp.float32) if "ok" in batch else jnp.ones((B,), jnp.float32)
+    comp = jnp.sum(errs * w[:, None, None], axis=(0, 1)) / jnp.maximum(jnp.sum(w) * S, 1.0)
     return jnp.mean(comp), {"l1_t": jnp.mean(comp[:3]), "l1_r": jnp.mean(comp[3:6]), "l1_g": comp[6]}
 
 
 def _strip(batch: dict) -> dict:
-    return {k: v for k, v in batch.items() if k != "kind"}
+    """The training record without the generator's diagnostics (kind, need)."""
+    return {k: v for k, v in batch.items() if k not in ("kind", "need")}
+
+
+def batch_stats(batch: dict) -> dict:
+    """What a batch showed the policy: valid points per live cloud (mean / min / max) and per demo
+    waypoint cloud (mean / min), the fraction of tasks that fit the buffer, grip values below -0.9
+    (closed), in (-0.9, 0) (partial) of the targets."""
+    cur = jnp.sum(batch["cur"]["valid"], -1).astype(jnp.float32)
+    dem = jnp.sum(batch["demo"]["valid"], -1).astype(jnp.float32)
+    g = batch["g_gt"]
+    return {"cur_pts_mean": jnp.mean(cur), "cur_pts_min": jnp.min(cur), "cur_pts_max": jnp.max(cur),
+            "demo_pts_mean": jnp.mean(dem), "demo_pts_min": jnp.min(dem),
+            "ok_frac": jnp.mean(batch["ok"].astype(jnp.float32)) if "ok" in batch else jnp.float32(1),
+            "grip_partial_frac": jnp.mean(((g > -0.9) & (g < 0)).astype(jnp.float32))}
 
 
 def _policy_hparams(tc: TrainConfig) -> dict:
     """Schedule and optimizer settings as traced scalars (changing them does not recompile)."""
     f = lambda v: jnp.asarray(v, jnp.float32)  # noqa: E731
-    return {"lr": f(tc.lr), "warmup": f(tc.warmup_steps), "total": f(tc.steps), "lr_final": f(tc.lr_final),
+    warmup = tc.init_warmup_steps if tc.init_weights else tc.warmup_steps
+    return {"lr": f(tc.lr), "warmup": f(warmup), "total": f(tc.steps), "lr_final": f(tc.lr_final),
             "wd": f(tc.weight_decay), "clip": f(tc.clip_norm), "fixed": jnp.asarray(tc.overfit_one_batch)}
 
 
@@ -200,7 +250,7 @@ def _policy_chunk(cfg, pcfg, tasks_per_step, steps_per_call, n_real):
             batch = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), batch, rb)
         (loss, aux), grads = jax.value_and_grad(policy_loss, has_aux=True)(pp, enc, batch, k_loss, cfg)
         pp, opt, stats = update(grads, opt, pp)
-        return (pp, opt, key), {"loss": loss, **aux, **stats}
+        return (pp, opt, key), {"loss": loss, **aux, **stats, **batch_stats(batch)}
 
     @functools.partial(jax.jit, donate_argnums=(0, 1))
     def chunk(pp, opt, key, enc, bank, real, hp):
@@ -268,15 +318,15 @@ def make_eval(cfg: ipconfig.IPConfig, num_steps: int):
         preds = jax.vmap(task)(batch, jax.random.split(key, B))
         # Reference: staying still with the current grip (what an uninformed policy scores).
         stay = jnp.broadcast_to(jnp.eye(4), batch["T_gt"].shape)
-        preds["baseline_stay"] = (stay, jnp.broadcast_to(jnp.where(batch["cur"]["g"] >= 0, 1.0, -1.0)[..., None],
-                                                         batch["g_gt"].shape))
+        preds["baseline_stay"] = (stay, jnp.broadcast_to(batch["cur"]["g"][..., None], batch["g_gt"].shape))
         out = {}
         for name, (T_p, g_p) in preds.items():
             d = geo.relative(batch["T_gt"], T_p)  # [B, S, T, 4, 4]
             out[name] = {
                 "trans_cm": 100 * jnp.mean(jnp.linalg.norm(d[..., :3, 3], axis=-1), axis=(0, 1)),
                 "rot_deg": jnp.rad2deg(jnp.mean(geo.rot_angle(d[..., :3, :3]), axis=(0, 1))),
-                "grip_acc": jnp.mean((g_p == jnp.where(batch["g_gt"] >= 0, 1.0, -1.0)).astype(jnp.float32), axis=(0, 1)),
+                # continuous grips: right within 0.25 (closed -1, hook -0.6, open +1 stay apart)
+                "grip_acc": jnp.mean((jnp.abs(g_p - batch["g_gt"]) < 0.25).astype(jnp.float32), axis=(0, 1)),
             }
         return out
 
@@ -293,6 +343,19 @@ def _init_state(tc: TrainConfig, cfg: ipconfig.IPConfig) -> dict:
     params = model.init(k_model, cfg)
     dec = encoder.decoder_init(k_dec, cfg)
     p_init, _ = optim.adamw(1.0)
+    if tc.init_weights:   # committed weights: policy phase, fresh AdamW (short warm-up via hparams)
+        loaded, cfg_d, _ = checkpoint.load_weights(tc.init_weights)
+        mine = checkpoint.config_to_dict(cfg)
+        diff = sorted(k for k in mine if k != "compute_dtype" and k in cfg_d
+                      and (list(cfg_d[k]) if isinstance(cfg_d[k], (list, tuple)) else cfg_d[k])
+                      != (list(mine[k]) if isinstance(mine[k], (list, tuple)) else mine[k]))
+        if diff:
+            raise ValueError(f"--init-weights {tc.init_weights} has another model config (differs in {diff})")
+        want = jax.tree.structure(params)
+        if jax.tree.structure(loaded) != want:
+            raise ValueError(f"--init-weights {tc.init_weights}: parameter tree differs from the model's")
+        params = jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), loaded)
+        return {"phase": 1, "step": 0, "key": k_run, "params": params, "opt": p_init(params["policy"])}
     phase = 0 if tc.pretrain_steps > 0 else 1
     ed = {"encoder": params["encoder"], "decoder": dec}
     opt = p_init(ed) if phase == 0 else p_init(params["policy"])
@@ -323,6 +386,8 @@ def _load(path: Path) -> dict:
 
 
 def _weights_path(tc: TrainConfig) -> Path:
+    if tc.weights_dir:
+        return Path(tc.weights_dir) / "ip_s.npz"
     if tc.weights_out:
         return Path(tc.weights_out)
     d = Path(tc.ckpt_dir)
@@ -367,6 +432,7 @@ def train(tc: TrainConfig) -> dict:
             raise ValueError(f"--ckpt-dir {ckdir} holds a run with another model config (differs in {diff}); "
                              "use the same --model or a new --ckpt-dir")
     state = _load(last) if last else _init_state(tc, cfg)
+    step0 = (int(state["phase"]), int(state["step"]))
     if state["phase"] == 2 and state["step"] < tc.steps:  # a finished run asked for more steps
         state["phase"] = 1
     log({"event": "start", "resumed_from": str(last) if last else None, "phase": state["phase"],
@@ -463,7 +529,8 @@ def train(tc: TrainConfig) -> dict:
                 t_train += dt
                 steps_run += tc.steps_per_call
             chunk_s = dt
-            metrics = {k: float(np.mean(v)) for k, v in m.items()}
+            red = lambda k: np.min if k.endswith("_min") else (np.max if k.endswith("_max") else np.mean)  # noqa: E731
+            metrics = {k: float(red(k)(v)) for k, v in m.items()}
             metrics.update(lr=float(m["lr"][-1]), loss_first=float(m["loss"][0]), loss_last=float(m["loss"][-1]))
             sps = samples_per_step * steps_run / t_train if t_train > 0 else None
             steps_per_s = round(steps_run / t_train, 3) if t_train > 0 else None
@@ -486,17 +553,25 @@ def train(tc: TrainConfig) -> dict:
     elif state["phase"] == 2:
         stop_reason = "done"
 
-    weights = None
+    weights, weight_bytes = None, {}
     if state["phase"] >= 1:
         params = {"encoder": state["params"]["encoder"], "policy": state["params"]["policy"]}
         meta = {"policy_steps": int(state["step"] if state["phase"] == 1 else tc.steps),
                 "samples_seen": int((state["step"] if state["phase"] == 1 else tc.steps) * samples_per_step),
                 "device": str(jax.devices()[0]), "eval": eval_out, "train_config": dataclasses.asdict(tc)}
-        weights = str(checkpoint.save_weights(_weights_path(tc), params, cfg, meta))
+        meta["init_weights"] = tc.init_weights or None
+        wpath = checkpoint.save_weights(_weights_path(tc), params, cfg, meta, dtype=tc.weights_dtype)
+        weights = str(wpath)
+        weight_bytes = {f.name: f.stat().st_size for f in checkpoint.weight_files(wpath)}
+    steps_this_call = int(state["step"]) - (step0[1] if step0[0] == int(state["phase"]) or step0[0] == 1 else 0)
     summary = {"done": state["phase"] == 2, "phase": state["phase"], "step": state["step"],
                "stop": stop_reason, "wall_s": round(time.time() - t0, 1), "steps_per_s": steps_per_s,
                "samples_per_s": round(steps_per_s * samples_per_step, 1) if steps_per_s else None, "metrics": metrics,
-               "eval": eval_out, "checkpoint": str(checkpoint.latest(ckdir)), "weights": weights}
+               "eval": eval_out, "checkpoint": str(checkpoint.latest(ckdir)), "weights": weights,
+               "weight_files_bytes": weight_bytes, "steps_this_call": steps_this_call,
+               "samples": int((state["step"] if state["phase"] == 1 else tc.steps) * samples_per_step),
+               "init_weights": tc.init_weights or None,
+               "checkpoint_files_bytes": checkpoint.files_size(checkpoint.latest(ckdir)) if checkpoint.latest(ckdir) else {}}
     log({"event": "end", **summary})
     logf.close()
     return summary

@@ -11,6 +11,7 @@ from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
 from radar_mjx.datasets import episode as epm
+from radar_mjx.datasets.episode import writer as epw
 from radar_mjx.datasets import schemas as sc
 from radar_mjx.datasets.episode import (
     Episode,
@@ -327,7 +328,7 @@ def test_crash_while_writing_file_keeps_old_file(tmp_path, monkeypatch):
         assert os.path.exists(epm.temp_path(path)) and open(path, "rb").read()  # old file there
         raise OSError("disk full")
 
-    monkeypatch.setattr(epm.os, "fsync", boom)
+    monkeypatch.setattr(epw.os, "fsync", boom)
     with pytest.raises(OSError, match="disk full"):
         write_episode(path, _make_episode(T=5, P=8, seed=2))
     monkeypatch.undo()
@@ -390,6 +391,6 @@ def test_pose_quaternion_matches_matrix_for_all_branches():
                         np.diag([-1.0, -1, 1])[None], np.eye(3)[None]])
     ref = np.concatenate([q[:, [1, 2, 3, 0]], [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0],
                                               [0, 0, 0, 1]]])
-    got = epm._mat_to_quat_xyzw(R)
+    got = epw._mat_to_quat_xyzw(R)
     sign = np.sign(np.sum(got * ref, axis=1, keepdims=True))
     np.testing.assert_allclose(got, sign * ref, atol=1e-12)

@@ -1,0 +1,64 @@
+"""One MCAP file per stored trajectory: library demos and generated episodes share this format.
+
+```python
+from radar_mjx.datasets.episode import Episode, write_episode, read_episode, inspect_episode
+res = write_episode("runs/r0/episodes/episode_000000.mcap", ep)   # atomic; res.message_counts
+ep2 = read_episode(res.path)                                       # exact arrays back
+info = inspect_episode(res.path)                                   # metadata + counts, no decode
+```
+
+File layout (MCAP, zstd chunks, JSON-Schema + JSON messages, see `schemas.py`; byte-identical for
+the same `Episode`, as nothing in it reads the clock):
+
+    header            profile "radar.episode"
+    metadata "radar.format"  {format, version, num_steps, num_point_steps, scene_xml_sha256}
+    metadata "episode"       Episode.meta, every value a JSON string (validated: REQUIRED_META)
+    attachment "scene.xml"   the scene MJCF (optional)
+    /task          foxglove.Log             1      the instruction text, at step 0
+    /tf            foxglove.FrameTransforms T      all tracked bodies of a step in one message
+    /ee_pose       foxglove.PoseInFrame     T      TCP pose (+ exact `matrix`)
+    /joint_states  foxglove.JointStates     T      joint positions
+    /gripper       radar.Gripper            T      opening (m), command, exact time_s
+    /action        radar.Action             T      H EE targets + H gripper targets per step
+    /points        foxglove.PointCloud      Tp     x, y, z float32 + object_id uint32, at points_step
+    /replay        radar.ReplayChunk        T//K+1 (optional) state every K steps + the ctrl between
+    /vqa           radar.Vqa                1      question, answer, verdict, ground_truth, last step
+
+Per-step messages are logged at `round(time_s * 1e9)` ns. Channel metadata carries names and
+shapes (`body_names`, `joint_names`, `num_points`, `dtype`, `shape`, replay sizes) so a reader
+knows every array's shape before decoding, and an empty axis (no joints, no bodies) still works.
+
+Exactness: every array reads back identical (values and dtype) to the `Episode` that was written.
+Floats travel as JSON numbers in shortest round-trip repr (exact for float64) or as base64
+little-endian bytes. float16 clouds are stored as float32 (an exact widening, Foxglove has no
+float16 field type) and narrowed back on read, so they are exact too; zstd absorbs most of the
+zero mantissa bits.
+
+The replay record is `/replay` messages, not a `replay.npz` attachment: an npz is a zip that embeds
+wall-clock timestamps (the file would no longer be byte-deterministic), the mcap reader does not
+check attachment CRCs but does check every chunk's, and the chunk-per-K-steps layout lines up with
+the stored states, so a replay audit can start at any stored state. Decoding is base64 -> float64.
+
+Three modules, one concept each: `model.py` (Episode, Replay, WriteResult, the checks and
+REQUIRED_META), `writer.py` (encode_episode, the atomic write_episode), `reader.py`
+(read_episode, inspect_episode). This package re-exports their public names.
+"""
+
+from .model import EPISODE_KINDS, REQUIRED_META, Episode, EpisodeFormatError, Replay, WriteResult, validate_meta
+from .reader import inspect_episode, read_episode
+from .writer import encode_episode, temp_path, write_episode
+
+__all__ = [
+    "EPISODE_KINDS",
+    "REQUIRED_META",
+    "Episode",
+    "EpisodeFormatError",
+    "Replay",
+    "WriteResult",
+    "encode_episode",
+    "inspect_episode",
+    "read_episode",
+    "temp_path",
+    "validate_meta",
+    "write_episode",
+]

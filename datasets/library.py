@@ -26,6 +26,7 @@ import shutil
 import numpy as np
 
 from .episode import Episode, EpisodeFormatError, inspect_episode, read_episode
+from .files import write_json_atomic
 from .waypoints import extract_waypoints
 
 INDEX = "index.json"
@@ -196,12 +197,7 @@ class Library:
     def _write_index(self) -> None:
         os.makedirs(self.root, exist_ok=True)
         rows = [dataclasses.asdict(d) for d in sorted(self._demos.values(), key=lambda d: d.id)]
-        path = os.path.join(self.root, INDEX)
-        with open(path + ".tmp", "w") as f:
-            json.dump({"version": VERSION, "demos": rows}, f, indent=1)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(path + ".tmp", path)
+        write_json_atomic(os.path.join(self.root, INDEX), {"version": VERSION, "demos": rows})
 
 
 # --- demo -> waypoint arrays (both executors consume these) -------------------------------

@@ -34,13 +34,11 @@ Run folder:
 
 from __future__ import annotations
 
-import concurrent.futures
 import dataclasses
 import json
 import os
 import shutil
 import signal
-import threading
 import time
 from typing import Literal
 
@@ -50,9 +48,11 @@ import mujoco
 import numpy as np
 
 from radar_mjx import __version__, fsm as fsm_lib
-from radar_mjx import ledger as ledger_lib
 from radar_mjx import sharding
-from radar_mjx.datasets.episode import Episode, Replay, encode_episode, write_episode
+from radar_mjx.datasets import ledger as ledger_lib
+from radar_mjx.datasets.episode import Episode, Replay
+from radar_mjx.datasets.files import write_json_atomic
+from radar_mjx.datasets.run_folder import RunWriter
 from radar_mjx.datasets.library import Library, demo_waypoints
 from radar_mjx.envs import engines as engines_lib
 from radar_mjx.envs import ik, kinematics, observation, predicates, scene as scene_lib, spawn, tasks as tasks_lib
@@ -481,118 +481,6 @@ class Pending:
     plan_ref: list = dataclasses.field(default_factory=list)       # [K][3] object positions at plan start
 
 
-class Writer:
-    """Background episode writer: builds Episodes, writes MCAP atomically, appends the manifest.
-
-    Per episode: temp file (fsynced) -> ledger commit row (fsynced) -> rename -> manifest row. On a
-    resumed run, `committed` (index -> manifest row, from the ledger) are episodes already on disk:
-    the re-derived episode is encoded and its sha256 compared, nothing is written; `dropped` indices
-    (`runs drop`) are skipped.
-
-    Two stages: `encoders` builds and encodes episodes concurrently (MCAP encoding is
-    pure-Python JSON and zstd: with `processes` > 0 it runs in that many spawned processes, so it
-    neither holds the stepping loop's GIL nor caps a 1,000-world run at one core); one commit
-    thread then writes, commits and appends in episode-index order, so the manifest is the same
-    whatever the number of encoders.
-    """
-
-    def __init__(self, run_dir: str, start_index: int = 0, committed: dict[int, dict] | None = None,
-                 dropped: set[int] | None = None, processes: int = 0):
-        self.run_dir = run_dir
-        self.pool = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="radar-writer")
-        self.encoders = concurrent.futures.ThreadPoolExecutor(max_workers=max(1, processes),
-                                                              thread_name_prefix="radar-encoder")
-        self.procs = None
-        if processes > 0:
-            import multiprocessing
-
-            from radar_mjx import encoder
-
-            # spawn, not fork: the parent holds JAX (and CUDA) threads that a forked child must not inherit.
-            self.procs = concurrent.futures.ProcessPoolExecutor(
-                max_workers=processes, mp_context=multiprocessing.get_context("spawn"), initializer=encoder.init_worker)
-        self.lock = threading.Lock()
-        # Backpressure: at most this many episodes between submit and commit (each holds its arrays).
-        self.in_flight = threading.BoundedSemaphore(4 * max(1, processes) + 16)
-        self.next_index = start_index
-        self.futures: list[concurrent.futures.Future] = []
-        self.bytes = 0
-        self.write_s = 0.0
-        self.encode_s = 0.0
-        self.ledger = ledger_lib.Ledger(run_dir)
-        self.committed = dict(committed or {})
-        self.dropped = set(dropped or ())
-        self.resume_counts = {"verified": 0, "mismatched": 0, "skipped_dropped": 0}
-        os.makedirs(os.path.join(run_dir, "episodes"), exist_ok=True)
-
-    def submit(self, build) -> int:
-        self.in_flight.acquire()     # blocks the caller while writing lags behind
-        with self.lock:
-            idx = self.next_index
-            self.next_index += 1
-        enc = None if idx in self.dropped else self.encoders.submit(self._encode, build, idx)
-        self.futures.append(self.pool.submit(self._write, idx, enc))
-        return idx
-
-    def _encode(self, build, idx: int):
-        """(num_steps, manifest row without file fields, (bytes, WriteResult)) of episode idx."""
-        t0 = time.perf_counter()
-        ep, row = build(idx)
-        if self.procs is not None:
-            encoded = self.procs.submit(encode_episode, ep).result()
-        else:
-            encoded = encode_episode(ep)
-        with self.lock:
-            self.encode_s += time.perf_counter() - t0
-        return ep.num_steps, row, encoded
-
-    def _write(self, idx: int, enc):
-        try:
-            return self._commit(idx, enc)
-        finally:
-            self.in_flight.release()
-
-    def _commit(self, idx: int, enc):
-        t0 = time.perf_counter()
-        if enc is None:
-            self.resume_counts["skipped_dropped"] += 1
-            return None
-        num_steps, row, (data, res) = enc.result()
-        rel = os.path.join("episodes", f"episode_{idx:06d}.mcap")
-        if idx in self.committed:     # resumed run: this episode is on disk already
-            same = res.sha256 == self.committed[idx]["sha256"]
-            self.resume_counts["verified" if same else "mismatched"] += 1
-            return self.committed[idx]
-
-        def full(res):
-            return dict(row, episode_index=idx, file=rel, num_steps=num_steps, message_counts=res.message_counts,
-                        bytes=res.num_bytes, sha256=res.sha256)
-
-        res = write_episode(os.path.join(self.run_dir, rel), encoded=(data, res),
-                            before_rename=lambda r: self.ledger.commit(full(r)))
-        row = full(res)
-        with self.lock:
-            with open(os.path.join(self.run_dir, "manifest.jsonl"), "a") as f:
-                f.write(json.dumps(row) + "\n")
-                f.flush()
-                os.fsync(f.fileno())
-            self.bytes += res.num_bytes
-            self.write_s += time.perf_counter() - t0
-        return row
-
-    def drain(self) -> list[dict]:
-        rows = [r for r in (f.result() for f in self.futures) if r is not None]
-        self.futures = []
-        return rows
-
-    def close(self):
-        self.drain()
-        self.pool.shutdown(wait=True)
-        self.encoders.shutdown(wait=True)
-        if self.procs is not None:
-            self.procs.shutdown(wait=True)
-
-
 def _objects_meta(task):
     return [{"id": k + 1, "name": o.name, "kind": o.kind, "shape": o.shape, "label": o.label}
             for k, o in enumerate(task.objects)]
@@ -631,8 +519,8 @@ class Factory:
         self.planner = Planner(cfg.vlm, library=self.library, stats=stats, config=PlannerConfig(seed=cfg.seed), **kw)
         self.recovery = recovery
         st = recovery.state if recovery is not None else None
-        self.writer = Writer(run_dir, 0, committed=st.committed if st else None, dropped=st.dropped if st else None,
-                             processes=cfg.writer_process_count)
+        self.writer = RunWriter.open(run_dir, committed=st.committed if st else None,
+                                     dropped=st.dropped if st else None, processes=cfg.writer_process_count)
         self.writer.ledger.session(pid=os.getpid(), resumed=recovery is not None, seed=cfg.seed,
                                    recovery=recovery.report() if recovery else None)
         self._demo_cache: dict[str, dict] = {}
@@ -737,8 +625,7 @@ class Factory:
         finally:
             signal.signal(signal.SIGINT, prev_int)
             t_drain = time.perf_counter()
-            rows = self.writer.drain()
-            self.writer.close()
+            rows = self.writer.finalize()
             self.timing["drain"] = time.perf_counter() - t_drain
             self.planner.save_stats(os.path.join(self.run_dir, "planner_stats.json"))
             self.planner.close()
@@ -746,9 +633,7 @@ class Factory:
                 bar.close()
         wall = time.perf_counter() - t_start
         summary = self._summary(state, wall, interrupted=self.stop)
-        with open(os.path.join(self.run_dir, "summary.json.tmp"), "w") as f:
-            json.dump(summary, f, indent=1)
-        os.replace(os.path.join(self.run_dir, "summary.json.tmp"), os.path.join(self.run_dir, "summary.json"))
+        write_json_atomic(os.path.join(self.run_dir, "summary.json"), summary)
         del rows
         return summary
 
@@ -882,6 +767,7 @@ class Factory:
                 self.counts["D"] += 1
             if ev.discard_forward[wi]:
                 self.counts["discarded_forward"] += 1
+                self.writer.discard("forward")
                 s["pending"][wi] = None
                 s.setdefault("fwd_done", {}).pop(wi, None)
             if phase[wi] == fsm_lib.A_PLAN:
@@ -1038,6 +924,7 @@ class Factory:
         verdict = all(v["verdict"] for v in p.verdicts) if p.verdicts else False
         if self.cfg.gate == "ground-truth" and verdict and not truth:
             self.counts["gated"] += 1
+            self.writer.discard("gated")
             return
         chunks = [s["chunks"][k] for k in range(p.start_chunk, end_chunk) if k in s["chunks"]]
         if not chunks:
@@ -1098,7 +985,7 @@ class Factory:
                    "vqa_received": all(v["received"] for v in p.verdicts)}
             return ep, row
 
-        self.writer.submit(build)
+        self.writer.add(build)
 
     def _summary(self, state, wall: float, interrupted: bool) -> dict:
         fsms = [s["fsm"] for s in state]
@@ -1182,9 +1069,5 @@ def prepare_run_dir(cfg: FactoryConfig) -> str:
     elif cfg.resume:
         raise UsageError(f"--resume: run folder {out} does not exist or is empty")
     os.makedirs(out, exist_ok=True)
-    with open(os.path.join(out, "config.json.tmp"), "w") as f:
-        json.dump(dataclasses.asdict(cfg) | {"out": out, "version": __version__}, f, indent=1)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(os.path.join(out, "config.json.tmp"), os.path.join(out, "config.json"))
+    write_json_atomic(os.path.join(out, "config.json"), dataclasses.asdict(cfg) | {"out": out, "version": __version__})
     return out

@@ -21,7 +21,7 @@ from radar_mjx.factory import FactoryConfig as GenerateConfig
 def run(cfg: GenerateConfig) -> dict:
     import sys
 
-    from radar_mjx import ledger
+    from radar_mjx.datasets import ledger
     from radar_mjx.factory import Factory, prepare_run_dir, resume_config
 
     if cfg.resume:

@@ -33,7 +33,7 @@ class InspectConfig:
 
 def load_manifest(run: str) -> list[dict]:
     """Manifest rows; a torn last line (a killed run, not yet resumed or repaired) is left out."""
-    from radar_mjx.ledger import read_jsonl
+    from radar_mjx.datasets.ledger import read_jsonl
 
     return read_jsonl(os.path.join(run, "manifest.jsonl"))[0]
 

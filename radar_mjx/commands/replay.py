@@ -175,7 +175,7 @@ def run(cfg: ReplayConfig) -> dict:
             return replay_episode(cfg.target, cfg.tolerance_m)
         except (EpisodeFormatError, ValueError) as e:
             raise UsageError(f"TARGET: {e}")
-    from radar_mjx.ledger import read_jsonl
+    from radar_mjx.datasets.ledger import read_jsonl
 
     rows, _ = read_jsonl(os.path.join(cfg.target, "manifest.jsonl"))
     if not rows:

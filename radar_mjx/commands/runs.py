@@ -29,7 +29,7 @@ from typing import Annotated, Union
 
 import tyro
 
-from radar_mjx import ledger as L
+from radar_mjx.datasets import ledger as L
 from radar_mjx.errors import UsageError
 
 WHERE_KEYS = ("task", "world", "seed", "kind", "loop_index", "verdict", "ground_truth", "vqa_received",

@@ -3,7 +3,7 @@
 import os
 
 from radar_mjx.datasets.episode import read_episode
-from radar_mjx.ledger import load_state, read_jsonl
+from radar_mjx.datasets.ledger import load_state, read_jsonl
 
 # 2 worlds of one task, stopped after 2 stored episodes (the tick that stores them stores 4: two D pairs).
 ARGS = ["--worlds", "2", "--task", "container_block", "--episodes", "2", "--duration", "240", "--no-progress"]

@@ -8,7 +8,7 @@ import time
 
 SCRIPT = """
 import concurrent.futures, multiprocessing, os, signal
-from radar_mjx import encoder
+from radar_mjx.datasets import encoder
 pool = concurrent.futures.ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
                                               initializer=encoder.init_worker)
 print(pool.submit(os.getpid).result(), flush=True)

@@ -9,7 +9,7 @@ import pytest
 from factory_common import assert_consistent, manifest
 
 from radar_mjx import cli
-from radar_mjx.ledger import Ledger, load_state, read_jsonl, recover, write_manifest
+from radar_mjx.datasets.ledger import Ledger, load_state, read_jsonl, recover, write_manifest
 
 
 def _copy_run(run_a, dst, n_committed, n_manifest=None):

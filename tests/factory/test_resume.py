@@ -15,7 +15,7 @@ import time
 from factory_common import ARGS, assert_consistent, assert_crash_consistent, manifest
 
 from radar_mjx import cli
-from radar_mjx.ledger import load_state
+from radar_mjx.datasets.ledger import load_state
 
 
 def _spawn(args):

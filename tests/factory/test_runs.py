@@ -7,7 +7,7 @@ import shutil
 from factory_common import assert_consistent, manifest
 
 from radar_mjx import cli
-from radar_mjx.ledger import file_sha256, load_state
+from radar_mjx.datasets.ledger import file_sha256, load_state
 
 
 def _last_json(capsys):

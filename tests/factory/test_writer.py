@@ -8,7 +8,8 @@ import pytest
 from factory_common import manifest
 
 from radar_mjx.datasets.episode import read_episode
-from radar_mjx.factory import FactoryConfig, Writer
+from radar_mjx.datasets.run_folder import RunWriter
+from radar_mjx.factory import FactoryConfig
 from radar_mjx.errors import UsageError
 
 
@@ -17,12 +18,12 @@ FILE_FIELDS = ("episode_index", "file", "num_steps", "message_counts", "bytes", 
 
 def _write_all(run_a, out, processes):
     src = manifest(run_a)[:4]
-    w = Writer(str(out), processes=processes)
+    w = RunWriter.open(str(out), processes=processes)
     for i, r in enumerate(src):
         ep = read_episode(os.path.join(run_a, r["file"]))
         row = {k: v for k, v in r.items() if k not in FILE_FIELDS} | {"source_row": i}
-        w.submit(lambda idx, ep=ep, row=row: (ep, row))
-    w.close()
+        w.add(lambda idx, ep=ep, row=row: (ep, row))
+    w.finalize()
     rows = manifest(str(out))
     digests = [hashlib.sha256(open(os.path.join(out, r["file"]), "rb").read()).hexdigest() for r in rows]
     return rows, digests

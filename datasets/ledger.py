@@ -33,7 +33,8 @@ import json
 import os
 import shutil
 
-from radar_mjx.datasets.library import file_sha256
+from .files import write_jsonl_atomic
+from .library import file_sha256
 
 LEDGER = "ledger.jsonl"
 MANIFEST = "manifest.jsonl"
@@ -150,14 +151,7 @@ class Ledger:
 
 def write_manifest(run_dir: str, rows: list[dict]) -> None:
     """Replace `manifest.jsonl` atomically with `rows` (temp file, fsync, rename)."""
-    path = os.path.join(run_dir, MANIFEST)
-    tmp = path + ".tmp"
-    with open(tmp, "w") as f:
-        for r in rows:
-            f.write(json.dumps(r) + "\n")
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    write_jsonl_atomic(os.path.join(run_dir, MANIFEST), rows)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -1,5 +1,5 @@
 """Set-up of the factory's MCAP encoder processes (kept free of heavy imports: a spawned worker
-imports this module, then radar_mjx.datasets.episode, nothing else)."""
+imports this module, then radar_mjx.datasets.episode, nothing else; see run_folder.RunWriter)."""
 
 from __future__ import annotations
 

@@ -4,7 +4,7 @@
 The factory builds them from its batched read-outs with `world_states` / `vqa_checks`, which
 convert device arrays to numpy once and slice per world (no per-world device transfers).
 Images are optional: only backends with `needs_images` (the `openai` one) use them; render
-them with `planner.images.WorldRenderer` for exactly the worlds in the round.
+them with `radar_mjx.envs.render.WorldRenderer` for exactly the worlds in the round.
 """
 
 from __future__ import annotations

@@ -17,7 +17,7 @@ import sys
 
 import tyro
 
-from radar_mjx import headless
+from radar_mjx.envs import headless
 from radar_mjx.errors import EnvironmentProblem, UsageError
 
 # verb -> (module, config class). Modules are imported lazily so `--help` stays fast.

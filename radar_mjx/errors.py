@@ -6,5 +6,6 @@ class UsageError(ValueError):
     """Bad command-line input: the message names the flag and the problem."""
 
 
-class EnvironmentProblem(RuntimeError):
-    """The machine cannot do what was asked (no OpenGL, no device): the message names the fix."""
+from radar_mjx.envs.headless import EnvironmentProblem  # noqa: E402,F401  (re-exported: the CLI's exit-code-1 error)
+
+__all__ = ["EnvironmentProblem", "UsageError"]

@@ -251,7 +251,7 @@ class Group:
         self.seed = seed
         self.resets = np.zeros(self.w, np.int64)
         self.executor = RetargetExecutor(horizon=H)
-        self.renderer = None          # planner.images.WorldRenderer, made when a backend needs images
+        self.renderer = None          # envs.render.WorldRenderer, made when a backend needs images
         self._build_functions()
 
     def place(self, tree):
@@ -683,7 +683,7 @@ class Factory:
 
     def _render(self, g: Group, s: dict, rows):
         """Camera images of worlds `rows` of group g now (only for backends that need images)."""
-        from radar_mjx.planner.images import WorldRenderer
+        from radar_mjx.envs.render import WorldRenderer
 
         if g.renderer is None:
             g.renderer = WorldRenderer(g.m, g.info.objects)

@@ -13,7 +13,7 @@ then ran 817 s instead of 27 s (unoptimised kernels), so the suite keeps XLA's d
 import os
 import tempfile
 
-from radar_mjx import headless
+from radar_mjx.envs import headless
 
 # Rendering tests (images for the VLM, the OpenAI-backend factory runs) need a headless GL backend,
 # and mujoco picks its backend when first imported: choose EGL now, before any test imports it.

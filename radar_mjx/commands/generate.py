@@ -27,7 +27,7 @@ def run(cfg: GenerateConfig) -> dict:
     if cfg.resume:
         cfg = resume_config(cfg)
     if cfg.vlm == "openai":   # the VLM sees rendered images
-        from radar_mjx import headless
+        from radar_mjx.envs import headless
 
         headless.prefer_headless()
     run_dir = prepare_run_dir(cfg)

@@ -41,7 +41,7 @@ class RenderConfig:
 
 
 def run(cfg: RenderConfig) -> dict:
-    from radar_mjx import headless
+    from radar_mjx.envs import headless
 
     headless.prefer_headless()
     import mujoco

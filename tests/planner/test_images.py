@@ -11,6 +11,7 @@ import pytest
 from planner_worlds import task_worlds
 from PIL import Image
 
+from radar_mjx.envs import render
 from radar_mjx.planner import images
 
 
@@ -31,14 +32,14 @@ def test_png_data_url_round_trips_the_pixels():
 def test_projection_of_a_point_on_the_optical_axis_is_the_image_centre():
     """A point 1 m along the camera's -z axis lands on the centre pixel; behind it is NaN."""
     R = np.eye(3)
-    px = images.project(np.zeros(3), R, 60.0, 240, 320, np.array([[0, 0, -1.0], [0, 0, 1.0]]))
+    px = render.project(np.zeros(3), R, 60.0, 240, 320, np.array([[0, 0, -1.0], [0, 0, 1.0]]))
     np.testing.assert_allclose(px[0], [160, 120])
     assert np.isnan(px[1]).all()
 
 
 def _render_check():
     tw = task_worlds("container_cup", 2)        # world 1: cup inside the container
-    with images.WorldRenderer(tw.model, tw.info.objects, height=96, width=128) as r:
+    with render.WorldRenderer(tw.model, tw.info.objects, height=96, width=128) as r:
         fr = r.render(tw.qpos, tw.mocap_pos, tw.mocap_quat)
     assert fr.rgb.shape == (2, 96, 128, 3) and fr.rgb.dtype == np.uint8
     assert fr.marks.shape == (2, len(tw.info.objects), 2)

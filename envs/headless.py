@@ -5,6 +5,7 @@ first imported. Without a display the default (GLFW) cannot create a context, an
 renderer anyway ends in a fatal C error that can abort the whole process. So: choose EGL
 before mujoco loads (`prefer_headless`), and refuse with a message that names the fix when a
 process already loaded mujoco with a backend that cannot work here (`make_renderer`).
+Nothing here runs at import: callers (the CLI, tests) call `prefer_headless()` first.
 """
 
 from __future__ import annotations
@@ -12,9 +13,14 @@ from __future__ import annotations
 import os
 import sys
 
-from radar_mjx.errors import EnvironmentProblem
 
 HEADLESS_BACKENDS = ("egl", "osmesa")
+
+
+class EnvironmentProblem(RuntimeError):
+    """The machine cannot do what was asked (no OpenGL, no device): the message names the fix.
+
+    Defined here (envs imports none of the other folders); radar_mjx.errors re-exports it."""
 
 
 def _no_display() -> bool:

@@ -97,7 +97,8 @@ def main() -> int:
         ap.error(f"--writer-processes must be 'auto', N or a comma list, got {args.writer_processes!r}")
 
     from radar_mjx.envs import scene
-    from radar_mjx.factory import Factory, FactoryConfig, prepare_run_dir
+    from radar_mjx.config import FactoryConfig, prepare_run_dir
+    from radar_mjx.factory import Factory
 
     rows = []
     out = {"benchmark": "factory", "task": args.task, "engine": args.engine, **environment(), "rows": rows}
@@ -109,7 +110,7 @@ def main() -> int:
             raws[w] = raw_physics(args.task, args.engine, w, 100, args.seed)
         raw = raws.get(w) if d == 1 else None
         with tempfile.TemporaryDirectory() as tmp:
-            cfg = FactoryConfig(worlds=w, task=args.task, episodes=0, duration=dur, engine=args.engine,
+            cfg = FactoryConfig(worlds=w, task=args.task, episodes=0, duration_s=dur, engine=args.engine,
                                 seed=args.seed, out=os.path.join(tmp, "run"), progress=False, devices=str(d),
                                 writer_processes=wp)
             cfg.validate()

@@ -1,1 +1,1 @@
-"""Robot, object catalog, task scenes, physics engines, EE control, observations, experts."""
+"""Robot, object catalog, task scenes, physics engines, EE control, observations, experts, headless GL, rendering."""

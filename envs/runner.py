@@ -151,13 +151,8 @@ def run_experts(task: TaskSpec, *, worlds: int, seed: int = 0, engine: str = "cp
     eng = engines_lib.make_engine(engine, m, worlds, **engine_kw)
     layout = spawn.sample_layouts(task, spawn.world_keys(seed, worlds))
     init = spawn.layout_init(task, info, layout)
-    ctrl0 = init.ctrl
     t0 = time.perf_counter()
-    sim = eng.reset(init)
-    # Let objects settle before the plan starts (0.2 s, arm holding home).
-    ctrl0_in = ctrl0 if eng.name == "cpu" else jnp.asarray(ctrl0)
-    for _ in range(10):
-        sim = eng.step(sim, ctrl0_in, scene_lib.N_SUBSTEPS)
+    sim = spawn.reset_settled(eng, init)   # objects settle before the plan starts (0.2 s, arm holding home)
     init_ro = predicates.readout(info, jnp.asarray(eng.sensordata(sim)))
     q_cmd = jnp.tile(jnp.asarray(scene_lib.Q_HOME), (worlds, 1))
     recs = {}

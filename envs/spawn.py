@@ -166,3 +166,16 @@ def layout_init(task: TaskSpec, info: scene_lib.SceneInfo, layout: Layout):
 def seeded_init(task: TaskSpec, info: scene_lib.SceneInfo, keys: jax.Array):
     """An engines.SimInit for one seeded layout per world key [W]: spawn poses, home controls."""
     return layout_init(task, info, sample_layouts(task, keys))
+
+
+SETTLE_STEPS = 10   # control steps (0.2 s) at home after spawning: objects settle before a plan starts
+
+
+def reset_settled(engine, init, steps: int = SETTLE_STEPS):
+    """engine.reset(init), then `steps` control steps (N_SUBSTEPS each) holding init.ctrl: the
+    spawn sequence of the factory, the expert runner and evaluation."""
+    sim = engine.reset(init)
+    ctrl = init.ctrl if engine.name == "cpu" else jnp.asarray(init.ctrl)
+    for _ in range(steps):
+        sim = engine.step(sim, ctrl, scene_lib.N_SUBSTEPS)
+    return sim

@@ -104,11 +104,8 @@ def run_executor(task: TaskSpec, *, worlds: int, seed: int = 0, mask: bool = Tru
         horizon = gnn.cfg.horizon
 
     init = spawn.seeded_init(task, info, spawn.world_keys(seed, worlds))
-    ctrl0 = init.ctrl
     t0 = time.perf_counter()
-    sim = eng.reset(init)
-    for _ in range(10):
-        sim = eng.step(sim, ctrl0, scene_lib.N_SUBSTEPS)
+    sim = spawn.reset_settled(eng, init)
     sd = jnp.asarray(eng.sensordata(sim))
     init_ro = predicates.readout(info, sd)
     key = jax.random.PRNGKey(seed)

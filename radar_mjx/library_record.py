@@ -13,15 +13,14 @@ import os
 
 import jax
 import jax.numpy as jnp
-import mujoco
 import numpy as np
 
-from radar_mjx import __version__
 from radar_mjx.datasets.episode import Episode, write_episode
+from radar_mjx.episodes import assemble_episode, objects_meta, robot_state, versions
 from radar_mjx.datasets.library import Library
 from radar_mjx.datasets.waypoints import extract_waypoints
 from radar_mjx.envs import observation, runner, scene as scene_lib, tasks
-from radar_mjx.envs.math import down_grasp_rotation, make_pose, quat_to_mat
+from radar_mjx.envs.math import down_grasp_rotation, make_pose
 from radar_mjx.envs.tasks import INITIAL
 
 # (source task, plan, subtask index): one skill variant each.
@@ -49,11 +48,6 @@ class RecordConfig:
     cloud_every: int = CLOUD_EVERY
 
 
-def _objects_meta(task: tasks.TaskSpec) -> list[dict]:
-    return [{"id": k + 1, "name": o.name, "kind": o.kind, "shape": o.shape, "label": o.label}
-            for k, o in enumerate(task.objects)]
-
-
 def _demo(task, info, spec, xml, rec, plan_name, si, w, seed, cfg, init_sd) -> Episode | None:
     plan = task.forward if plan_name == "forward" else task.reverse
     sub = plan[si]
@@ -61,14 +55,12 @@ def _demo(task, info, spec, xml, rec, plan_name, si, w, seed, cfg, init_sd) -> E
     steps = np.unique(np.concatenate([steps[::DEMO_STRIDE], steps[-1:]]))
     sd = rec["sensordata"][steps, w]                              # [T, ns]
     n = len(steps)
-    tcp_p, tcp_q = info.sensor(sd, "tcp_pos"), info.sensor(sd, "tcp_quat")
-    ee = np.tile(np.eye(4), (n, 1, 1))
-    ee[:, :3, :3] = np.asarray(quat_to_mat(jnp.asarray(tcp_q)))
-    ee[:, :3, 3] = tcp_p
+    state = robot_state(info, sd, spec.tracked_bodies)
+    ee = state.ee_pose
     grip_cmd = rec["grip"][steps, w].astype(np.float64)
     wp = extract_waypoints(ee, grip_cmd, 16)
     cloud_steps = np.unique(np.concatenate([np.arange(0, n, cfg.cloud_every), wp]))
-    bp, bq = info.body_poses(sd, spec.tracked_bodies)
+    bp, bq = state.body_pos, state.body_quat
     keys = jax.random.split(jax.random.PRNGKey(seed * 1000 + w), len(cloud_steps))
     cloud = observation.observe_batch(spec, jnp.asarray(bp[cloud_steps]), jnp.asarray(bq[cloud_steps]), keys,
                                       num_points=cfg.cloud_points)
@@ -77,29 +69,23 @@ def _demo(task, info, spec, xml, rec, plan_name, si, w, seed, cfg, init_sd) -> E
     dest_id = 0 if sub.dest in (INITIAL, "") else names.index(sub.dest) + 1
     target = make_pose(down_grasp_rotation(jnp.asarray(rec["target_yaw"][steps, w])),
                        jnp.asarray(rec["target_pos"][steps, w]))
-    q = np.concatenate([info.sensor(sd, f"q_{j}") for j in scene_lib.ARM_JOINTS + scene_lib.FINGER_JOINTS], -1)
     meta = {
         "kind": "demo", "task": task.id, "skills": [sub.skill], "text": tasks.subtask_text(task, sub),
         "world": int(w), "seed": int(seed), "episode_index": 0, "loop_index": 0, "fsm_path": [],
-        "engine": "cpu", "versions": {"radar_mjx": __version__, "mujoco": mujoco.__version__, "jax": jax.__version__},
+        "engine": "cpu", "versions": versions(),
         "vqa": {"question": "", "answer": "", "verdict": None}, "ground_truth": True,
-        "objects": _objects_meta(task), "relevant_ids": sorted({obj_id} | ({dest_id} if dest_id else set())),
+        "objects": objects_meta(task), "relevant_ids": sorted({obj_id} | ({dest_id} if dest_id else set())),
         "subtask": {"skill": sub.skill, "obj": sub.obj, "obj_id": obj_id, "dest": sub.dest, "dest_id": dest_id},
         "plan": plan_name, "subtask_index": si,
     }
     if dest_id == 0 and sub.skill in ("pick_place", "push"):
         meta["anchor"] = {"pos": np.round(info.sensor(init_sd[w], f"{sub.obj}_pos"), DECIMALS).tolist(),
                           "quat": np.round(info.sensor(init_sd[w], f"{sub.obj}_quat"), DECIMALS).tolist()}
-    r = lambda a: np.round(np.asarray(a, np.float64), DECIMALS)  # noqa: E731
-    return Episode(
-        meta=meta, time_s=np.round((steps - steps[0]) * scene_lib.CTRL_DT_S, 6), ee_pose=r(ee),
-        gripper=r(info.sensor(sd, "q_finger_joint1")[:, 0] + info.sensor(sd, "q_finger_joint2")[:, 0]),
-        grip_cmd=grip_cmd, joint_pos=r(q), joint_names=scene_lib.ARM_JOINTS + scene_lib.FINGER_JOINTS,
-        body_pos=r(bp), body_quat=r(bq), body_names=spec.tracked_bodies,
-        points=np.asarray(cloud.points, np.float16), point_ids=np.asarray(cloud.object_id, np.int32),
-        points_step=cloud_steps.astype(np.int64), action_ee=r(target), action_grip=grip_cmd,
-        replay=None, scene_xml=xml,
-    )
+    return assemble_episode(
+        state, meta=meta, bodies=spec.tracked_bodies, time_s=np.round((steps - steps[0]) * scene_lib.CTRL_DT_S, 6),
+        grip_cmd=grip_cmd, action_ee=target, action_grip=grip_cmd, points=np.asarray(cloud.points, np.float16),
+        point_ids=np.asarray(cloud.object_id, np.int32), points_step=cloud_steps.astype(np.int64), replay=None,
+        scene_xml=xml, decimals=DECIMALS)
 
 
 def record_library(cfg: RecordConfig, sources=SOURCES, log=print) -> dict:

@@ -15,14 +15,15 @@ differs is counted as `mismatched` and the committed file is kept.
 
 from __future__ import annotations
 
-from radar_mjx.factory import FactoryConfig as GenerateConfig
+from radar_mjx.config import FactoryConfig as GenerateConfig
 
 
 def run(cfg: GenerateConfig) -> dict:
     import sys
 
     from radar_mjx.datasets import ledger
-    from radar_mjx.factory import Factory, prepare_run_dir, resume_config
+    from radar_mjx.config import prepare_run_dir, resume_config
+    from radar_mjx.factory import Factory
 
     if cfg.resume:
         cfg = resume_config(cfg)

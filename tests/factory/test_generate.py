@@ -110,12 +110,12 @@ def test_sigint_leaves_manifest_consistent_with_files(tmp_path):
 
 def test_physics_blowup_resets_world_and_counts_cause(tmp_path, monkeypatch):
     """A world reported non-finite is reset, its episode discarded, the cause counted; the run goes on."""
-    from radar_mjx import factory
+    from radar_mjx import config, factory
 
-    cfg = factory.FactoryConfig(worlds=2, task="container_block", episodes=2, duration=240, progress=False,
+    cfg = config.FactoryConfig(worlds=2, task="container_block", episodes=2, duration_s=240, progress=False,
                                 out=str(tmp_path / "blow"))
     cfg.validate()
-    run_dir = factory.prepare_run_dir(cfg)
+    run_dir = config.prepare_run_dir(cfg)
     fac = factory.Factory(cfg, run_dir)
     eng = fac.groups[0].engine
     real = eng.is_finite

@@ -3,7 +3,7 @@
 import jax.numpy as jnp
 import numpy as np
 
-from radar_mjx.factory import set_rows
+from radar_mjx.carry import set_rows
 
 
 def test_set_rows_replaces_exactly_the_given_rows():

@@ -22,14 +22,14 @@ def test_generate_sharded_over_two_devices_equals_the_one_device_run(run_a, tmp_
     code = textwrap.dedent(f"""
         import json, sys
         import jax
-        from radar_mjx import cli, factory
+        from radar_mjx import cli, task_group
         seen = []
-        tick = factory.Group.tick
+        tick = task_group.TaskGroup.tick
         def spy(self, c, sim, key):
             seen.append(sorted({{len(x.sharding.device_set) for x in jax.tree.leaves((c, ))
                                 if hasattr(x, "sharding") and x.ndim and x.shape[0] == self.w}}))
             return tick(self, c, sim, key)
-        factory.Group.tick = spy
+        task_group.TaskGroup.tick = spy
         rc = cli.main(["generate", *{ARGS!r}, "--devices", "all", "--out", {out!r}])
         seen_sharded, seen[:] = list(seen), []
         rc1 = cli.main(["generate", *{ARGS!r}, "--devices", "1", "--out", {out + "_one"!r}])

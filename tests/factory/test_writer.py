@@ -9,7 +9,7 @@ from factory_common import manifest
 
 from radar_mjx.datasets.episode import read_episode
 from radar_mjx.datasets.run_folder import RunWriter
-from radar_mjx.factory import FactoryConfig
+from radar_mjx.config import FactoryConfig
 from radar_mjx.errors import UsageError
 
 

@@ -1,0 +1,156 @@
+"""The factory's per-world state: the device `Carry` of one task group and the host `GroupState`.
+
+`Carry` is the pytree the jitted tick takes and returns (a registered dataclass: array fields
+are children, so it jits, vmaps and shards like a dict did); `GroupState` is the host's view of
+one group between ticks (the carry, the physics, the FSM, the chunk records and the recordings
+in progress). `set_rows` updates a few worlds' rows of a carry leaf on the device.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from radar_mjx.envs.predicates import Readout
+from radar_mjx.fsm import FsmState
+from radar_mjx.policy.retarget import DemoContext, RetargetState
+
+L = 16                     # demo waypoints
+PD = 128                   # demo/anchor points per object
+
+
+@dataclasses.dataclass(frozen=True)
+class Carry:
+    """Per-world device state of one task group, W worlds (K objects, ns sensors, L = 16, PD = 128).
+
+    Physics read-out and executor:
+      sd [W, ns] sensordata after the last control step; ex: RetargetState (the retargeting
+      executor's per-world state); demo: DemoContext [W, L, ...] (the retrieved demo's waypoints
+      and object clouds); q_cmd [W, 7] rad, grip [W] (1 = open): the commands now.
+    Subtask progress ([W] unless noted):
+      active (bool): the executor runs a subtask; begin (bool): it begins at the next chunk;
+      exec_done (bool): the executor said done; ended (bool): the subtask ended (settled or
+      timed out) and waits for its verdict; settle, hold, nsub (int32): control steps since
+      exec_done, of the goal holding, since the subtask began; max_steps (int32): timeout;
+      goal (int32): index into task.forward + task.reverse.
+    Homing (a forward plan that starts away from home):
+      homing [W] int32 control steps left; home_from [W, 7] rad; home_lift [W, 4, 4] lift target.
+    Objects and attention:
+      obj_id, dest_id [W] int32 (1-based object ids, dest 0 = back to initial); relevant [W, K]
+      int32 ids of the cloud mask (0 = unused); anchor_pts [W, PD, 3] m, anchor_ok [W, PD] bool:
+      the object's cloud at plan start (back-to-initial goals); init_ro: Readout [W, ...] at plan start.
+    Graph-diffusion executor only (None with retargeting):
+      gctx: context arrays {points [W, N, Lg, P, 3], valid, poses [W, N, Lg, 4, 4], grips, mask [W, N]};
+      gcache: its per-world encodings; ggrip [W]: the gripper as the policy last commanded it (+1/-1).
+    """
+
+    sd: jax.Array
+    ex: RetargetState
+    demo: DemoContext
+    q_cmd: jax.Array
+    grip: jax.Array
+    active: jax.Array
+    begin: jax.Array
+    exec_done: jax.Array
+    ended: jax.Array
+    settle: jax.Array
+    hold: jax.Array
+    nsub: jax.Array
+    max_steps: jax.Array
+    goal: jax.Array
+    homing: jax.Array
+    home_from: jax.Array
+    home_lift: jax.Array
+    obj_id: jax.Array
+    dest_id: jax.Array
+    relevant: jax.Array
+    anchor_pts: jax.Array
+    anchor_ok: jax.Array
+    init_ro: Readout
+    gctx: dict | None = None
+    gcache: Any = None
+    ggrip: jax.Array | None = None
+
+    def replace(self, **changes) -> "Carry":
+        return dataclasses.replace(self, **changes)
+
+
+jax.tree_util.register_dataclass(Carry, data_fields=[f.name for f in dataclasses.fields(Carry)], meta_fields=[])
+
+# The [W] / [W, ...] subtask fields host routing rewrites for the worlds that begin a subtask.
+ROUTED_FIELDS = ("active", "begin", "exec_done", "ended", "settle", "hold", "nsub", "max_steps", "goal", "obj_id",
+                 "dest_id", "relevant", "homing", "home_lift")
+
+
+@dataclasses.dataclass
+class Pending:
+    """A recording in progress for one world (host): chunk range, subtask verdicts, replay."""
+
+    kind: str                      # forward | reverse
+    start_chunk: int
+    states: list                   # full physics state at each chunk boundary
+    verdicts: list = dataclasses.field(default_factory=list)       # per subtask: (question, answer, verdict)
+    truths: list = dataclasses.field(default_factory=list)         # per subtask held predicate
+    texts: list = dataclasses.field(default_factory=list)
+    skills: list = dataclasses.field(default_factory=list)
+    relevant: set = dataclasses.field(default_factory=set)
+    fsm_path: list = dataclasses.field(default_factory=list)
+    loop: int = 0
+    spans: list = dataclasses.field(default_factory=list)          # per subtask: goal + step range (replay)
+    plan_ref: list = dataclasses.field(default_factory=list)       # [K][3] object positions at plan start
+
+
+@dataclasses.dataclass
+class GroupState:
+    """Host state of one task group between ticks (W worlds).
+
+    c: the device Carry; sim: the engine's physics state; fsm: FsmState [W]; chunk: ticks so far;
+    chunks: chunk index -> that tick's records {sd [H, W, ns], ctrl [H, W, nu], target [H, W, 4, 4],
+    grip [H, W], points [W, P, 3] float16, ids [W, P] int16} (kept while a recording needs them);
+    boundary_state [W, nstate]: full physics state after the last tick; blow [W] bool: physics
+    failure seen this round; pending [W]: the recording in progress (or None); fwd_done: world ->
+    (finished forward, end chunk) parked until its reverse decides D or E; fwd_start_chunk: world
+    -> chunk its forward plan started at (anchor clouds); plans [W]: the world's plan; rejects,
+    fail_streak [W] int: consecutive rejected plans / failed forwards; fwd_ok, rev_ok: outcomes
+    of finished forwards / reverses; init_image: world -> camera image at plan start (VQA).
+    """
+
+    c: Carry
+    sim: Any
+    fsm: FsmState
+    pending: list
+    plans: list
+    rejects: np.ndarray
+    fail_streak: np.ndarray
+    chunks: dict = dataclasses.field(default_factory=dict)
+    chunk: int = 0
+    boundary_state: np.ndarray | None = None
+    blow: np.ndarray | None = None
+    fwd_done: dict = dataclasses.field(default_factory=dict)
+    fwd_start_chunk: dict = dataclasses.field(default_factory=dict)
+    fwd_ok: list = dataclasses.field(default_factory=list)
+    rev_ok: list = dataclasses.field(default_factory=list)
+    init_image: dict = dataclasses.field(default_factory=dict)
+
+
+def where_worlds(mask: jax.Array, new, old):
+    """Per world: `new` where mask [W] is set, else `old` (pytrees of [W, ...] leaves)."""
+    return jax.tree.map(lambda a, b: jnp.where(mask.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), new, old)
+
+
+def set_rows(a: jax.Array, rows: dict, key: str) -> jax.Array:
+    """a [W, ...] with row w replaced by rows[w][key] for every w in rows, updated on the device.
+
+    Only the new rows travel: the per-world demo context is ~50 KB a world (200 MB at 4,096
+    worlds), too much to copy to the host and back whenever a few worlds begin a subtask. The
+    row count is padded to a power of two (repeating the first row) so that a run compiles at most
+    log2(W) scatter shapes."""
+    idx = np.fromiter(rows, dtype=np.int32, count=len(rows))
+    n = 1 << (len(idx) - 1).bit_length()
+    pad = np.concatenate([idx, np.full(n - len(idx), idx[0], np.int32)])
+    vals = np.stack([np.asarray(rows[int(w)][key]) for w in pad]).astype(a.dtype)
+    return a.at[jnp.asarray(pad)].set(jnp.asarray(vals))

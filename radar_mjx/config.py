@@ -1,0 +1,222 @@
+"""The run configuration (`FactoryConfig`: the flags of `radar-mjx generate`) and run-folder setup.
+
+`prepare_run_dir` resolves the run folder and writes `config.json` (atomically); `resume_config`
+rebuilds the config of `--resume RUN` from that file. The folder's contents are datasets/run_folder.py's.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import shutil
+import time
+from typing import Annotated, Literal
+
+import jax
+import numpy as np
+import tyro
+
+from radar_mjx import __version__, sharding
+from radar_mjx.datasets.files import write_json_atomic
+from radar_mjx.envs import tasks as tasks_lib
+from radar_mjx.errors import UsageError
+
+
+@dataclasses.dataclass(frozen=True)
+class FactoryConfig:
+    """`radar-mjx generate` options (flags are generated from these fields)."""
+
+    worlds: int = 64
+    """Worlds stepped in lockstep (split evenly over the tasks)."""
+    task: str = "all"
+    """Task id, a comma-separated list, or `all` (a scene group per task)."""
+    episodes: int = 64
+    """Stop after this many stored episodes (0: no limit)."""
+    duration_s: Annotated[float, tyro.conf.arg(aliases=("--duration",))] = 420.0
+    """Stop after this many seconds of wall time, compile included (0: no limit)."""
+    engine: Literal["auto", "cpu", "mjx"] = "auto"
+    """Physics engine: `auto` = mjx on a GPU/TPU, else cpu."""
+    vlm: Literal["scene-oracle", "openai"] = "scene-oracle"
+    """VLM backend: the embedded scene-oracle, or an OpenAI-compatible server."""
+    vlm_url: str = ""
+    """Base URL of the OpenAI-compatible server (or RADAR_VLM_URL)."""
+    vlm_model: str = ""
+    """Model name on that server (or RADAR_VLM_MODEL)."""
+    vlm_timeout_s: float = 30.0
+    """openai only: seconds per HTTP attempt (the client retries twice, then the world re-plans or idles)."""
+    vqa_false_positive: float = 0.0
+    """scene-oracle only: rate of wrong 'success' verdicts (label-noise studies)."""
+    vqa_false_negative: float = 0.0
+    """scene-oracle only: rate of wrong 'failure' verdicts."""
+    gate: Literal["none", "ground-truth"] = "none"
+    """`ground-truth`: refuse to store an episode whose held predicate contradicts the verdict."""
+    executor: Literal["auto", "retarget", "gnn"] = "auto"
+    """Cerebellum: `retarget` (demo retargeting) or `gnn` (graph-diffusion policy); auto = retarget, the
+    measured best, until trained GNN weights beat it in benchmarks/policy_eval.py."""
+    gnn_weights: str = ""
+    """Weights npz for --executor gnn (default: the shipped policy/assets/ip_s.npz)."""
+    devices: str = "1"
+    """`all` or N: shard the world axis over that many local accelerators (jax.sharding, one mesh
+    axis "worlds"); each task's worlds must split evenly over them. The same code runs on one device."""
+    seed: int = 0
+    out: str = ""
+    """Run folder (default: runs/<date>-<time>)."""
+    resume: str = ""
+    """Continue the run folder RESUME (killed or finished): recover it from its ledger, re-run it from its
+    seed and config.json (committed episodes are re-derived and checked by sha256, not rewritten), go on
+    to the bound. Give only bounds (--episodes, --duration-s) or display flags with it."""
+    overwrite: bool = False
+    """Delete an existing run folder first."""
+    progress: bool = True
+    """Show a progress bar on stderr."""
+    rerun: str = ""
+    """Also write a rerun recording (.rrd) of the stored episodes of `rerun_worlds`."""
+    rerun_worlds: str = "0,1"
+    """Comma-separated world indices for --rerun."""
+    writer_processes: int = -1
+    """Processes that encode MCAP episodes (-1: auto = min(8, max(1, CPUs - 2)), 0 on a one-CPU
+    machine; 0 = encode in the writer thread). Files are identical either way."""
+
+    def validate(self) -> None:
+        if self.worlds <= 0:
+            raise UsageError(f"--worlds must be a positive integer, got {self.worlds}")
+        if self.episodes < 0 or self.duration_s < 0:
+            raise UsageError("--episodes and --duration-s must be >= 0")
+        if self.episodes == 0 and self.duration_s == 0:
+            raise UsageError("give a bound: --episodes N or --duration-s SECONDS (both 0 would run forever)")
+        for t in self.task_ids():
+            if t not in tasks_lib.TASKS:
+                raise UsageError(f"--task: unknown task {t!r}; known tasks: {', '.join(tasks_lib.TASK_IDS)}, all")
+        if len(self.task_ids()) > self.worlds:
+            raise UsageError(f"--worlds {self.worlds} is fewer than the {len(self.task_ids())} tasks requested")
+        try:
+            n_dev = self.device_count()
+        except ValueError as e:
+            raise UsageError(str(e)) from None
+        if self.worlds % n_dev or self.worlds // n_dev < len(self.task_ids()):
+            raise UsageError(f"--worlds {self.worlds} with --devices {self.devices} ({n_dev} devices): the worlds "
+                             f"must be a multiple of {n_dev} with at least {n_dev} per task "
+                             f"({len(self.task_ids())} tasks), e.g. --worlds {n_dev * len(self.task_ids())}")
+        if self.rerun and not self.rerun.endswith(".rrd"):
+            raise UsageError(f"--rerun must name an .rrd file, got {self.rerun!r}")
+        if self.resume and self.overwrite:
+            raise UsageError("--resume and --overwrite exclude each other")
+        if self.vlm_timeout_s <= 0:
+            raise UsageError(f"--vlm-timeout-s must be > 0, got {self.vlm_timeout_s}")
+        for name in ("vqa_false_positive", "vqa_false_negative"):
+            v = getattr(self, name)
+            if not 0.0 <= v <= 1.0:
+                raise UsageError(f"--{name.replace('_', '-')} must be in [0, 1], got {v}")
+        if self.vlm != "scene-oracle" and (self.vqa_false_positive or self.vqa_false_negative):
+            raise UsageError("--vqa-false-positive/--vqa-false-negative only apply to --vlm scene-oracle")
+        if self.executor == "gnn" and not os.path.exists(self.gnn_weights_path()):
+            raise UsageError(f"--executor gnn: no policy weights at {self.gnn_weights_path()} (none ship in this "
+                             "build yet); train them with `radar-mjx train-policy --ship`, pass --gnn-weights FILE, "
+                             "or use --executor retarget")
+        if self.gnn_weights and self.executor != "gnn":
+            raise UsageError("--gnn-weights only applies to --executor gnn")
+        if self.writer_processes < -1:
+            raise UsageError(f"--writer-processes must be -1 (auto), 0 or a positive count, got {self.writer_processes}")
+
+    @property
+    def writer_process_count(self) -> int:
+        if self.writer_processes >= 0:
+            return self.writer_processes
+        # Measured on the 2-core VM (container_block, 64 worlds, side by side, both orders): one
+        # encoder process gave 5.43 -> 6.21 and 5.27 -> 5.65 validated episodes/s over encoding in
+        # the writer thread, whose pure-Python JSON encoding holds the loop's GIL.
+        cpus = os.cpu_count() or 1
+        return min(8, max(1, cpus - 2)) if cpus >= 2 else 0
+
+    def executor_name(self) -> str:
+        return "retarget" if self.executor == "auto" else self.executor
+
+    def gnn_weights_path(self) -> str:
+        from radar_mjx.policy.executor import DEFAULT_WEIGHTS
+
+        return self.gnn_weights or str(DEFAULT_WEIGHTS)
+
+    def device_count(self) -> int:
+        """Devices the world axis is sharded over (ValueError for a bad --devices)."""
+        n = sharding.parse_devices(self.devices)
+        if n is None:
+            return len(jax.local_devices())
+        if n > len(jax.local_devices()):
+            raise ValueError(f"--devices {n}: only {len(jax.local_devices())} local device(s) here")
+        return n
+
+    def world_split(self) -> list[np.ndarray]:
+        """Global world ids of each task's group: contiguous, as even as possible, each a multiple
+        of the device count (so every group shards evenly)."""
+        n = self.device_count()
+        units = np.array_split(np.arange(self.worlds // n), len(self.task_ids()))
+        out, start = [], 0
+        for u in units:
+            out.append(np.arange(start, start + len(u) * n))
+            start += len(u) * n
+        return out
+
+    def task_ids(self) -> tuple[str, ...]:
+        return tasks_lib.TASK_IDS if self.task == "all" else tuple(t.strip() for t in self.task.split(",") if t.strip())
+
+
+# Settings that decide what a run generates: a resumed run must keep the ones in its config.json.
+CONTENT_FIELDS = ("worlds", "task", "engine", "vlm", "vqa_false_positive", "vqa_false_negative", "gate",
+                  "executor", "gnn_weights", "seed", "devices")   # devices: the per-task world split depends on the count
+
+
+# config.json keys of older runs -> the field's name now (the CLI keeps the old flag as an alias).
+LEGACY_FIELDS = {"duration": "duration_s"}
+
+
+def resume_config(cfg: FactoryConfig) -> FactoryConfig:
+    """The config of `--resume RUN`: RUN's config.json, with the bounds and display flags given now.
+
+    Raises UsageError when RUN is not a run folder, was made by `runs merge`, or a flag that decides
+    the content (CONTENT_FIELDS) is given with a value other than the run's.
+    """
+    run = os.path.abspath(cfg.resume)
+    path = os.path.join(run, "config.json")
+    if not os.path.isfile(path):
+        raise UsageError(f"--resume: {run} is not a run folder (no config.json)")
+    with open(path) as f:
+        saved = json.load(f)
+    for old, new in LEGACY_FIELDS.items():   # config.json of runs made before a field was renamed
+        if old in saved and new not in saved:
+            saved[new] = saved.pop(old)
+    if saved.get("merged_from"):
+        raise UsageError(f"--resume: {run} was made by `radar-mjx runs merge`; resume its source runs instead")
+    if cfg.out and os.path.abspath(cfg.out) != run:
+        raise UsageError(f"--out {cfg.out!r} differs from --resume {cfg.resume!r}; a resumed run stays in its folder")
+    default = FactoryConfig()
+    kw = {}
+    for f in dataclasses.fields(FactoryConfig):
+        n = f.name
+        if n in ("resume", "out", "overwrite"):
+            continue
+        given, dflt = getattr(cfg, n), getattr(default, n)
+        if n in CONTENT_FIELDS and n in saved and given != dflt and given != saved[n]:
+            raise UsageError(f"--{n.replace('_', '-')} {given!r} differs from the run's {saved[n]!r} (config.json); "
+                             "a resumed run keeps the settings that decide its content")
+        kw[n] = saved[n] if (n in saved and given == dflt) else given
+    out = dataclasses.replace(default, **kw, out=run, resume=run)
+    out.validate()
+    return out
+
+
+def prepare_run_dir(cfg: FactoryConfig) -> str:
+    """Resolve and create the run folder; refuse an existing one unless --resume/--overwrite."""
+    out = cfg.resume or cfg.out or os.path.join("runs", time.strftime("%Y%m%d-%H%M%S"))
+    out = os.path.abspath(out)
+    if os.path.exists(out) and os.listdir(out):
+        if cfg.overwrite:
+            shutil.rmtree(out)
+        elif not cfg.resume:
+            raise UsageError(f"run folder {out} already exists; pass --resume {cfg.out or out} to continue it "
+                             "or --overwrite to replace it")
+    elif cfg.resume:
+        raise UsageError(f"--resume: run folder {out} does not exist or is empty")
+    os.makedirs(out, exist_ok=True)
+    write_json_atomic(os.path.join(out, "config.json"), dataclasses.asdict(cfg) | {"out": out, "version": __version__})
+    return out

@@ -1,0 +1,264 @@
+"""Host routing of one task group after a planner round: verdicts and plans -> FSM -> storage, respawn, new subtasks.
+
+`route` runs once per group per tick, after the round's VQA verdicts and plans are in:
+
+  1. verdicts: label-quality counts, each recording's per-subtask verdict and held predicate;
+  2. plans: accepted plans set the chain lengths, rejected ones count towards a respawn;
+  3. `fsm.transition` (device) -> events; chain outcomes feed the planner's statistics and the
+     failure streaks (fsm.chain_ends, fsm.fail_streak_after);
+  4. storage: D stores the parked forward and the reverse, E the forward only (fsm.path_end);
+     a discarded forward is dropped;
+  5. respawn (fsm.respawn_causes): fresh seeded scenes, the arm at home;
+  6. new subtasks: the executor of those worlds is configured (demo retrieval, mask, timeout,
+     homing before a forward that starts away from home, anchors for back-to-initial goals);
+  7. chunk records no recording needs any more are dropped.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import TYPE_CHECKING
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from radar_mjx import fsm as fsm_lib
+from radar_mjx.carry import PD, ROUTED_FIELDS, GroupState, Pending, set_rows, where_worlds
+from radar_mjx.envs import predicates, scene as scene_lib
+from radar_mjx.envs.tasks import INITIAL
+from radar_mjx.policy.retarget import DemoContext
+from radar_mjx.task_group import (H, HOME_LIFT_M, HOME_STEPS, HOME_TOL_RAD, SUBTASK_SLACK_S, TaskGroup,
+                                  ee_pose)
+
+if TYPE_CHECKING:
+    from radar_mjx.factory import Factory
+
+
+def route(fac: "Factory", g: TaskGroup, s: GroupState, verdicts, plans) -> None:
+    """Apply one round's verdicts [(world row, VqaOutcome)] and plans [(world row, PlanOutcome)] to group g."""
+    w = g.w
+    c = s.c
+    done = np.zeros(w, bool)
+    ok = np.zeros(w, bool)
+    got = np.zeros(w, bool)
+    truth = np.asarray(c.hold) >= predicates.HOLD_STEPS
+    nsub_now = np.asarray(c.nsub)
+    phase_v = np.asarray(s.fsm.phase)
+    for wi, v in verdicts:
+        done[wi], ok[wi], got[wi] = True, v.verdict, v.received
+        # Label quality: every subtask verdict against the held predicate, per task and phase.
+        cm = fac.confusion.setdefault(g.task.id, {}).setdefault(
+            "forward" if phase_v[wi] == fsm_lib.B_FORWARD else "reverse",
+            {"tp": 0, "fp": 0, "fn": 0, "tn": 0, "no_verdict": 0})
+        if not v.received:
+            cm["no_verdict"] += 1
+        else:
+            cm[("t" if bool(v.verdict) == bool(truth[wi]) else "f") + ("p" if v.verdict else "n")] += 1
+        p = s.pending[wi]
+        if p is not None:
+            p.verdicts.append({"question": v.question, "answer": v.answer, "verdict": bool(v.verdict),
+                               "received": bool(v.received)})
+            p.truths.append(bool(truth[wi]))
+            if p.spans and "num_steps" not in p.spans[-1]:
+                p.spans[-1]["num_steps"] = int(nsub_now[wi])   # control steps the hold counter ran
+    ready = np.zeros(w, bool)
+    rejected = np.zeros(w, bool)
+    nf = np.asarray(s.fsm.n_forward).copy()
+    nr = np.asarray(s.fsm.n_reverse).copy()
+    for wi, o in plans:
+        if o.ok and o.plan is not None:
+            ready[wi] = True
+            s.plans[wi] = o.plan
+            nf[wi], nr[wi] = len(o.plan.forward), len(o.plan.reverse)
+            s.rejects[wi] = 0
+        else:
+            rejected[wi] = True
+            s.rejects[wi] += 1
+    phase_before = np.asarray(s.fsm.phase).copy()
+    sub_before = np.asarray(s.fsm.subtask).copy()
+    s.fsm, ev = fsm_lib.transition(
+        s.fsm, plan_ready=jnp.asarray(ready), plan_rejected=jnp.asarray(rejected), n_forward=jnp.asarray(nf),
+        n_reverse=jnp.asarray(nr), subtask_done=jnp.asarray(done), verdict=jnp.asarray(ok),
+        verdict_received=jnp.asarray(got), blowup=jnp.asarray(s.blow))
+    ev = jax.tree.map(np.asarray, ev)
+    phase = np.asarray(s.fsm.phase)
+    _outcomes(fac, g, s, done, ok, got, phase_before, sub_before, nf, nr)
+    _storage(fac, g, s, ev, phase, phase_before)
+    respawn = _respawn(fac, g, s, ev, phase)
+    starts = np.nonzero(ev.new_subtask & ~respawn)[0]
+    new_forward = _begin_subtasks(fac, g, s, starts, done, phase, phase_before)
+    # Remember where each world's forward plan started (for anchors) and drop old chunks.
+    for wi in new_forward:
+        s.fwd_start_chunk[wi] = s.chunk
+    if new_forward and fac.planner.needs_images:   # VQA compares the final image with this one
+        for wi, im in zip(new_forward, g.render(s.sim, np.array(new_forward)).rgb):
+            s.init_image[int(wi)] = im
+    keep = [p.start_chunk for p in s.pending if p is not None]
+    keep += [p.start_chunk for p, _ in s.fwd_done.values()]
+    keep += list(s.fwd_start_chunk.values())
+    low = min(keep) if keep else s.chunk
+    for k in [k for k in s.chunks if k < low]:
+        del s.chunks[k]
+
+
+def _outcomes(fac, g, s, done, ok, got, phase_before, sub_before, nf, nr) -> None:
+    """Finished forward / reverse chains: the planner's success statistics and the failure streaks."""
+    fwd_end, rev_end = fsm_lib.chain_ends(done, ok, phase_before, sub_before, nf, nr)
+    success = ok & got
+    for wi in np.nonzero(fwd_end | rev_end)[0]:
+        if fwd_end[wi]:
+            s.fwd_ok.append(bool(success[wi]))
+            fac.planner.record_forward(g.task.id, bool(success[wi]))
+        else:
+            s.rev_ok.append(bool(success[wi]))
+            fac.planner.record_reverse(g.task.id, bool(success[wi]))
+    s.fail_streak = fsm_lib.fail_streak_after(s.fail_streak, fwd_end, ok, got)
+
+
+def _storage(fac, g, s, ev, phase, phase_before) -> None:
+    """D / E storage and discards of this round's events; a finished forward is parked until its
+    reverse decides D or E."""
+    chunk_now = s.chunk
+    for wi in np.nonzero(ev.store_forward | ev.store_reverse | ev.discard_forward | (phase == fsm_lib.A_PLAN))[0]:
+        p = s.pending[wi]
+        if ev.store_forward[wi] and s.fwd_done.get(wi) is not None:
+            fp, end = s.fwd_done.pop(wi)
+            fp.fsm_path += fsm_lib.path_end("forward", dual=bool(ev.store_reverse[wi]))
+            fac.store(g, s, wi, (fp, end))
+        if ev.store_reverse[wi] and p is not None and p.kind == "reverse":
+            p.fsm_path += fsm_lib.path_end("reverse", dual=True)
+            fac.store(g, s, wi, (p, chunk_now))
+            s.pending[wi] = None
+        if ev.single[wi]:
+            fac.counts["E"] += 1
+            s.pending[wi] = None
+        if ev.dual[wi]:
+            fac.counts["D"] += 1
+        if ev.discard_forward[wi]:
+            fac.counts["discarded_forward"] += 1
+            fac.writer.discard("forward")
+            s.pending[wi] = None
+            s.fwd_done.pop(wi, None)
+        if phase[wi] == fsm_lib.A_PLAN:
+            s.fwd_start_chunk.pop(wi, None)
+    for wi in np.nonzero((phase_before == fsm_lib.B_FORWARD) & (phase == fsm_lib.C_REVERSE))[0]:
+        s.fwd_done[wi] = (s.pending[wi], chunk_now)
+        s.pending[wi] = None
+
+
+def _respawn(fac, g, s, ev, phase) -> np.ndarray:
+    """Respawn the worlds fsm.respawn_causes names; returns the mask [W]."""
+    causes = fsm_lib.respawn_causes(ev.reset_scene, s.rejects, s.fail_streak, phase)
+    respawn = causes["physics"] | causes["plan_rejected"] | causes["forward_failed"]
+    if respawn.any():
+        rows = np.nonzero(respawn)[0]
+        fac.counts["respawns"] += int(len(rows))
+        for k, v in causes.items():
+            fac.counts["respawn_causes"][k] += int(v.sum())
+        s.sim, s.c = g.respawn(s.sim, s.c, respawn)
+        s.rejects[rows] = 0
+        s.fail_streak[rows] = 0
+    return respawn
+
+
+def _begin_subtasks(fac, g, s, starts, done, phase, phase_before) -> list:
+    """Configure the executor of the worlds `starts` for their next subtask; returns the worlds
+    that begin a forward plan (sub 0 of B)."""
+    c = s.c
+    sub = np.asarray(s.fsm.subtask)
+    loop = np.asarray(s.fsm.loop)
+    upd = {k: np.asarray(getattr(c, k)).copy() for k in ROUTED_FIELDS}
+    upd["ended"] = upd["ended"] & ~done  # consumed verdicts
+    demo_rows, gnn_rows = {}, {}
+    ro = g._readout(c.sd) if len(starts) else None
+    q_now = np.asarray(c.q_cmd)
+    ee_now = np.asarray(ee_pose(ro)) if ro is not None else None
+    init_ro = c.init_ro
+    anchor_pts, anchor_ok = np.asarray(c.anchor_pts).copy(), np.asarray(c.anchor_ok).copy()
+    names = [o.name for o in g.task.objects]
+    new_forward = []
+    for wi in starts:
+        plan = s.plans[wi]
+        steps = plan.forward if phase[wi] == fsm_lib.B_FORWARD else plan.reverse
+        step = steps[int(sub[wi])]
+        st = step.subtask
+        obj_id = names.index(st.obj) + 1
+        dest_id = 0 if st.dest in (INITIAL, "") else names.index(st.dest) + 1
+        goal = list(g.plan_steps).index(st) if st in g.plan_steps else 0
+        ranked = list(step.demo_ids) or [d.id for d in fac.library.retrieve(
+            st.skill, g.task.object(st.obj).kind, "initial" if dest_id == 0 else g.task.object(st.dest).kind,
+            k=8)]
+        arr = fac.demo_arrays(ranked[0])
+        demo_rows[wi] = arr
+        if fac.gnn is not None:
+            gnn_rows[wi] = fac.gnn_ctx(tuple(ranked[:fac.gnn.cfg.n_demos]))
+        rel = np.zeros(g.k, np.int32)
+        mask = list(step.mask) or [obj_id] + ([dest_id] if dest_id else [])
+        rel[:len(mask)] = mask
+        upd["relevant"][wi] = rel
+        upd["obj_id"][wi], upd["dest_id"][wi], upd["goal"][wi] = obj_id, dest_id, goal
+        upd["active"][wi], upd["begin"][wi], upd["exec_done"][wi] = True, True, False
+        upd["settle"][wi] = upd["hold"][wi] = upd["nsub"][wi] = 0
+        upd["max_steps"][wi] = int((arr["t"][-1] + SUBTASK_SLACK_S) / scene_lib.CTRL_DT_S)
+        kind = "forward" if phase[wi] == fsm_lib.B_FORWARD else "reverse"
+        if int(sub[wi]) == 0:
+            if kind == "forward":
+                new_forward.append(wi)
+                # A forward plan that starts where the last one (or its reverse) left the arm
+                # first goes home: from a pose next to a just-released object the executor's
+                # first target can sweep the hand through it (loop forwards, CPU: 0.85 -> 1.00 on
+                # container_block, 0.84 -> 0.95 on container_laptop with homing).
+                if np.max(np.abs(q_now[wi] - np.asarray(scene_lib.Q_HOME))) > HOME_TOL_RAD:
+                    upd["homing"][wi] = HOME_STEPS
+                    upd["home_lift"][wi] = ee_now[wi]
+                    upd["home_lift"][wi, 2, 3] += HOME_LIFT_M
+                    upd["max_steps"][wi] += HOME_STEPS
+            ref = ro if kind == "forward" else init_ro      # 'back to initial' goals refer to the plan start
+            s.pending[wi] = Pending(kind=kind, start_chunk=s.chunk, states=[s.boundary_state[wi].copy()],
+                                    fsm_path=fsm_lib.path_begin(kind, from_plan=phase_before[wi] == fsm_lib.A_PLAN),
+                                    loop=int(loop[wi]), plan_ref=np.asarray(ref.obj_pos)[wi].tolist())
+        p = s.pending[wi]
+        p.spans.append({"goal_index": int(goal), "skill": g.plan_steps[goal].skill, "obj": g.plan_steps[goal].obj,
+                        "dest": g.plan_steps[goal].dest, "start_step": (s.chunk - p.start_chunk) * H})
+        p.texts.append(step.text)
+        p.skills.append(st.skill)
+        p.relevant |= set(int(x) for x in mask)
+    if len(starts):
+        dem = c.demo
+        c = c.replace(demo=DemoContext(**{f.name: set_rows(getattr(dem, f.name), demo_rows, f.name)
+                                          for f in dataclasses.fields(DemoContext)}))
+        if gnn_rows:
+            rows = jnp.asarray(list(gnn_rows))
+            now = jnp.where(c.grip[rows] > 0.5, 1.0, -1.0)     # the gripper as it is commanded now
+            c = c.replace(gctx={k: set_rows(v, gnn_rows, k) for k, v in c.gctx.items()},
+                          ggrip=c.ggrip.at[rows].set(now))
+        if new_forward:
+            # Plan start: goals 'back to initial' refer to this state; anchors are the object clouds now.
+            nfw = np.zeros(g.w, bool)
+            nfw[new_forward] = True
+            init_ro = where_worlds(jnp.asarray(nfw), ro, init_ro)
+        # Anchors for back-to-initial steps: the object's cloud at plan start, from the chunk records.
+        for wi in starts:
+            if upd["dest_id"][wi] == 0:
+                cloud = _forward_start_cloud(s, wi)
+                if cloud is not None:
+                    pts, ids = cloud
+                    sel = np.nonzero(ids == upd["obj_id"][wi])[0][:PD]
+                    anchor_pts[wi] = 0
+                    anchor_ok[wi] = False
+                    anchor_pts[wi, :len(sel)] = pts[sel]
+                    anchor_ok[wi, :len(sel)] = True
+    c = c.replace(**{k: jnp.asarray(v) for k, v in upd.items()}, init_ro=init_ro,
+                  anchor_pts=jnp.asarray(anchor_pts), anchor_ok=jnp.asarray(anchor_ok))
+    s.c = g.place(c)
+    return new_forward
+
+
+def _forward_start_cloud(s: GroupState, wi: int):
+    """(points [P, 3] float32, ids [P]) of world wi's cloud when its forward plan started, if kept."""
+    c0 = s.fwd_start_chunk.get(wi)
+    if c0 is None or c0 not in s.chunks:
+        return None
+    rec = s.chunks[c0]
+    return rec["points"][wi].astype(np.float32), rec["ids"][wi]

@@ -1,0 +1,300 @@
+"""One task group's tick: all worlds of one task, its scene, engine and jit-compiled device functions.
+
+One tick is one executor chunk of H = 8 control steps for every world of the group:
+
+    cloud = observe(sim)  (segmented, masked)
+    exec  = begin/act(demo, cloud)   -> H EE targets
+    for H steps: q* = ik(targets); physics(q*, 4); goal hold counter + settle window; subtask end
+
+Worlds that wait for the VLM hold their pose (masked), the others keep stepping. On the `mjx`
+engine the H control steps are one `lax.scan` inside one jit (observation, executor, IK, physics
+substeps, subtask-end detection); on `cpu` the same jitted functions run around MuJoCo C stepping.
+Worlds of different tasks have different models, so each task is a group (`TaskGroup`) with its
+own engine. A forward plan that starts away from home first runs a homing motion (lift, then a
+joint move home; part of the episode): `control` carries it out, routing decides it.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from radar_mjx import sharding
+from radar_mjx.carry import L, PD, Carry
+from radar_mjx.envs import engines as engines_lib
+from radar_mjx.envs import ik, kinematics, observation, predicates, scene as scene_lib, spawn, tasks as tasks_lib
+from radar_mjx.envs.math import make_pose, min_jerk, quat_to_mat
+from radar_mjx.policy import context as gnn_context, executor as gnn_exec
+from radar_mjx.policy.retarget import DemoContext, RetargetExecutor, _world_begin, batched_act, batched_begin
+
+H = 8                      # executor chunk: control steps per act() call and per factory tick
+NUM_POINTS = 512           # observed cloud size
+SETTLE_STEPS = 45          # 0.9 s after the executor is done: the goal must hold for the last HOLD_STEPS
+SUBTASK_SLACK_S = 8.0      # a subtask times out this long after its demo's duration
+OUT_OF_BOUNDS_M = 1.5      # m from the robot base: an object this far is a physics failure
+HOME_LIFT_STEPS = 24       # homing before a forward plan that starts away from home: straight up ...
+HOME_LIFT_M = 0.08         # ... by this much (clear of what the hand just released), then
+HOME_MOVE_STEPS = 56       # a minimum-jerk joint move to the home posture; 80 steps = 10 chunks, 1.6 s
+HOME_STEPS = HOME_LIFT_STEPS + HOME_MOVE_STEPS
+HOME_TOL_RAD = 0.15        # no homing when every arm joint is this close to home
+
+
+def ee_pose(ro) -> jax.Array:
+    """TCP poses [..., 4, 4] (world frame, m) of a Readout."""
+    return make_pose(quat_to_mat(ro.tcp_quat), ro.tcp_pos)
+
+
+class TaskGroup:
+    """All worlds of one task: its scene, engine and jit-compiled device functions."""
+
+    def __init__(self, task: tasks_lib.TaskSpec, world_ids: np.ndarray, engine: str, seed: int, mesh=None,
+                 gnn=None):
+        self.mesh = mesh          # jax.sharding.Mesh over the world axis, or None (one device)
+        self.gnn = gnn            # policy.executor.GNNExecutor (its params and config), or None: retargeting
+        if gnn is not None and gnn.cfg.horizon != H:
+            raise ValueError(f"the GNN policy's horizon is {gnn.cfg.horizon}; the factory's chunk is H = {H}")
+        self.task = task
+        self.world_ids = np.asarray(world_ids)
+        self.w = len(world_ids)
+        self.m, self.info, self.xml = scene_lib.build_scene(task.objects)
+        self.engine = engines_lib.make_engine(engine, self.m, self.w)
+        self.engine_name = engine
+        self.chain = kinematics.ArmChain.from_model(self.m)
+        self.spec = observation.CloudSpec.from_model(self.m, self.info.object_bodies(), samples_per_object=1024,
+                                                     seed=0)
+        self.k = len(task.objects)
+        self.plan_steps = task.forward + task.reverse     # goal index g: forward 0..nf-1, reverse nf..
+        self.nf = len(task.forward)
+        self.seed = seed
+        self.resets = np.zeros(self.w, np.int64)
+        self.executor = RetargetExecutor(horizon=H)
+        self.renderer = None          # envs.render.WorldRenderer, made when a backend needs images
+        self._build_functions()
+
+    def place(self, tree):
+        """Shard a pytree's world-axis leaves over the mesh (a no-op on one device, and for leaves
+        already placed so). Host routing rebuilds carry leaves from numpy; this puts them back."""
+        if self.mesh is None:
+            return tree
+        return sharding.shard_worlds(tree, self.mesh, self.w)
+
+    # spawn / reset
+    def spawn_init(self, rows: np.ndarray) -> engines_lib.SimInit:
+        """A SimInit for all W worlds where `rows` get fresh seeded layouts (others: copies).
+
+        World w's layout key is fold_in(fold_in(PRNGKey(seed), world id), its respawn count)."""
+        keys = jax.vmap(lambda w, r: jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(self.seed), w), r))(
+            jnp.asarray(self.world_ids, jnp.uint32), jnp.asarray(self.resets, jnp.uint32))
+        return spawn.seeded_init(self.task, self.info, keys)
+
+    def start(self) -> tuple[object, Carry]:
+        """Spawn every world, let it settle (spawn.reset_settled) at home, and place it:
+        (sim, carry). cpu physics stays on the host; mjx physics and the carry go on the mesh."""
+        sim = spawn.reset_settled(self.engine, self.spawn_init(np.arange(self.w)))
+        sim = self.place(sim) if self.engine_name == "mjx" else sim
+        return sim, self.place(self.initial_carry(jnp.asarray(self.engine.sensordata(sim))))
+
+    def respawn(self, sim, c: Carry, mask: np.ndarray) -> tuple[object, Carry]:
+        """Fresh seeded layouts for the worlds in mask [W] (their respawn count goes up by one);
+        the arm restarts at home, so its held command and gripper do too (or an idle world drives
+        the respawned arm straight back to where it was)."""
+        rows = np.nonzero(mask)[0]
+        self.resets[rows] += 1
+        sim = self.engine.reset_where(sim, mask, self.spawn_init(rows))
+        if self.engine_name == "mjx":
+            sim = self.place(sim)
+        home = jnp.asarray(mask)
+        c = c.replace(sd=jnp.asarray(self.engine.sensordata(sim)),
+                      q_cmd=jnp.where(home[:, None], jnp.asarray(scene_lib.Q_HOME, c.q_cmd.dtype), c.q_cmd),
+                      grip=jnp.where(home, 1.0, c.grip), homing=jnp.where(home, 0, c.homing))
+        return sim, c
+
+    def blown_up(self, sim, ro) -> np.ndarray:
+        """[W] bool: non-finite physics, or an object farther than OUT_OF_BOUNDS_M (m, in xy) from the base."""
+        return ~np.asarray(self.engine.is_finite(sim)) | np.any(
+            np.linalg.norm(np.asarray(ro.obj_pos)[..., :2], axis=-1) > OUT_OF_BOUNDS_M, -1)
+
+    def render(self, sim, rows):
+        """Camera images of worlds `rows` now (only for backends that need images): envs.render.Frames."""
+        from radar_mjx.envs.render import WorldRenderer
+
+        if self.renderer is None:
+            self.renderer = WorldRenderer(self.m, self.info.objects)
+        q = np.asarray(self.engine.qpos(sim))[rows]
+        mp, mq = (np.asarray(a)[rows] for a in self.engine.mocap(sim))
+        return self.renderer.render(q, mp, mq)
+
+    def _build_functions(self):
+        info, spec, task, chain, w = self.info, self.spec, self.task, self.chain, self.w
+        steps = self.plan_steps
+
+        def observe(sd, key):
+            pos, quat = info.body_poses(sd, spec.tracked_bodies)
+            return observation.observe_batch(spec, pos, quat, jax.random.split(key, w), num_points=NUM_POINTS)
+
+        def select(cloud, ids):
+            """Per world: masked cloud with the world's relevant ids [W, K] (0 = unused)."""
+            def one(c, rel, k):
+                return observation.mask_objects(c, rel, k, NUM_POINTS)
+            return jax.vmap(one)(cloud, ids, jax.random.split(jax.random.PRNGKey(0), w))
+
+        gnn = self.gnn
+
+        def gnn_chunk_begin(c, params, full, seen, ee, key):
+            """The graph-diffusion policy: demo encodings re-cached where a subtask begins (one batched
+            encode, skipped when none does), then one denoised H-step action chunk per world."""
+            gcfg = gnn.cfg
+
+            def recache(_):
+                new = jax.vmap(lambda ctx: gnn_exec.context_cache(params, ctx, gcfg))(c.gctx)
+                return jax.tree.map(lambda a, b: jnp.where(c.begin.reshape((-1,) + (1,) * (a.ndim - 1)), a, b),
+                                    new, c.gcache)
+
+            cache = jax.lax.cond(jnp.any(c.begin), recache, lambda _: c.gcache, None)
+            pts, ok = gnn_context.fit_points(seen.points, seen.valid & (seen.object_id != 0), gcfg.n_points)
+            obs = {"points": pts, "valid": ok, "ee_pose": ee, "grip": c.ggrip}
+            tg, g, done = jax.vmap(lambda ca, o, k: gnn_exec.act_world(params, ca, o, k, gcfg, num_steps=gnn.num_steps))(
+                cache, obs, jax.random.split(jax.random.fold_in(key, 1), w))
+            ready = c.homing == 0
+            run = c.active & ~c.exec_done & ready
+            c = c.replace(gcache=cache, ggrip=jnp.where(run, g[:, -1], c.ggrip), begin=c.begin & ~ready,
+                     exec_done=c.exec_done | (run & done))
+            return c, tg, (g > 0).astype(jnp.float32), run, full
+
+        def chunk_begin(c, key, params=None):
+            """Observation + executor begin/act at the start of a chunk -> (carry, targets, grips, cloud)."""
+            ro = predicates.readout(info, c.sd)
+            full = observe(c.sd, key)
+            seen = select(full, c.relevant)
+            ee = ee_pose(ro)
+            if gnn is not None:
+                return gnn_chunk_begin(c, params, full, seen, ee, key)
+            pts, oid, ok = seen.points, seen.object_id, seen.valid
+            co, co_ok, cd, cd_ok = self.executor._clouds((pts, oid, ok), c.obj_id, c.dest_id,
+                                                         (c.anchor_pts, c.anchor_ok))
+            ready = c.homing == 0       # a homing world begins its subtask when homing is over
+            ex = batched_begin(c.begin & ready, c.ex, c.demo, ee, co, co_ok, cd, cd_ok)
+            ex2, tg, gr, done = batched_act(ex, ee, co, co_ok, cd, cd_ok, horizon=H, dt=scene_lib.CTRL_DT_S)
+            run = c.active & ~c.exec_done & ready
+            ex = jax.tree.map(lambda a, b: jnp.where(run.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), ex2, ex)
+            c = c.replace(ex=ex, begin=c.begin & ~ready,
+                     exec_done=c.exec_done | (run & done))
+            return c, tg, gr, run, full
+
+        def control(c, tg, gr, run):
+            """IK for one control step: ctrl [W, nu] (held pose where the world is not running; the
+            homing motion where it is homing: lift by IK, then a joint-space move to Q_HOME)."""
+            homing = c.homing
+            lifting = homing > HOME_MOVE_STEPS
+            moving = (homing > 0) & ~lifting
+            target = jnp.where(lifting[:, None, None], c.home_lift, tg)
+            q_ik, _, _ = ik.solve_batch(chain, c.q_cmd, target, iters=8)
+            u = min_jerk(jnp.clip((HOME_MOVE_STEPS - homing + 1) / HOME_MOVE_STEPS, 0.0, 1.0))[:, None]
+            q_home = jnp.asarray(scene_lib.Q_HOME, c.q_cmd.dtype)
+            q_move = c.home_from + u * (q_home - c.home_from)
+            q = jnp.where(moving[:, None], q_move, jnp.where((run | lifting)[:, None], q_ik, c.q_cmd))
+            g = jnp.where(homing > 0, 1.0, jnp.where(run, gr, c.grip))
+            ctrl = jnp.concatenate([q, (g * scene_lib.GRIPPER_OPEN)[:, None]], -1)
+            return c.replace(q_cmd=q, grip=g, homing=jnp.maximum(homing - 1, 0),
+                        home_from=jnp.where(lifting[:, None], q, c.home_from)), ctrl
+
+        def post(c, sd):
+            """Goal hold counter and settle window after one control step."""
+            ro = predicates.readout(info, sd)
+            holds = jnp.stack([predicates.subtask_holds(task, info, s, ro, c.init_ro) for s in steps], -1)
+            mine = jnp.take_along_axis(holds, c.goal[:, None], 1)[:, 0] & predicates.settled(info, ro)
+            working = c.active
+            hold = jnp.where(working, predicates.hold_update(c.hold, mine), c.hold)
+            settle = jnp.where(working & c.exec_done, c.settle + 1, c.settle)
+            nsub = jnp.where(working, c.nsub + 1, c.nsub)
+            ended = working & ((settle >= SETTLE_STEPS) | (nsub >= c.max_steps))
+            return c.replace(sd=sd, hold=hold, settle=settle, nsub=nsub, ended=c.ended | ended,
+                        active=working & ~ended)
+
+        self._chunk_begin = jax.jit(chunk_begin)
+        self._control = jax.jit(control)
+        self._post = jax.jit(post)
+        self._observe = jax.jit(observe)
+        self._readout = jax.jit(lambda sd: predicates.readout(info, sd))
+
+        if self.engine_name == "mjx":
+            advance = self.engine._advance      # the engine's substep loop: vmap(fori_loop of mjx.step), ctrl held
+            nsub = jnp.int32(scene_lib.N_SUBSTEPS)
+
+            def physics(d, ctrl):
+                return advance(d, ctrl, nsub)
+
+            def fused(c, sim, key, params=None):
+                c, tg, gr, run, full = chunk_begin(c, key, params)
+
+                def body(carry, j):
+                    c, sim = carry
+                    c, ctrl = control(c, tg[:, j], gr[:, j], run)
+                    sim = physics(sim, ctrl)
+                    c = post(c, sim.sensordata)
+                    return (c, sim), (sim.sensordata, ctrl)
+
+                (c, sim), (sds, ctrls) = jax.lax.scan(body, (c, sim), jnp.arange(H))
+                return c, sim, sds, ctrls, tg, gr, full
+
+            self._fused = jax.jit(fused)
+
+    def initial_carry(self, sd) -> Carry:
+        """The carry of worlds at rest after spawning (sd [W, ns]): nothing active, home commands."""
+        w = self.w
+        ro = self._readout(sd)
+        z = jnp.zeros(w, jnp.int32)
+        f = jnp.zeros(w, bool)
+        demo = DemoContext(T=jnp.tile(jnp.eye(4), (w, L, 1, 1)), grip=jnp.ones((w, L)), t=jnp.tile(jnp.arange(L, dtype=jnp.float32), (w, 1)),
+                           ref=jnp.zeros((w, L), jnp.int32), reest=jnp.zeros((w, L), bool),
+                           obj_pts=jnp.zeros((w, L, PD, 3)), obj_ok=jnp.zeros((w, L, PD), bool),
+                           dest_pts=jnp.zeros((w, L, PD, 3)), dest_ok=jnp.zeros((w, L, PD), bool))
+        ex = jax.vmap(_world_begin)(demo, ee_pose(ro), demo.obj_pts[:, 0], demo.obj_ok[:, 0], demo.dest_pts[:, 0],
+                                    demo.dest_ok[:, 0])
+        return Carry(sd=jnp.asarray(sd), ex=ex, demo=demo, q_cmd=jnp.tile(jnp.asarray(scene_lib.Q_HOME), (w, 1)),
+                     grip=jnp.ones(w), active=f, begin=f, exec_done=f, ended=f, settle=z, hold=z,
+                     nsub=z, max_steps=jnp.full(w, 10**6, jnp.int32), goal=z,
+                     homing=z, home_from=jnp.tile(jnp.asarray(scene_lib.Q_HOME), (w, 1)),
+                     home_lift=jnp.tile(jnp.eye(4), (w, 1, 1)),
+                     obj_id=z, dest_id=z, relevant=jnp.zeros((w, self.k), jnp.int32),
+                     anchor_pts=jnp.zeros((w, PD, 3)), anchor_ok=jnp.zeros((w, PD), bool), init_ro=ro,
+                     **self._gnn_carry())
+
+    def _gnn_carry(self) -> dict:
+        """The GNN's per-world context (world-frame demo waypoints), its encodings and current grip."""
+        if self.gnn is None:
+            return {}
+        g, w = self.gnn.cfg, self.w
+        N, Lg, P = g.n_demos, g.n_waypoints, g.n_points
+        ctx = {"points": jnp.zeros((w, N, Lg, P, 3)), "valid": jnp.zeros((w, N, Lg, P), bool),
+               "poses": jnp.tile(jnp.eye(4), (w, N, Lg, 1, 1)), "grips": jnp.ones((w, N, Lg)),
+               "mask": jnp.ones((w, N), bool)}
+        cache = jax.jit(lambda p, cx: jax.vmap(lambda x: gnn_exec.context_cache(p, x, g))(cx))(self.gnn.params, ctx)
+        return {"gctx": ctx, "gcache": cache, "ggrip": jnp.ones(w)}
+
+    def tick(self, c: Carry, sim, key):
+        """One chunk of H control steps for every world: (carry, sim, records).
+
+        records (numpy): sd [H, W, ns], ctrl [H, W, nu], target [H, W, 4, 4], grip [H, W], and the
+        full cloud at the chunk start, points [W, P, 3] float16, ids [W, P] int16."""
+        params = None if self.gnn is None else self.gnn.params
+        if self.engine_name == "mjx":
+            c, sim, sds, ctrls, tg, gr, full = self._fused(c, sim, key, params)
+            rec = {"sd": sds, "ctrl": ctrls, "target": jnp.moveaxis(tg, 1, 0), "grip": jnp.moveaxis(gr, 1, 0),
+                   "points": full.points.astype(jnp.float16), "ids": full.object_id.astype(jnp.int16)}
+            return c, sim, jax.tree.map(np.asarray, rec)
+        c, tg, gr, run, full = self._chunk_begin(c, key, params)
+        sds, ctrls = [], []
+        for j in range(H):
+            c, ctrl = self._control(c, tg[:, j], gr[:, j], run)
+            ctrl_np = np.asarray(ctrl, np.float64)
+            sim = self.engine.step(sim, ctrl_np, scene_lib.N_SUBSTEPS)
+            sd = np.asarray(self.engine.sensordata(sim))
+            c = self._post(c, jnp.asarray(sd))
+            sds.append(sd.copy())
+            ctrls.append(ctrl_np)
+        rec = {"sd": np.stack(sds), "ctrl": np.stack(ctrls), "target": np.moveaxis(np.asarray(tg), 1, 0),
+               "grip": np.moveaxis(np.asarray(gr), 1, 0), "points": np.asarray(full.points, np.float16),
+               "ids": np.asarray(full.object_id, np.int16)}
+        return c, sim, rec

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 import platform
 import sys
@@ -10,10 +9,10 @@ import sys
 
 def write_json(path: str, obj: dict) -> None:
     """Atomic JSON write (rewritten after every row, so a killed run keeps what it measured)."""
+    from radar_mjx.datasets.files import write_json_atomic
+
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    with open(path + ".tmp", "w") as f:
-        json.dump(obj, f, indent=1)
-    os.replace(path + ".tmp", path)
+    write_json_atomic(path, obj)
 
 
 def environment() -> dict:

@@ -20,6 +20,8 @@ import platform
 import sys
 import time
 
+from _common import write_json
+
 
 def build_worlds(n: int, seed: int):
     """n (WorldState, VqaCheck) pairs over the ten tasks, round-robin."""
@@ -133,9 +135,7 @@ def main() -> int:
         "openai": _version("openai"), "rows": rows,
     }
     os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-    with open(args.out + ".tmp", "w") as f:
-        json.dump(out, f, indent=1)
-    os.replace(args.out + ".tmp", args.out)
+    write_json(args.out, out)
     print(json.dumps({"out": args.out, "rows": len(rows)}))
     return 0
 

@@ -27,6 +27,7 @@ import numpy as np
 
 from .episode import Episode, EpisodeFormatError, inspect_episode, read_episode
 from .files import write_json_atomic
+from .rotations import quat_to_mat
 from .waypoints import extract_waypoints
 
 INDEX = "index.json"
@@ -202,13 +203,6 @@ class Library:
 
 # --- demo -> waypoint arrays (both executors consume these) -------------------------------
 
-def _quat_to_mat(q: np.ndarray) -> np.ndarray:
-    w, x, y, z = q
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
-
-
 def _object_cloud(ep: Episode, step_i: int, obj_id: int, n: int, rng: np.random.Generator):
     pts, ids = ep.points[step_i].astype(np.float32), ep.point_ids[step_i]
     sel = np.nonzero(ids == obj_id)[0]
@@ -245,7 +239,7 @@ def demo_waypoints(ep: Episode, L: int = 16, points_per_object: int = 128, seed:
         j0 = 0
         p0, q0 = ep.body_pos[ep.points_step[j0], b], ep.body_quat[ep.points_step[j0], b]
         pa, qa = np.asarray(ep.meta["anchor"]["pos"]), np.asarray(ep.meta["anchor"]["quat"])
-        R = _quat_to_mat(qa) @ _quat_to_mat(q0).T
+        R = quat_to_mat(qa) @ quat_to_mat(q0).T
         pts, ok = _object_cloud(ep, j0, sub["obj_id"], points_per_object, rng)
         moved = ((pts - p0) @ R.T + pa).astype(np.float32)
         dest = [(moved, ok)] * L

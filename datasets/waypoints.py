@@ -16,20 +16,16 @@ from __future__ import annotations
 
 import numpy as np
 
+from .rotations import rot_angle
+
 SLOW_TOL = 3.5e-3
 MIN_GAP = 5
-
-
-def _rot_angle(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
-    """Angle (rad) between rotations [..., 3, 3]."""
-    c = (np.einsum("...ij,...ij->...", Ra, Rb) - 1.0) / 2.0
-    return np.arccos(np.clip(c, -1.0, 1.0))
 
 
 def step_distances(T: np.ndarray) -> np.ndarray:
     """Pose change between consecutive steps [T-1]: translation (m) + rotation (rad)."""
     dp = np.linalg.norm(np.diff(T[:, :3, 3], axis=0), axis=-1)
-    dr = _rot_angle(T[:-1, :3, :3], T[1:, :3, :3])
+    dr = rot_angle(T[:-1, :3, :3], T[1:, :3, :3])
     return dp + dr
 
 

@@ -50,9 +50,11 @@ def min_jerk(s: jax.Array) -> jax.Array:
     return s * s * s * (10 - 15 * s + 6 * s * s)
 
 
-def quat_to_mat(q: jax.Array) -> jax.Array:
-    """Rotation matrix [..., 3, 3] of quaternion q [..., 4] (w, x, y, z); q is normalized first."""
-    q = _normalize(q)
+def quat_to_mat(q: jax.Array, *, normalize: bool = True) -> jax.Array:
+    """Rotation matrix [..., 3, 3] of quaternion q [..., 4] (w, x, y, z); q is normalized first
+    unless `normalize=False` (sensor quaternions, already unit: the point clouds skip the norm)."""
+    if normalize:
+        q = _normalize(q)
     w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     r0 = jnp.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1)
     r1 = jnp.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1)

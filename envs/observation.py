@@ -38,6 +38,8 @@ import mujoco
 import numpy as np
 import trimesh
 
+from radar_mjx.envs.math import quat_to_mat
+
 # Virtual depth cameras [C, 3] m, world frame, in the spirit of RLBench's front and left/right
 # shoulder cameras for a workspace x 0.3..0.7 m, y -0.35..0.35 m above the table top (z = 0).
 DEFAULT_CAMERAS: tuple[tuple[float, float, float], ...] = (
@@ -330,16 +332,6 @@ def _sample_geom(m: mujoco.MjModel, g: int, n: int, rng: np.random.Generator):
 # ----------------------------------------------------------------------------------------------
 
 
-def _quat_to_mat(q: jax.Array) -> jax.Array:
-    """Rotation matrices [..., 3, 3] of unit quaternions q [..., 4] (w, x, y, z)."""
-    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    return jnp.stack([
-        jnp.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-        jnp.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-        jnp.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-    ], -2)
-
-
 def gather_poses(spec: CloudSpec, xpos: jax.Array, xquat: jax.Array) -> tuple[jax.Array, jax.Array]:
     """Tracked-body poses from full MuJoCo arrays: xpos [..., nbody, 3] m, xquat [..., nbody, 4]
     (w, x, y, z), world frame -> body_pos [..., B, 3], body_quat [..., B, 4]."""
@@ -354,7 +346,7 @@ def world_samples(spec: CloudSpec, body_pos: jax.Array, body_quat: jax.Array
     body_pos [B, 3] m and body_quat [B, 4] (w, x, y, z) are the world poses of
     `spec.tracked_bodies`, in that order.
     """
-    rot = _quat_to_mat(jnp.asarray(body_quat))  # [B, 3, 3], body -> world
+    rot = quat_to_mat(jnp.asarray(body_quat), normalize=False)  # [B, 3, 3], body -> world
     pos = jnp.asarray(body_pos)
     lp, ln = jnp.asarray(spec.local_points), jnp.asarray(spec.local_normals)
     ps, ns, start = [], [], 0

@@ -15,6 +15,7 @@ from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 
 from .. import schemas as sc
+from ..rotations import mat_to_quat_xyzw
 from .model import (_CHUNK_SIZE, _FORMAT_RECORD, _IDENTITY_POSE, _LIBRARY, _META_RECORD, _POINT_DTYPE, _POINT_FIELDS,
                     _SCENE_ATTACHMENT, _TMP_INFIX, Episode, WriteResult, _time_ns)
 
@@ -23,35 +24,6 @@ from .model import (_CHUNK_SIZE, _FORMAT_RECORD, _IDENTITY_POSE, _LIBRARY, _META
 def _stamp(ns: int) -> dict[str, int]:
     sec, nsec = divmod(int(ns), 1_000_000_000)
     return {"sec": sec, "nsec": nsec}
-
-
-def _mat_to_quat_xyzw(R: np.ndarray) -> np.ndarray:
-    """Rotation matrices [..., 3, 3] -> unit quaternions [..., 4] (x, y, z, w), w >= 0."""
-    m = R.reshape(-1, 3, 3)
-    t = m[:, 0, 0] + m[:, 1, 1] + m[:, 2, 2]
-    # Four candidate magnitudes (Shepperd): pick the largest for stability.
-    cand = np.stack([1 + t, 1 + 2 * m[:, 0, 0] - t, 1 + 2 * m[:, 1, 1] - t,
-                     1 + 2 * m[:, 2, 2] - t], -1)
-    k = np.argmax(cand, -1)
-    s = np.sqrt(np.maximum(cand[np.arange(len(k)), k], 1e-300))
-    q = np.empty((len(k), 4))  # w, x, y, z
-    d = {  # for each branch, the other three components x 4 s
-        0: (m[:, 2, 1] - m[:, 1, 2], m[:, 0, 2] - m[:, 2, 0], m[:, 1, 0] - m[:, 0, 1]),
-        1: (m[:, 2, 1] - m[:, 1, 2], m[:, 0, 1] + m[:, 1, 0], m[:, 0, 2] + m[:, 2, 0]),
-        2: (m[:, 0, 2] - m[:, 2, 0], m[:, 0, 1] + m[:, 1, 0], m[:, 1, 2] + m[:, 2, 1]),
-        3: (m[:, 1, 0] - m[:, 0, 1], m[:, 0, 2] + m[:, 2, 0], m[:, 1, 2] + m[:, 2, 1]),
-    }
-    others = {0: (1, 2, 3), 1: (0, 2, 3), 2: (0, 1, 3), 3: (0, 1, 2)}
-    for b in range(4):
-        sel = k == b
-        if not sel.any():
-            continue
-        q[sel, b] = 0.5 * s[sel]
-        for j, num in zip(others[b], d[b]):
-            q[sel, j] = num[sel] / (2 * s[sel])
-    q *= np.where(q[:, :1] < 0, -1.0, 1.0)
-    q /= np.linalg.norm(q, axis=-1, keepdims=True)
-    return q[:, [1, 2, 3, 0]].reshape(R.shape[:-2] + (4,))
 
 
 def _b64(a: np.ndarray, dtype: str) -> str:
@@ -101,7 +73,7 @@ def _episode_messages(ep: Episode) -> Iterator[tuple[str, int, bytes]]:
     body_q = ep.body_quat[..., [1, 2, 3, 0]].tolist()  # (w,x,y,z) -> (x,y,z,w)
     ee_m = ep.ee_pose.tolist()
     ee_p = ep.ee_pose[:, :3, 3].tolist()
-    ee_q = _mat_to_quat_xyzw(ep.ee_pose[:, :3, :3]).tolist()
+    ee_q = mat_to_quat_xyzw(ep.ee_pose[:, :3, :3]).tolist()
     joints = ep.joint_pos.tolist()
     grip, cmd, t_s = ep.gripper.tolist(), ep.grip_cmd.tolist(), ep.time_s.tolist()
     horizon = ep.action_ee.ndim == 4

@@ -11,6 +11,7 @@ from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
 from radar_mjx.datasets import episode as epm
+from radar_mjx.datasets import rotations
 from radar_mjx.datasets.episode import writer as epw
 from radar_mjx.datasets import schemas as sc
 from radar_mjx.datasets.episode import (
@@ -391,6 +392,6 @@ def test_pose_quaternion_matches_matrix_for_all_branches():
                         np.diag([-1.0, -1, 1])[None], np.eye(3)[None]])
     ref = np.concatenate([q[:, [1, 2, 3, 0]], [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0],
                                               [0, 0, 0, 1]]])
-    got = epw._mat_to_quat_xyzw(R)
+    got = rotations.mat_to_quat_xyzw(R)
     sign = np.sign(np.sum(got * ref, axis=1, keepdims=True))
     np.testing.assert_allclose(got, sign * ref, atol=1e-12)

@@ -3,7 +3,8 @@
 `Carry` is the pytree the jitted tick takes and returns (a registered dataclass: array fields
 are children, so it jits, vmaps and shards like a dict did); `GroupState` is the host's view of
 one group between ticks (the carry, the physics, the FSM, the chunk records and the recordings
-in progress). `set_rows` updates a few worlds' rows of a carry leaf on the device.
+in progress). `set_rows` and `scatter_rows` update a few worlds' rows of a carry leaf on the
+device, so host routing never copies a whole carry leaf to the host and back.
 """
 
 from __future__ import annotations
@@ -81,18 +82,15 @@ class Carry:
 
 jax.tree_util.register_dataclass(Carry, data_fields=[f.name for f in dataclasses.fields(Carry)], meta_fields=[])
 
-# The [W] / [W, ...] subtask fields host routing rewrites for the worlds that begin a subtask.
-ROUTED_FIELDS = ("active", "begin", "exec_done", "ended", "settle", "hold", "nsub", "max_steps", "goal", "obj_id",
-                 "dest_id", "relevant", "homing", "home_lift")
-
-
 @dataclasses.dataclass
 class Pending:
-    """A recording in progress for one world (host): chunk range, subtask verdicts, replay."""
+    """A recording in progress for one world (host): chunk range, subtask verdicts, replay spans.
+
+    Its replay states are not copied per tick: they are the full physics states the group keeps
+    per chunk (GroupState.states), gathered once when the recording is stored."""
 
     kind: str                      # forward | reverse
     start_chunk: int
-    states: list                   # full physics state at each chunk boundary
     verdicts: list = dataclasses.field(default_factory=list)       # per subtask: (question, answer, verdict)
     truths: list = dataclasses.field(default_factory=list)         # per subtask held predicate
     texts: list = dataclasses.field(default_factory=list)
@@ -104,19 +102,24 @@ class Pending:
     plan_ref: list = dataclasses.field(default_factory=list)       # [K][3] object positions at plan start
 
 
+NO_CHUNK = np.iinfo(np.int64).max   # "no chunk" in GroupState's [W] chunk-index arrays
+
+
 @dataclasses.dataclass
 class GroupState:
     """Host state of one task group between ticks (W worlds).
 
     c: the device Carry; sim: the engine's physics state; fsm: FsmState [W]; chunk: ticks so far;
     chunks: chunk index -> that tick's records {sd [H, W, ns], ctrl [H, W, nu], target [H, W, 4, 4],
-    grip [H, W], points [W, P, 3] float16, ids [W, P] int16} (kept while a recording needs them);
-    boundary_state [W, nstate]: full physics state after the last tick; blow [W] bool: physics
-    failure seen this round; pending [W]: the recording in progress (or None); fwd_done: world ->
-    (finished forward, end chunk) parked until its reverse decides D or E; fwd_start_chunk: world
-    -> chunk its forward plan started at (anchor clouds); plans [W]: the world's plan; rejects,
-    fail_streak [W] int: consecutive rejected plans / failed forwards; fwd_ok, rev_ok: outcomes
-    of finished forwards / reverses; init_image: world -> camera image at plan start (VQA).
+    grip [H, W], points [W, P, 3] float16, ids [W, P] int16}; states: chunk index -> full physics
+    state [W, nstate] after that tick (replay records); both kept while a recording needs them.
+    blow [W] bool: physics failure seen this round; pending [W]: the recording in progress (or
+    None); fwd_done: world -> (finished forward, end chunk) parked until its reverse decides D or
+    E; fwd_start_chunk: world -> chunk its forward plan started at (anchor clouds); plans [W]: the
+    world's plan; rejects, fail_streak [W] int: consecutive rejected plan rounds / failed forwards;
+    fwd_ok, rev_ok: outcomes of finished forwards / reverses; init_image: world -> camera image at
+    plan start (VQA). The start chunks of the three recording maps are mirrored in [W] int64
+    arrays (NO_CHUNK where none), so that dropping old chunks is one vectorised min.
     """
 
     c: Carry
@@ -127,14 +130,55 @@ class GroupState:
     rejects: np.ndarray
     fail_streak: np.ndarray
     chunks: dict = dataclasses.field(default_factory=dict)
+    states: dict = dataclasses.field(default_factory=dict)
     chunk: int = 0
-    boundary_state: np.ndarray | None = None
     blow: np.ndarray | None = None
     fwd_done: dict = dataclasses.field(default_factory=dict)
     fwd_start_chunk: dict = dataclasses.field(default_factory=dict)
     fwd_ok: list = dataclasses.field(default_factory=list)
     rev_ok: list = dataclasses.field(default_factory=list)
     init_image: dict = dataclasses.field(default_factory=dict)
+    starts: np.ndarray | None = None        # [3, W] int64: pending, parked forward, forward plan start chunks
+
+    def __post_init__(self):
+        if self.starts is None:
+            self.starts = np.full((3, len(self.pending)), NO_CHUNK, np.int64)
+
+    def set_pending(self, wi: int, p: "Pending | None") -> None:
+        self.pending[wi] = p
+        self.starts[0, wi] = NO_CHUNK if p is None else p.start_chunk
+
+    def park_forward(self, wi: int, item) -> None:
+        """Park world wi's finished forward (Pending or None, end chunk) until its reverse ends."""
+        self.fwd_done[wi] = item
+        self.starts[1, wi] = NO_CHUNK if item[0] is None else item[0].start_chunk
+
+    def unpark_forward(self, wi: int):
+        self.starts[1, wi] = NO_CHUNK
+        return self.fwd_done.pop(wi, None)
+
+    def set_forward_start(self, wi: int, chunk: int | None) -> None:
+        if chunk is None:
+            self.fwd_start_chunk.pop(wi, None)
+            self.starts[2, wi] = NO_CHUNK
+        else:
+            self.fwd_start_chunk[wi] = chunk
+            self.starts[2, wi] = chunk
+
+    def drop_old_chunks(self) -> None:
+        """Forget chunk records no recording needs: below the lowest start chunk (and, for the
+        replay states, below the chunk before it: a recording's first state is the one before its
+        first chunk)."""
+        low = min(int(self.starts.min()), self.chunk)
+        for k in [k for k in self.chunks if k < low]:
+            del self.chunks[k]
+        for k in [k for k in self.states if k < low - 1]:
+            del self.states[k]
+
+    def replay_states(self, wi: int, p: "Pending", end_chunk: int) -> list:
+        """World wi's full physics states [nstate] at recording p's chunk boundaries: before its
+        first chunk, then after each chunk through end_chunk - 1."""
+        return [self.states[k][wi] for k in range(p.start_chunk - 1, end_chunk) if k in self.states]
 
 
 def where_worlds(mask: jax.Array, new, old):
@@ -153,4 +197,14 @@ def set_rows(a: jax.Array, rows: dict, key: str) -> jax.Array:
     n = 1 << (len(idx) - 1).bit_length()
     pad = np.concatenate([idx, np.full(n - len(idx), idx[0], np.int32)])
     vals = np.stack([np.asarray(rows[int(w)][key]) for w in pad]).astype(a.dtype)
+    return a.at[jnp.asarray(pad)].set(jnp.asarray(vals))
+
+
+def scatter_rows(a: jax.Array, idx: np.ndarray, vals: np.ndarray) -> jax.Array:
+    """a [W, ...] with rows idx [n] set to vals [n, ...] on the device (n padded to a power of two
+    with repeats of the first row, as set_rows does, so a run compiles at most log2(W) shapes)."""
+    n = 1 << (len(idx) - 1).bit_length()
+    pad = np.concatenate([idx, np.full(n - len(idx), idx[0], idx.dtype)]).astype(np.int32)
+    vals = np.asarray(vals, a.dtype)
+    vals = np.concatenate([vals, np.repeat(vals[:1], n - len(idx), 0)])
     return a.at[jnp.asarray(pad)].set(jnp.asarray(vals))

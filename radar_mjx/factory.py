@@ -5,10 +5,11 @@ then runs one host round over all groups:
 
     device (jit, all worlds of a group)            host
     -----------------------------------            ----
-    TaskGroup.tick: observe, begin/act,            chunk records -> per-group chunk buffer
+    TaskGroup.tick: observe, begin/act,            chunk records + physics state -> per-group buffers
     H x (IK, physics, hold/settle)                 worlds done -> ONE VQA round (all groups)
                                                    worlds in A -> ONE plan round (all groups)
-                                                   routing.route: fsm.transition -> D/E events,
+                                                   routing.route (only the worlds with an
+                                                   event): fsm.transition -> D/E events,
                                                    respawns, new subtasks
                                                    storage -> datasets.RunWriter (background)
 
@@ -147,11 +148,8 @@ class Factory:
                     key, k = jax.random.split(key)
                     s.c, s.sim, rec = g.tick(s.c, s.sim, k)
                     s.chunks[s.chunk] = rec
+                    s.states[s.chunk] = g.engine.full_state(s.sim)   # replay states: one array per tick
                     s.chunk += 1
-                    s.boundary_state = g.engine.full_state(s.sim)
-                    for wi, p in enumerate(s.pending):
-                        if p is not None:
-                            p.states.append(s.boundary_state[wi].copy())
                 self.control_steps += H
                 dt = time.perf_counter() - t0
                 if first:
@@ -259,7 +257,7 @@ class Factory:
         grip = np.concatenate([ch["grip"][:, wi] for ch in chunks])
         pts = np.stack([ch["points"][wi] for ch in chunks])
         ids = np.stack([ch["ids"][wi] for ch in chunks]).astype(np.int32)
-        states = [st for st in p.states if st is not None]
+        states = s.replay_states(wi, p, end_chunk)
         world = int(g.world_ids[wi])
         self.counts["stored"] += 1
         info, task, cfg = g.info, g.task, self.cfg

@@ -12,6 +12,12 @@
   6. new subtasks: the executor of those worlds is configured (demo retrieval, mask, timeout,
      homing before a forward that starts away from home, anchors for back-to-initial goals);
   7. chunk records no recording needs any more are dropped.
+
+Events, not sweeps: every step touches only the worlds an event names (a verdict, a plan, a
+storage or discard, a respawn, a subtask start), with numpy masks and index arrays; a group
+with no event this round skips straight to 7. The carry is updated on the device by scattering
+the rows of the worlds that begin a subtask (`carry.scatter_rows`); nothing of it travels to the
+host and back for the others.
 """
 
 from __future__ import annotations
@@ -24,7 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from radar_mjx import fsm as fsm_lib
-from radar_mjx.carry import PD, ROUTED_FIELDS, GroupState, Pending, set_rows, where_worlds
+from radar_mjx.carry import NO_CHUNK, PD, GroupState, Pending, scatter_rows, set_rows, where_worlds
 from radar_mjx.envs import predicates, scene as scene_lib
 from radar_mjx.envs.tasks import INITIAL
 from radar_mjx.policy.retarget import DemoContext
@@ -37,14 +43,20 @@ if TYPE_CHECKING:
 
 def route(fac: "Factory", g: TaskGroup, s: GroupState, verdicts, plans) -> None:
     """Apply one round's verdicts [(world row, VqaOutcome)] and plans [(world row, PlanOutcome)] to group g."""
+    if not verdicts and not plans and not s.blow.any():
+        # No event: the transition would change nothing (it moves a world only on a plan, a
+        # verdict or a blow-up) and no respawn rule can fire (their counters move only on those).
+        s.drop_old_chunks()
+        return
     w = g.w
-    c = s.c
     done = np.zeros(w, bool)
     ok = np.zeros(w, bool)
     got = np.zeros(w, bool)
-    truth = np.asarray(c.hold) >= predicates.HOLD_STEPS
-    nsub_now = np.asarray(c.nsub)
-    phase_v = np.asarray(s.fsm.phase)
+    if verdicts:
+        c = s.c
+        truth = np.asarray(c.hold) >= predicates.HOLD_STEPS
+        nsub_now = np.asarray(c.nsub)
+        phase_v = np.asarray(s.fsm.phase)
     for wi, v in verdicts:
         done[wi], ok[wi], got[wi] = True, v.verdict, v.received
         # Label quality: every subtask verdict against the held predicate, per task and phase.
@@ -88,18 +100,13 @@ def route(fac: "Factory", g: TaskGroup, s: GroupState, verdicts, plans) -> None:
     respawn = _respawn(fac, g, s, ev, phase)
     starts = np.nonzero(ev.new_subtask & ~respawn)[0]
     new_forward = _begin_subtasks(fac, g, s, starts, done, phase, phase_before)
-    # Remember where each world's forward plan started (for anchors) and drop old chunks.
+    # Remember where each world's forward plan started (for anchors).
     for wi in new_forward:
-        s.fwd_start_chunk[wi] = s.chunk
+        s.set_forward_start(wi, s.chunk)
     if new_forward and fac.planner.needs_images:   # VQA compares the final image with this one
         for wi, im in zip(new_forward, g.render(s.sim, np.array(new_forward)).rgb):
             s.init_image[int(wi)] = im
-    keep = [p.start_chunk for p in s.pending if p is not None]
-    keep += [p.start_chunk for p, _ in s.fwd_done.values()]
-    keep += list(s.fwd_start_chunk.values())
-    low = min(keep) if keep else s.chunk
-    for k in [k for k in s.chunks if k < low]:
-        del s.chunks[k]
+    s.drop_old_chunks()
 
 
 def _outcomes(fac, g, s, done, ok, got, phase_before, sub_before, nf, nr) -> None:
@@ -120,31 +127,31 @@ def _storage(fac, g, s, ev, phase, phase_before) -> None:
     """D / E storage and discards of this round's events; a finished forward is parked until its
     reverse decides D or E."""
     chunk_now = s.chunk
-    for wi in np.nonzero(ev.store_forward | ev.store_reverse | ev.discard_forward | (phase == fsm_lib.A_PLAN))[0]:
+    for wi in np.nonzero(ev.store_forward | ev.store_reverse | ev.discard_forward)[0]:
         p = s.pending[wi]
         if ev.store_forward[wi] and s.fwd_done.get(wi) is not None:
-            fp, end = s.fwd_done.pop(wi)
+            fp, end = s.unpark_forward(wi)
             fp.fsm_path += fsm_lib.path_end("forward", dual=bool(ev.store_reverse[wi]))
             fac.store(g, s, wi, (fp, end))
         if ev.store_reverse[wi] and p is not None and p.kind == "reverse":
             p.fsm_path += fsm_lib.path_end("reverse", dual=True)
             fac.store(g, s, wi, (p, chunk_now))
-            s.pending[wi] = None
+            s.set_pending(wi, None)
         if ev.single[wi]:
             fac.counts["E"] += 1
-            s.pending[wi] = None
+            s.set_pending(wi, None)
         if ev.dual[wi]:
             fac.counts["D"] += 1
         if ev.discard_forward[wi]:
             fac.counts["discarded_forward"] += 1
             fac.writer.discard("forward")
-            s.pending[wi] = None
-            s.fwd_done.pop(wi, None)
-        if phase[wi] == fsm_lib.A_PLAN:
-            s.fwd_start_chunk.pop(wi, None)
+            s.set_pending(wi, None)
+            s.unpark_forward(wi)
+    for wi in np.nonzero((phase == fsm_lib.A_PLAN) & (s.starts[2] != NO_CHUNK))[0]:   # back in A: no plan start
+        s.set_forward_start(wi, None)
     for wi in np.nonzero((phase_before == fsm_lib.B_FORWARD) & (phase == fsm_lib.C_REVERSE))[0]:
-        s.fwd_done[wi] = (s.pending[wi], chunk_now)
-        s.pending[wi] = None
+        s.park_forward(wi, (s.pending[wi], chunk_now))
+        s.set_pending(wi, None)
 
 
 def _respawn(fac, g, s, ev, phase) -> np.ndarray:
@@ -163,44 +170,42 @@ def _respawn(fac, g, s, ev, phase) -> np.ndarray:
 
 
 def _begin_subtasks(fac, g, s, starts, done, phase, phase_before) -> list:
-    """Configure the executor of the worlds `starts` for their next subtask; returns the worlds
-    that begin a forward plan (sub 0 of B)."""
+    """Configure the executor of the worlds `starts` for their next subtask (their carry rows are
+    scattered on the device); returns the worlds that begin a forward plan (sub 0 of B)."""
     c = s.c
+    if done.any():
+        c = c.replace(ended=c.ended & ~jnp.asarray(done))  # consumed verdicts
+    if not len(starts):
+        s.c = g.place(c)
+        return []
+    n = len(starts)
     sub = np.asarray(s.fsm.subtask)
     loop = np.asarray(s.fsm.loop)
-    upd = {k: np.asarray(getattr(c, k)).copy() for k in ROUTED_FIELDS}
-    upd["ended"] = upd["ended"] & ~done  # consumed verdicts
-    demo_rows, gnn_rows = {}, {}
-    ro = g._readout(c.sd) if len(starts) else None
-    q_now = np.asarray(c.q_cmd)
-    ee_now = np.asarray(ee_pose(ro)) if ro is not None else None
-    init_ro = c.init_ro
-    anchor_pts, anchor_ok = np.asarray(c.anchor_pts).copy(), np.asarray(c.anchor_ok).copy()
+    ro = g._readout(c.sd)
+    q_now = np.asarray(c.q_cmd)[starts]
+    ro_obj, init_obj = np.asarray(ro.obj_pos), np.asarray(c.init_ro.obj_pos)
     names = [o.name for o in g.task.objects]
-    new_forward = []
-    for wi in starts:
+    rel = np.zeros((n, g.k), np.int32)
+    obj_id, dest_id, goal, max_steps = (np.zeros(n, np.int64) for _ in range(4))
+    demo_rows, gnn_rows, homing_rows, new_forward = {}, {}, [], []
+    for j, wi in enumerate(starts):
         plan = s.plans[wi]
         steps = plan.forward if phase[wi] == fsm_lib.B_FORWARD else plan.reverse
         step = steps[int(sub[wi])]
         st = step.subtask
-        obj_id = names.index(st.obj) + 1
-        dest_id = 0 if st.dest in (INITIAL, "") else names.index(st.dest) + 1
-        goal = list(g.plan_steps).index(st) if st in g.plan_steps else 0
+        obj_id[j] = names.index(st.obj) + 1
+        dest_id[j] = 0 if st.dest in (INITIAL, "") else names.index(st.dest) + 1
+        goal[j] = list(g.plan_steps).index(st) if st in g.plan_steps else 0
         ranked = list(step.demo_ids) or [d.id for d in fac.library.retrieve(
-            st.skill, g.task.object(st.obj).kind, "initial" if dest_id == 0 else g.task.object(st.dest).kind,
+            st.skill, g.task.object(st.obj).kind, "initial" if dest_id[j] == 0 else g.task.object(st.dest).kind,
             k=8)]
         arr = fac.demo_arrays(ranked[0])
         demo_rows[wi] = arr
         if fac.gnn is not None:
             gnn_rows[wi] = fac.gnn_ctx(tuple(ranked[:fac.gnn.cfg.n_demos]))
-        rel = np.zeros(g.k, np.int32)
-        mask = list(step.mask) or [obj_id] + ([dest_id] if dest_id else [])
-        rel[:len(mask)] = mask
-        upd["relevant"][wi] = rel
-        upd["obj_id"][wi], upd["dest_id"][wi], upd["goal"][wi] = obj_id, dest_id, goal
-        upd["active"][wi], upd["begin"][wi], upd["exec_done"][wi] = True, True, False
-        upd["settle"][wi] = upd["hold"][wi] = upd["nsub"][wi] = 0
-        upd["max_steps"][wi] = int((arr["t"][-1] + SUBTASK_SLACK_S) / scene_lib.CTRL_DT_S)
+        mask = list(step.mask) or [int(obj_id[j])] + ([int(dest_id[j])] if dest_id[j] else [])
+        rel[j, :len(mask)] = mask
+        max_steps[j] = int((arr["t"][-1] + SUBTASK_SLACK_S) / scene_lib.CTRL_DT_S)
         kind = "forward" if phase[wi] == fsm_lib.B_FORWARD else "reverse"
         if int(sub[wi]) == 0:
             if kind == "forward":
@@ -209,48 +214,59 @@ def _begin_subtasks(fac, g, s, starts, done, phase, phase_before) -> list:
                 # first goes home: from a pose next to a just-released object the executor's
                 # first target can sweep the hand through it (loop forwards, CPU: 0.85 -> 1.00 on
                 # container_block, 0.84 -> 0.95 on container_laptop with homing).
-                if np.max(np.abs(q_now[wi] - np.asarray(scene_lib.Q_HOME))) > HOME_TOL_RAD:
-                    upd["homing"][wi] = HOME_STEPS
-                    upd["home_lift"][wi] = ee_now[wi]
-                    upd["home_lift"][wi, 2, 3] += HOME_LIFT_M
-                    upd["max_steps"][wi] += HOME_STEPS
-            ref = ro if kind == "forward" else init_ro      # 'back to initial' goals refer to the plan start
-            s.pending[wi] = Pending(kind=kind, start_chunk=s.chunk, states=[s.boundary_state[wi].copy()],
-                                    fsm_path=fsm_lib.path_begin(kind, from_plan=phase_before[wi] == fsm_lib.A_PLAN),
-                                    loop=int(loop[wi]), plan_ref=np.asarray(ref.obj_pos)[wi].tolist())
+                if np.max(np.abs(q_now[j] - np.asarray(scene_lib.Q_HOME))) > HOME_TOL_RAD:
+                    homing_rows.append(j)
+                    max_steps[j] += HOME_STEPS
+            ref = ro_obj if kind == "forward" else init_obj   # 'back to initial' goals refer to the plan start
+            s.set_pending(wi, Pending(kind=kind, start_chunk=s.chunk,
+                                      fsm_path=fsm_lib.path_begin(kind, from_plan=phase_before[wi] == fsm_lib.A_PLAN),
+                                      loop=int(loop[wi]), plan_ref=ref[wi].tolist()))
         p = s.pending[wi]
-        p.spans.append({"goal_index": int(goal), "skill": g.plan_steps[goal].skill, "obj": g.plan_steps[goal].obj,
-                        "dest": g.plan_steps[goal].dest, "start_step": (s.chunk - p.start_chunk) * H})
+        gs = g.plan_steps[int(goal[j])]
+        p.spans.append({"goal_index": int(goal[j]), "skill": gs.skill, "obj": gs.obj, "dest": gs.dest,
+                        "start_step": (s.chunk - p.start_chunk) * H})
         p.texts.append(step.text)
         p.skills.append(st.skill)
         p.relevant |= set(int(x) for x in mask)
-    if len(starts):
-        dem = c.demo
-        c = c.replace(demo=DemoContext(**{f.name: set_rows(getattr(dem, f.name), demo_rows, f.name)
-                                          for f in dataclasses.fields(DemoContext)}))
-        if gnn_rows:
-            rows = jnp.asarray(list(gnn_rows))
-            now = jnp.where(c.grip[rows] > 0.5, 1.0, -1.0)     # the gripper as it is commanded now
-            c = c.replace(gctx={k: set_rows(v, gnn_rows, k) for k, v in c.gctx.items()},
-                          ggrip=c.ggrip.at[rows].set(now))
-        if new_forward:
-            # Plan start: goals 'back to initial' refer to this state; anchors are the object clouds now.
-            nfw = np.zeros(g.w, bool)
-            nfw[new_forward] = True
-            init_ro = where_worlds(jnp.asarray(nfw), ro, init_ro)
-        # Anchors for back-to-initial steps: the object's cloud at plan start, from the chunk records.
-        for wi in starts:
-            if upd["dest_id"][wi] == 0:
-                cloud = _forward_start_cloud(s, wi)
-                if cloud is not None:
-                    pts, ids = cloud
-                    sel = np.nonzero(ids == upd["obj_id"][wi])[0][:PD]
-                    anchor_pts[wi] = 0
-                    anchor_ok[wi] = False
-                    anchor_pts[wi, :len(sel)] = pts[sel]
-                    anchor_ok[wi, :len(sel)] = True
-    c = c.replace(**{k: jnp.asarray(v) for k, v in upd.items()}, init_ro=init_ro,
-                  anchor_pts=jnp.asarray(anchor_pts), anchor_ok=jnp.asarray(anchor_ok))
+    zeros, ones = np.zeros(n, np.int64), np.ones(n, bool)
+    rows = {"relevant": rel, "obj_id": obj_id, "dest_id": dest_id, "goal": goal, "active": ones, "begin": ones,
+            "exec_done": ~ones, "settle": zeros, "hold": zeros, "nsub": zeros, "max_steps": max_steps}
+    c = c.replace(**{k: scatter_rows(getattr(c, k), starts, v) for k, v in rows.items()})
+    if homing_rows:
+        hs = np.asarray(homing_rows)
+        lift = np.asarray(ee_pose(ro))[starts[hs]].copy()
+        for j in range(len(hs)):
+            lift[j, 2, 3] += HOME_LIFT_M
+        c = c.replace(homing=scatter_rows(c.homing, starts[hs], np.full(len(hs), HOME_STEPS)),
+                      home_lift=scatter_rows(c.home_lift, starts[hs], lift))
+    dem = c.demo
+    c = c.replace(demo=DemoContext(**{f.name: set_rows(getattr(dem, f.name), demo_rows, f.name)
+                                      for f in dataclasses.fields(DemoContext)}))
+    if gnn_rows:
+        gr = jnp.asarray(list(gnn_rows))
+        now = jnp.where(c.grip[gr] > 0.5, 1.0, -1.0)     # the gripper as it is commanded now
+        c = c.replace(gctx={k: set_rows(v, gnn_rows, k) for k, v in c.gctx.items()},
+                      ggrip=c.ggrip.at[gr].set(now))
+    if new_forward:
+        # Plan start: goals 'back to initial' refer to this state; anchors are the object clouds now.
+        nfw = np.zeros(g.w, bool)
+        nfw[new_forward] = True
+        c = c.replace(init_ro=where_worlds(jnp.asarray(nfw), ro, c.init_ro))
+    # Anchors for back-to-initial steps: the object's cloud at plan start, from the chunk records.
+    a_rows, a_pts, a_ok = [], [], []
+    for j in np.nonzero(dest_id == 0)[0]:
+        cloud = _forward_start_cloud(s, starts[j])
+        if cloud is not None:
+            pts, ids = cloud
+            sel = np.nonzero(ids == obj_id[j])[0][:PD]
+            a_rows.append(starts[j])
+            a_pts.append(np.zeros((PD, 3), np.float32))
+            a_pts[-1][:len(sel)] = pts[sel]
+            a_ok.append(np.arange(PD) < len(sel))
+    if a_rows:
+        a_rows = np.asarray(a_rows)
+        c = c.replace(anchor_pts=scatter_rows(c.anchor_pts, a_rows, np.stack(a_pts)),
+                      anchor_ok=scatter_rows(c.anchor_ok, a_rows, np.stack(a_ok)))
     s.c = g.place(c)
     return new_forward
 

@@ -1,9 +1,10 @@
-"""factory.set_rows: per-world rows of the device-side executor context replaced in place."""
+"""carry.set_rows / carry.scatter_rows: per-world rows of device-side carry leaves replaced in place;
+carry.GroupState: chunk records kept exactly as long as a recording needs them."""
 
 import jax.numpy as jnp
 import numpy as np
 
-from radar_mjx.carry import set_rows
+from radar_mjx.carry import GroupState, Pending, scatter_rows, set_rows
 
 
 def test_set_rows_replaces_exactly_the_given_rows():
@@ -19,3 +20,26 @@ def test_set_rows_casts_to_the_array_dtype():
     a = jnp.zeros((3, 4), bool)
     out = np.asarray(set_rows(a, {0: {"ok": np.array([1, 0, 1, 0])}}, "ok"))
     assert out.dtype == bool and out[0].tolist() == [True, False, True, False] and not out[1:].any()
+
+
+def test_scatter_rows_sets_only_the_given_rows_in_the_array_dtype():
+    """3 rows (padded to 4 with a repeat of the first) land where idx says, cast to int32; others keep theirs."""
+    a = jnp.arange(6, dtype=jnp.int32) * 10
+    out = np.asarray(scatter_rows(a, np.array([4, 0, 2]), np.array([7, 8, 9], np.int64)))
+    assert out.dtype == np.int32 and out.tolist() == [8, 10, 9, 30, 7, 50]
+
+
+def test_group_state_drops_chunks_no_recording_needs():
+    """Chunk records below the lowest start chunk go; replay states stay from the chunk before it."""
+    s = GroupState(c=None, sim=None, fsm=None, pending=[None] * 3, plans=[None] * 3, rejects=np.zeros(3, int),
+                   fail_streak=np.zeros(3, int))
+    for k in range(6):
+        s.chunks[k], s.states[k] = {"k": k}, np.full((3, 2), float(k))
+    s.chunk = 6
+    s.set_pending(1, Pending(kind="forward", start_chunk=3))
+    s.drop_old_chunks()
+    assert sorted(s.chunks) == [3, 4, 5] and sorted(s.states) == [2, 3, 4, 5]
+    assert [st[0] for st in s.replay_states(1, s.pending[1], 6)] == [2.0, 3.0, 4.0, 5.0]
+    s.set_pending(1, None)
+    s.drop_old_chunks()
+    assert s.chunks == {} and sorted(s.states) == [5]

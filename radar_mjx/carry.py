@@ -200,11 +200,32 @@ def set_rows(a: jax.Array, rows: dict, key: str) -> jax.Array:
     return a.at[jnp.asarray(pad)].set(jnp.asarray(vals))
 
 
+def _pad_rows(idx: np.ndarray) -> np.ndarray:
+    """idx [n] padded to a power of two with repeats of its first entry (duplicates write the same row)."""
+    n = 1 << (len(idx) - 1).bit_length()
+    return np.concatenate([idx, np.full(n - len(idx), idx[0], idx.dtype)]).astype(np.int32)
+
+
+def _pad_vals(vals: np.ndarray, n: int) -> np.ndarray:
+    return np.concatenate([vals, np.repeat(vals[:1], n - len(vals), 0)])
+
+
 def scatter_rows(a: jax.Array, idx: np.ndarray, vals: np.ndarray) -> jax.Array:
     """a [W, ...] with rows idx [n] set to vals [n, ...] on the device (n padded to a power of two
     with repeats of the first row, as set_rows does, so a run compiles at most log2(W) shapes)."""
-    n = 1 << (len(idx) - 1).bit_length()
-    pad = np.concatenate([idx, np.full(n - len(idx), idx[0], idx.dtype)]).astype(np.int32)
-    vals = np.asarray(vals, a.dtype)
-    vals = np.concatenate([vals, np.repeat(vals[:1], n - len(idx), 0)])
-    return a.at[jnp.asarray(pad)].set(jnp.asarray(vals))
+    pad = _pad_rows(idx)
+    return a.at[jnp.asarray(pad)].set(jnp.asarray(_pad_vals(np.asarray(vals, a.dtype), len(pad))))
+
+
+@jax.jit
+def _scatter_fields(leaves: dict, idx: jax.Array, vals: dict) -> dict:
+    return {k: leaves[k].at[idx].set(vals[k]) for k in leaves}
+
+
+def scatter_fields(c: Carry, idx: np.ndarray, **vals: np.ndarray) -> Carry:
+    """c with rows idx [n] of each named [W, ...] field set to vals[name] [n, ...] (cast to the
+    field's dtype), all in one jitted scatter: one compile per padded row count, not per field."""
+    pad = _pad_rows(idx)
+    leaves = {k: getattr(c, k) for k in vals}
+    padded = {k: jnp.asarray(_pad_vals(np.asarray(v, leaves[k].dtype), len(pad))) for k, v in vals.items()}
+    return c.replace(**_scatter_fields(leaves, jnp.asarray(pad), padded))

@@ -16,7 +16,7 @@
 Events, not sweeps: every step touches only the worlds an event names (a verdict, a plan, a
 storage or discard, a respawn, a subtask start), with numpy masks and index arrays; a group
 with no event this round skips straight to 7. The carry is updated on the device by scattering
-the rows of the worlds that begin a subtask (`carry.scatter_rows`); nothing of it travels to the
+the rows of the worlds that begin a subtask (`carry.scatter_fields`, one jitted scatter); nothing of it travels to the
 host and back for the others.
 """
 
@@ -30,7 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from radar_mjx import fsm as fsm_lib
-from radar_mjx.carry import NO_CHUNK, PD, GroupState, Pending, scatter_rows, set_rows, where_worlds
+from radar_mjx.carry import NO_CHUNK, PD, GroupState, Pending, scatter_fields, set_rows, where_worlds
 from radar_mjx.envs import predicates, scene as scene_lib
 from radar_mjx.envs.tasks import INITIAL
 from radar_mjx.policy.retarget import DemoContext
@@ -231,14 +231,13 @@ def _begin_subtasks(fac, g, s, starts, done, phase, phase_before) -> list:
     zeros, ones = np.zeros(n, np.int64), np.ones(n, bool)
     rows = {"relevant": rel, "obj_id": obj_id, "dest_id": dest_id, "goal": goal, "active": ones, "begin": ones,
             "exec_done": ~ones, "settle": zeros, "hold": zeros, "nsub": zeros, "max_steps": max_steps}
-    c = c.replace(**{k: scatter_rows(getattr(c, k), starts, v) for k, v in rows.items()})
+    c = scatter_fields(c, starts, **rows)
     if homing_rows:
         hs = np.asarray(homing_rows)
         lift = np.asarray(ee_pose(ro))[starts[hs]].copy()
         for j in range(len(hs)):
             lift[j, 2, 3] += HOME_LIFT_M
-        c = c.replace(homing=scatter_rows(c.homing, starts[hs], np.full(len(hs), HOME_STEPS)),
-                      home_lift=scatter_rows(c.home_lift, starts[hs], lift))
+        c = scatter_fields(c, starts[hs], homing=np.full(len(hs), HOME_STEPS), home_lift=lift)
     dem = c.demo
     c = c.replace(demo=DemoContext(**{f.name: set_rows(getattr(dem, f.name), demo_rows, f.name)
                                       for f in dataclasses.fields(DemoContext)}))
@@ -265,8 +264,7 @@ def _begin_subtasks(fac, g, s, starts, done, phase, phase_before) -> list:
             a_ok.append(np.arange(PD) < len(sel))
     if a_rows:
         a_rows = np.asarray(a_rows)
-        c = c.replace(anchor_pts=scatter_rows(c.anchor_pts, a_rows, np.stack(a_pts)),
-                      anchor_ok=scatter_rows(c.anchor_ok, a_rows, np.stack(a_ok)))
+        c = scatter_fields(c, a_rows, anchor_pts=np.stack(a_pts), anchor_ok=np.stack(a_ok))
     s.c = g.place(c)
     return new_forward
 

@@ -26,6 +26,8 @@ import shutil
 import numpy as np
 
 from .episode import Episode, EpisodeFormatError, inspect_episode, read_episode
+from .files import write_json_atomic
+from .rotations import quat_to_mat
 from .waypoints import extract_waypoints
 
 INDEX = "index.json"
@@ -196,22 +198,10 @@ class Library:
     def _write_index(self) -> None:
         os.makedirs(self.root, exist_ok=True)
         rows = [dataclasses.asdict(d) for d in sorted(self._demos.values(), key=lambda d: d.id)]
-        path = os.path.join(self.root, INDEX)
-        with open(path + ".tmp", "w") as f:
-            json.dump({"version": VERSION, "demos": rows}, f, indent=1)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(path + ".tmp", path)
+        write_json_atomic(os.path.join(self.root, INDEX), {"version": VERSION, "demos": rows})
 
 
 # --- demo -> waypoint arrays (both executors consume these) -------------------------------
-
-def _quat_to_mat(q: np.ndarray) -> np.ndarray:
-    w, x, y, z = q
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
-
 
 def _object_cloud(ep: Episode, step_i: int, obj_id: int, n: int, rng: np.random.Generator):
     pts, ids = ep.points[step_i].astype(np.float32), ep.point_ids[step_i]
@@ -249,7 +239,7 @@ def demo_waypoints(ep: Episode, L: int = 16, points_per_object: int = 128, seed:
         j0 = 0
         p0, q0 = ep.body_pos[ep.points_step[j0], b], ep.body_quat[ep.points_step[j0], b]
         pa, qa = np.asarray(ep.meta["anchor"]["pos"]), np.asarray(ep.meta["anchor"]["quat"])
-        R = _quat_to_mat(qa) @ _quat_to_mat(q0).T
+        R = quat_to_mat(qa) @ quat_to_mat(q0).T
         pts, ok = _object_cloud(ep, j0, sub["obj_id"], points_per_object, rng)
         moved = ((pts - p0) @ R.T + pa).astype(np.float32)
         dest = [(moved, ok)] * L

@@ -15,7 +15,7 @@ differs is counted as `mismatched` and the committed file is kept.
 
 from __future__ import annotations
 
-from radar_mjx.factory import FactoryConfig as GenerateConfig
+from radar_mjx.config import FactoryConfig as GenerateConfig
 
 
 def _probe_vlm(cfg: GenerateConfig) -> None:
@@ -32,14 +32,15 @@ def _probe_vlm(cfg: GenerateConfig) -> None:
 def run(cfg: GenerateConfig) -> dict:
     import sys
 
-    from radar_mjx import ledger
-    from radar_mjx.factory import Factory, prepare_run_dir, resume_config
+    from radar_mjx.datasets import ledger
+    from radar_mjx.config import prepare_run_dir, resume_config
+    from radar_mjx.factory import Factory
 
     if cfg.resume:
         cfg = resume_config(cfg)
     if cfg.vlm == "openai":
         _probe_vlm(cfg)        # before the run folder exists: a dead server leaves nothing behind
-        from radar_mjx import headless
+        from radar_mjx.envs import headless
 
         headless.prefer_headless()   # the VLM sees rendered images
     run_dir = prepare_run_dir(cfg)

@@ -172,6 +172,8 @@ def run_executor(task: TaskSpec, *, worlds: int, seed: int = 0, mask: bool = Tru
             ro = predicates.readout(info, sd)
             if gnn is not None:
                 pts, ok_pts = gnn_context.fit_points(cloud.points, cloud.valid & (cloud.object_id != 0), gnn.cfg.n_points)
+                if anchor is not None:   # back to the initial place: the goal is the object's start cloud
+                    pts, ok_pts = gnn_context.add_anchor(pts, ok_pts, anchor[0], anchor[1], jnp.ones(worlds, bool))
                 targets, g_pm, dn = gnn.act(Observation(pts, ok_pts, _ee(ro), grip_now),
                                             jax.random.fold_in(key, 10 ** 6 + 1000 * si + call))
                 grip_now = g_pm[:, -1]

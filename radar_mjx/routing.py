@@ -33,6 +33,7 @@ from radar_mjx import fsm as fsm_lib
 from radar_mjx.carry import NO_CHUNK, PD, GroupState, Pending, scatter_fields, set_rows, where_worlds
 from radar_mjx.envs import predicates, scene as scene_lib
 from radar_mjx.envs.tasks import INITIAL
+from radar_mjx.policy import context as gnn_context
 from radar_mjx.policy.retarget import DemoContext
 from radar_mjx.task_group import (H, HOME_LIFT_M, HOME_STEPS, HOME_TOL_RAD, SUBTASK_SLACK_S, TaskGroup,
                                   ee_pose)
@@ -243,7 +244,7 @@ def _begin_subtasks(fac, g, s, starts, done, phase, phase_before) -> list:
                                       for f in dataclasses.fields(DemoContext)}))
     if gnn_rows:
         gr = jnp.asarray(list(gnn_rows))
-        now = jnp.where(c.grip[gr] > 0.5, 1.0, -1.0)     # the gripper as it is commanded now
+        now = gnn_context.grip_pm(c.grip[gr])         # the gripper as it is commanded now (hook grip kept)
         c = c.replace(gctx={k: set_rows(v, gnn_rows, k) for k, v in c.gctx.items()},
                       ggrip=c.ggrip.at[gr].set(now))
     if new_forward:

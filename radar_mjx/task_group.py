@@ -142,25 +142,21 @@ class TaskGroup:
         gnn = self.gnn
 
         def gnn_chunk_begin(c, params, full, seen, ee, key):
-            """The graph-diffusion policy: demo encodings re-cached where a subtask begins (one batched
-            encode, skipped when none does), then one denoised H-step action chunk per world."""
+            """The graph-diffusion policy: the demo encodings of the worlds that begin a subtask now (homing
+            over) re-cached, only those rows; the reset anchor added where the destination is the
+            object's initial place; then one denoised H-step action chunk per world."""
             gcfg = gnn.cfg
-
-            def recache(_):
-                new = jax.vmap(lambda ctx: gnn_exec.context_cache(params, ctx, gcfg))(c.gctx)
-                return jax.tree.map(lambda a, b: jnp.where(c.begin.reshape((-1,) + (1,) * (a.ndim - 1)), a, b),
-                                    new, c.gcache)
-
-            cache = jax.lax.cond(jnp.any(c.begin), recache, lambda _: c.gcache, None)
+            ready = c.homing == 0
+            cache = gnn_exec.recache_rows(params, c.gctx, c.begin & ready, c.gcache, gcfg, rows=16)
             pts, ok = gnn_context.fit_points(seen.points, seen.valid & (seen.object_id != 0), gcfg.n_points)
+            pts, ok = gnn_context.add_anchor(pts, ok, c.anchor_pts, c.anchor_ok, c.dest_id == 0)
             obs = {"points": pts, "valid": ok, "ee_pose": ee, "grip": c.ggrip}
             tg, g, done = jax.vmap(lambda ca, o, k: gnn_exec.act_world(params, ca, o, k, gcfg, num_steps=gnn.num_steps))(
                 cache, obs, jax.random.split(jax.random.fold_in(key, 1), w))
-            ready = c.homing == 0
             run = c.active & ~c.exec_done & ready
             c = c.replace(gcache=cache, ggrip=jnp.where(run, g[:, -1], c.ggrip), begin=c.begin & ~ready,
                      exec_done=c.exec_done | (run & done))
-            return c, tg, (g > 0).astype(jnp.float32), run, full
+            return c, tg, gnn_context.grip_cmd(g), run, full
 
         def chunk_begin(c, key, params=None):
             """Observation + executor begin/act at the start of a chunk -> (carry, targets, grips, cloud)."""

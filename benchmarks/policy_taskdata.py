@@ -72,36 +72,19 @@ def main(argv=None) -> int:
         return 2
 
     from radar_mjx import library_record as lr
-    from radar_mjx.envs import observation, runner, scene as scene_lib, tasks
     from radar_mjx.policy import config, demos
 
     t0 = time.time()
     want = set(args.tasks.split(",")) if args.tasks else None
     rcfg = lr.RecordConfig(root="", demos_per_variant=args.worlds, seed=args.seed)
-    eps, counts, cache = [], {}, {}
-    for tid, plan_name, si in lr.SOURCES:
-        if want and tid not in want:
-            continue
-        task = tasks.get_task(tid)
-        if tid not in cache:
-            t = time.time()
-            cache[tid] = runner.run_experts(task, worlds=args.worlds, seed=args.seed, engine="cpu", record=True)
-            print(f"experts {tid}: {time.time() - t:.1f} s", file=sys.stderr, flush=True)
-        res = cache[tid]
-        m, info, xml = scene_lib.build_scene(task.objects)
-        spec = observation.CloudSpec.from_model(m, info.object_bodies(), samples_per_object=1024, seed=0)
-        rec = res.recordings[plan_name].stacked()
-        ok = res.forward_subtasks if plan_name == "forward" else res.reverse_subtasks
-        init_sd = res.recordings["forward"].stacked()["sensordata"][0]
-        n = 0
-        for w in range(args.worlds):
-            if not ok[w, si]:
-                continue
-            ep = lr._demo(task, info, spec, xml, rec, plan_name, si, w, args.seed, rcfg, init_sd)
-            if ep is not None:
-                eps.append(ep)
-                n += 1
-        counts[f"{tid}/{plan_name}{si}"] = n
+    eps, counts = [], {}
+    sources = [src for src in lr.SOURCES if not want or src[0] in want]
+    for tid, plan_name, si in sources:
+        counts[f"{tid}/{plan_name}{si}"] = 0
+    log = lambda msg: print(msg, file=sys.stderr, flush=True)   # noqa: E731
+    for tid, plan_name, si, _, ep in lr.expert_subtask_demos(rcfg, sources, log=log):
+        eps.append(ep)
+        counts[f"{tid}/{plan_name}{si}"] += 1
     if not eps:
         print("policy_taskdata: no successful expert subtask", file=sys.stderr)
         return 1

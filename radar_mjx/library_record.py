@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import time
 
 import jax
 import jax.numpy as jnp
@@ -88,17 +89,19 @@ def _demo(task, info, spec, xml, rec, plan_name, si, w, seed, cfg, init_sd) -> E
         scene_xml=xml, decimals=DECIMALS)
 
 
-def record_library(cfg: RecordConfig, sources=SOURCES, log=print) -> dict:
-    """Record demos for every source variant into `cfg.root`; returns counts."""
-    lib = Library.load(cfg.root)
-    os.makedirs(os.path.join(cfg.root, "demos"), exist_ok=True)
-    done = {}
+def expert_subtask_demos(cfg: RecordConfig, sources=SOURCES, log=None):
+    """Yield (task id, plan name, subtask index, world, Episode) for every source subtask that the scripted
+    experts solved: cpu engine, `cfg.demos_per_variant` worlds from `cfg.seed`, the experts run once
+    per task. `log(str)`, if given, hears the expert run times."""
     cache = {}
     for tid, plan_name, si in sources:
         task = tasks.get_task(tid)
         if tid not in cache:
-            res = runner.run_experts(task, worlds=cfg.demos_per_variant, seed=cfg.seed, engine="cpu", record=True)
-            cache[tid] = res
+            t0 = time.perf_counter()
+            cache[tid] = runner.run_experts(task, worlds=cfg.demos_per_variant, seed=cfg.seed, engine="cpu",
+                                            record=True)
+            if log is not None:
+                log(f"experts {tid}: {time.perf_counter() - t0:.1f} s")
         res = cache[tid]
         m, info, xml = scene_lib.build_scene(task.objects)
         spec = observation.CloudSpec.from_model(m, info.object_bodies(), samples_per_object=1024, seed=0)
@@ -106,14 +109,23 @@ def record_library(cfg: RecordConfig, sources=SOURCES, log=print) -> dict:
         ok = res.forward_subtasks if plan_name == "forward" else res.reverse_subtasks
         init_sd = res.recordings["forward"].stacked()["sensordata"][0]
         for w in range(cfg.demos_per_variant):
-            if not ok[w, si]:
-                continue
-            ep = _demo(task, info, spec, xml, rec, plan_name, si, w, cfg.seed, cfg, init_sd)
-            sub = ep.meta["subtask"]
-            demo_id = f"{sub['skill']}-{tid}-{plan_name}{si}-s{cfg.seed}w{w}"
-            tmp = os.path.join(cfg.root, "demos", demo_id + ".mcap")
-            write_episode(tmp, ep)
-            lib.add(tmp, demo_id, overwrite=True)
-            done[demo_id] = ep.num_steps
-            log(f"recorded {demo_id}: {ep.num_steps} steps, {os.path.getsize(tmp) / 1024:.0f} KiB")
+            if ok[w, si]:
+                ep = _demo(task, info, spec, xml, rec, plan_name, si, w, cfg.seed, cfg, init_sd)
+                if ep is not None:
+                    yield tid, plan_name, si, w, ep
+
+
+def record_library(cfg: RecordConfig, sources=SOURCES, log=print) -> dict:
+    """Record demos for every source variant into `cfg.root`; returns counts."""
+    lib = Library.load(cfg.root)
+    os.makedirs(os.path.join(cfg.root, "demos"), exist_ok=True)
+    done = {}
+    for tid, plan_name, si, w, ep in expert_subtask_demos(cfg, sources):
+        sub = ep.meta["subtask"]
+        demo_id = f"{sub['skill']}-{tid}-{plan_name}{si}-s{cfg.seed}w{w}"
+        tmp = os.path.join(cfg.root, "demos", demo_id + ".mcap")
+        write_episode(tmp, ep)
+        lib.add(tmp, demo_id, overwrite=True)
+        done[demo_id] = ep.num_steps
+        log(f"recorded {demo_id}: {ep.num_steps} steps, {os.path.getsize(tmp) / 1024:.0f} KiB")
     return {"root": cfg.root, "demos": len(done), "library_size": len(lib)}

@@ -3,7 +3,7 @@
 `Carry` is the pytree the jitted tick takes and returns (a registered dataclass: array fields
 are children, so it jits, vmaps and shards like a dict did); `GroupState` is the host's view of
 one group between ticks (the carry, the physics, the FSM, the chunk records and the recordings
-in progress). `set_rows` and `scatter_rows` update a few worlds' rows of a carry leaf on the
+in progress). `set_rows` and `scatter_fields` update a few worlds' rows of a carry leaf on the
 device, so host routing never copies a whole carry leaf to the host and back.
 """
 
@@ -210,22 +210,20 @@ def _pad_vals(vals: np.ndarray, n: int) -> np.ndarray:
     return np.concatenate([vals, np.repeat(vals[:1], n - len(vals), 0)])
 
 
-def scatter_rows(a: jax.Array, idx: np.ndarray, vals: np.ndarray) -> jax.Array:
-    """a [W, ...] with rows idx [n] set to vals [n, ...] on the device (n padded to a power of two
-    with repeats of the first row, as set_rows does, so a run compiles at most log2(W) shapes)."""
-    pad = _pad_rows(idx)
-    return a.at[jnp.asarray(pad)].set(jnp.asarray(_pad_vals(np.asarray(vals, a.dtype), len(pad))))
-
-
 @jax.jit
 def _scatter_fields(leaves: dict, idx: jax.Array, vals: dict) -> dict:
     return {k: leaves[k].at[idx].set(vals[k]) for k in leaves}
 
 
-def scatter_fields(c: Carry, idx: np.ndarray, **vals: np.ndarray) -> Carry:
-    """c with rows idx [n] of each named [W, ...] field set to vals[name] [n, ...] (cast to the
-    field's dtype), all in one jitted scatter: one compile per padded row count, not per field."""
+def scatter_leaves(leaves: dict, idx: np.ndarray, vals: dict) -> dict:
+    """{name: leaf [W, ...]} with rows idx [n] of each leaf set to vals[name] [n, ...] (cast to the
+    leaf's dtype), in one jitted scatter. n is padded to a power of two with repeats of the first
+    row (as set_rows does), so a run compiles at most log2(W) shapes, not one per field and count."""
     pad = _pad_rows(idx)
-    leaves = {k: getattr(c, k) for k in vals}
     padded = {k: jnp.asarray(_pad_vals(np.asarray(v, leaves[k].dtype), len(pad))) for k, v in vals.items()}
-    return c.replace(**_scatter_fields(leaves, jnp.asarray(pad), padded))
+    return _scatter_fields({k: leaves[k] for k in vals}, jnp.asarray(pad), padded)
+
+
+def scatter_fields(c: Carry, idx: np.ndarray, **vals: np.ndarray) -> Carry:
+    """c with rows idx [n] of the named [W, ...] fields set to vals (scatter_leaves on the device)."""
+    return c.replace(**scatter_leaves({k: getattr(c, k) for k in vals}, idx, vals))

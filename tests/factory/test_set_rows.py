@@ -1,10 +1,10 @@
-"""carry.set_rows / carry.scatter_rows: per-world rows of device-side carry leaves replaced in place;
+"""carry.set_rows / carry.scatter_leaves: per-world rows of device-side carry leaves replaced in place;
 carry.GroupState: chunk records kept exactly as long as a recording needs them."""
 
 import jax.numpy as jnp
 import numpy as np
 
-from radar_mjx.carry import GroupState, Pending, scatter_rows, set_rows
+from radar_mjx.carry import GroupState, Pending, scatter_leaves, set_rows
 
 
 def test_set_rows_replaces_exactly_the_given_rows():
@@ -22,11 +22,17 @@ def test_set_rows_casts_to_the_array_dtype():
     assert out.dtype == bool and out[0].tolist() == [True, False, True, False] and not out[1:].any()
 
 
-def test_scatter_rows_sets_only_the_given_rows_in_the_array_dtype():
-    """3 rows (padded to 4 with a repeat of the first) land where idx says, cast to int32; others keep theirs."""
-    a = jnp.arange(6, dtype=jnp.int32) * 10
-    out = np.asarray(scatter_rows(a, np.array([4, 0, 2]), np.array([7, 8, 9], np.int64)))
-    assert out.dtype == np.int32 and out.tolist() == [8, 10, 9, 30, 7, 50]
+def test_scatter_leaves_sets_only_the_given_rows_in_each_leaf_dtype():
+    """3 rows (padded to 4 with a repeat of the first) land where idx says in every named leaf, cast to
+    its dtype; other rows and unnamed leaves keep theirs."""
+    leaves = {"a": jnp.arange(6, dtype=jnp.int32) * 10, "b": jnp.zeros((6, 2), bool), "c": jnp.ones(6)}
+    out = scatter_leaves(leaves, np.array([4, 0, 2]), {"a": np.array([7, 8, 9], np.int64),
+                                                       "b": np.array([[1, 0], [0, 1], [1, 1]])})
+    assert sorted(out) == ["a", "b"]
+    a, b = np.asarray(out["a"]), np.asarray(out["b"])
+    assert a.dtype == np.int32 and a.tolist() == [8, 10, 9, 30, 7, 50]
+    assert b.dtype == bool and b.tolist() == [[False, True], [False, False], [True, True], [False, False],
+                                              [True, False], [False, False]]
 
 
 def test_group_state_drops_chunks_no_recording_needs():

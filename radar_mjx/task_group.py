@@ -215,11 +215,10 @@ class TaskGroup:
         self._readout = jax.jit(lambda sd: predicates.readout(info, sd))
 
         if self.engine_name == "mjx":
-            advance = self.engine._advance      # the engine's substep loop: vmap(fori_loop of mjx.step), ctrl held
-            nsub = jnp.int32(scene_lib.N_SUBSTEPS)
+            engine = self.engine              # MjxEngine.step is traceable: its substep loop, inlined here
 
             def physics(d, ctrl):
-                return advance(d, ctrl, nsub)
+                return engine.step(d, ctrl, scene_lib.N_SUBSTEPS)
 
             def fused(c, sim, key, params=None):
                 c, tg, gr, run, full = chunk_begin(c, key, params)

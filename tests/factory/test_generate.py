@@ -76,7 +76,7 @@ def test_existing_run_folder_is_refused(run_a, capsys):
 
 @pytest.mark.parametrize("args,msg", [(["--worlds", "0"], "--worlds must be a positive"),
                                       (["--task", "nope"], "unknown task"),
-                                      (["--episodes", "0", "--duration", "0"], "give a bound"),
+                                      (["--episodes", "0", "--duration-s", "0"], "give a bound"),
                                       (["--max-control-steps", "-1"], "must be >= 0")])
 def test_bad_flags_exit_2_and_write_nothing(tmp_path, capsys, args, msg):
     out = tmp_path / "never"
@@ -91,7 +91,7 @@ def test_sigint_leaves_manifest_consistent_with_files(tmp_path):
     (the default here; the in-thread path handles SIGINT in the main process only) gets it too."""
     out = str(tmp_path / "int")
     proc = subprocess.Popen([sys.executable, "-m", "radar_mjx.cli", "generate", "--worlds", "2", "--task",
-                             "container_block", "--episodes", "0", "--duration", "0", "--max-control-steps", "100000",
+                             "container_block", "--episodes", "0", "--duration-s", "0", "--max-control-steps", "100000",
                              "--no-progress",
                              "--writer-processes", "1", "--out", out],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)

@@ -17,7 +17,7 @@ def test_generate_runs_the_gnn_policy_in_the_loop(tmp_path, capsys):
     checkpoint.save_weights(weights, model.init(jax.random.PRNGKey(0), cfg), cfg, {"note": "untrained, tests only"})
     out = str(tmp_path / "run")
     rc = cli.main(["generate", "--worlds", "2", "--task", "push_block", "--executor", "gnn", "--gnn-weights",
-                   str(weights), "--episodes", "0", "--duration", "0", "--max-control-steps", "1000", "--no-progress", "--out", out])
+                   str(weights), "--episodes", "0", "--duration-s", "0", "--max-control-steps", "1000", "--no-progress", "--out", out])
     assert rc == 0
     with open(os.path.join(out, "summary.json")) as f:
         s = json.load(f)

@@ -17,7 +17,7 @@ def looped(tmp_path_factory):
     """2 worlds of container_block until each has looped B -> C -> B at least once."""
     out = str(tmp_path_factory.mktemp("loops") / "run")
     assert cli.main(["generate", "--worlds", "2", "--task", "container_block", "--episodes", "8",
-                     "--duration", "0", "--max-control-steps", "12000", "--no-progress", "--out", out]) == 0
+                     "--duration-s", "0", "--max-control-steps", "12000", "--no-progress", "--out", out]) == 0
     return out
 
 

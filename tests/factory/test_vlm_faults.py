@@ -28,7 +28,7 @@ MAX_STEPS = 20000    # a bound by work: a run that stops by itself ends far belo
 
 
 def _run(srv, out, episodes=0, extra=()):
-    rc = cli.main(["generate", *ARGS, "--vlm-url", srv.url, "--duration", "0", "--max-control-steps", str(MAX_STEPS),
+    rc = cli.main(["generate", *ARGS, "--vlm-url", srv.url, "--duration-s", "0", "--max-control-steps", str(MAX_STEPS),
                    "--episodes", str(episodes), *extra, "--out", out])
     with open(os.path.join(out, "summary.json")) as f:
         return rc, json.load(f)

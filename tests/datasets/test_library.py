@@ -1,13 +1,11 @@
 """The shipped affordance library, and refusal of bad demo files without harm to the rest."""
 
-import json
 import os
-import shutil
 
 import numpy as np
 import pytest
 
-from radar_mjx.datasets.library import DEFAULT_ROOT, Library, LibraryError, demo_waypoints
+from radar_mjx.datasets.library import Library, LibraryError, demo_waypoints
 
 NEEDED = {("pick_place", "container"), ("pick_place", "initial"), ("pick_place", "tray"), ("push", "target_pad"),
           ("push", "initial"), ("stack", "cube"), ("open_lid", ""), ("close_lid", "")}

@@ -1,7 +1,6 @@
 """Encoder processes of the factory's writer: they outlive neither their parent nor a Ctrl-C
 decision of the parent (the SIGINT side is in test_generate.py)."""
 
-import os
 import subprocess
 import sys
 import time

@@ -16,7 +16,6 @@ import dataclasses  # noqa: E402
 
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
-import pytest  # noqa: E402
 
 from radar_mjx.envs import objects as objs, predicates as P, scene, spawn, tasks  # noqa: E402
 from radar_mjx.envs.tasks import INITIAL, Subtask  # noqa: E402

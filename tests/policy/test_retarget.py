@@ -1,6 +1,5 @@
 """Retargeting: cloud registration recovers a known rigid transform; the executor maps waypoints."""
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 

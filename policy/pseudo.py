@@ -54,20 +54,16 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from radar_mjx.policy import geometry as geo, waypoints
 from radar_mjx.policy.config import IPConfig
+from radar_mjx.policy.programs import (BASE_KINDS, LID_KIND, N_TEMPLATES, RANDOM, Rand, n_steps, rotate_about, rotz,
+                                       sample_program, up_offset)
 
 # Virtual depth cameras [C, 3] m, world frame: the values of `radar_mjx.envs.observation.
 # DEFAULT_CAMERAS` (copied, since `policy` does not import the env package beyond its math).
 CAMERAS = ((1.3, 0.0, 0.9), (0.3, 0.9, 0.9), (0.3, -0.9, 0.9))
 
-N_TEMPLATES = 5
-# Mesh-bank kinds (meshes.KINDS indices) the lid template uses: bases and lids.
-BASE_KINDS = (7, 10, 11, 12)      # lidbox, container, tray, hingebox
-LID_KIND = 13                     # lid
-RANDOM = 5
 
 
 @dataclasses.dataclass(frozen=True)
@@ -145,264 +141,11 @@ def bank_to_device(bank: dict) -> dict:
 
 
 # ----------------------------------------------------------------------------------------------
-# Small helpers
-# ----------------------------------------------------------------------------------------------
-
-
-class _Rand:
-    """A block of uniforms and normals drawn with two PRNG calls, handed out in order.
-
-    Each `jax.random` call inlines a threefry hash into the HLO; drawing blocks keeps the
-    generator's program (and its compile time) small. The order of the draws is static.
-    """
-
-    def __init__(self, key: jax.Array, n_uniform: int = 48, n_normal: int = 16):
-        ku, kn = jax.random.split(key)
-        self._u = jax.random.uniform(ku, (n_uniform,))
-        self._z = jax.random.normal(kn, (n_normal,))
-        self._i = self._j = 0
-
-    def uniform(self, lo=0.0, hi=1.0, shape=()):
-        n = int(np.prod(shape))
-        if self._i + n > self._u.shape[0]:
-            raise ValueError("_Rand: out of uniforms; raise n_uniform")
-        v = self._u[self._i:self._i + n].reshape(shape)
-        self._i += n
-        return lo + (jnp.asarray(hi) - lo) * v
-
-    def normal(self, shape=()):
-        n = int(np.prod(shape))
-        if self._j + n > self._z.shape[0]:
-            raise ValueError("_Rand: out of normals; raise n_normal")
-        v = self._z[self._j:self._j + n].reshape(shape)
-        self._j += n
-        return v
-
-    def bernoulli(self, p=0.5, shape=()):
-        return self.uniform(shape=shape) < p
-
-    def randint(self, lo, hi, shape=()):
-        """Integers in [lo, hi) (hi may be traced)."""
-        v = jnp.floor(self.uniform(lo, hi, shape)).astype(jnp.int32)
-        return jnp.clip(v, lo, jnp.asarray(hi) - 1)
-
-    def unit(self):
-        v = self.normal((3,))
-        return v / jnp.maximum(jnp.linalg.norm(v), 1e-9)
-
-    def rotation(self, max_angle):
-        """Rotation about a uniform random axis by an angle uniform in [0, max_angle]."""
-        return geo.so3_exp(self.unit() * self.uniform(0.0, max_angle))
-
-
-def _pose(R, p):
-    return geo.make_pose(R, p)
-
-
-def _rotz(a):
-    c, s = jnp.cos(a), jnp.sin(a)
-    o, l = jnp.zeros_like(c), jnp.ones_like(c)
-    return jnp.stack([jnp.stack([c, -s, o], -1), jnp.stack([s, c, o], -1), jnp.stack([o, o, l], -1)], -2)
-
-
-def _rotate_about(T, point, axis, angle):
-    """Pose T [4, 4] rotated by `angle` about the line through `point` along unit `axis`."""
-    R = geo.so3_exp(axis * angle)
-    return _pose(R @ T[:3, :3], R @ (T[:3, 3] - point) + point)
-
-
-def _offset_local(T, d):
-    """T moved by d [3] expressed in its own frame."""
-    return _pose(T[:3, :3], T[:3, 3] + T[:3, :3] @ d)
-
-
-def _offset_world(T, d):
-    return _pose(T[:3, :3], T[:3, 3] + d)
-
-
-def _up(h):
-    return jnp.stack([jnp.zeros_like(h), jnp.zeros_like(h), h])
-
-
-def _n_steps(T0, T1, cfg: IPConfig):
-    d = jnp.linalg.norm(T1[:3, 3] - T0[:3, 3])
-    a = geo.rot_angle(T0[:3, :3].T @ T1[:3, :3])
-    n = jnp.maximum(jnp.ceil(d / cfg.trans_step_m - 1e-4), jnp.ceil(a / jnp.deg2rad(cfg.rot_step_deg) - 1e-4))
-    return jnp.maximum(n, 1).astype(jnp.int32)
-
-
-# ----------------------------------------------------------------------------------------------
-# Programs: K waypoints in object frames
-# ----------------------------------------------------------------------------------------------
-
-
-def _program(ref, poses, grips, push, n, g0, lid=False, lid0=0.0, hinge_p=None, hinge_a=None):
-    """A program dict: ref [K] slot per waypoint, pose [K, 4, 4] (in the slot's rest frame), grip
-    [K], push [K], n [] used waypoints, g0 [] start grip; lid [] (slot 1 is a lid hinged on slot
-    0's top: hinge point hinge_p [3] and axis hinge_a [3] in the lid's frame, opened lid0 [] rad
-    at the start)."""
-    z3 = jnp.zeros(3)
-    return {"ref": jnp.asarray(ref, jnp.int32), "pose": jnp.stack(poses), "grip": jnp.asarray(grips, jnp.float32),
-            "push": jnp.asarray(push, bool), "n": jnp.asarray(n, jnp.int32), "g0": jnp.asarray(g0, jnp.float32),
-            "lid": jnp.asarray(lid, bool), "lid0": jnp.asarray(lid0, jnp.float32),
-            "hinge_p": z3 if hinge_p is None else hinge_p, "hinge_a": z3 if hinge_a is None else hinge_a}
-
-
-def _pad(lst, K):
-    return lst + [lst[-1]] * (K - len(lst))
-
-
-def _grasp(r: _Rand, e):
-    """Top-down grasp pose in the object frame for extents e [3]; returns (pose, TCP height)."""
-    ex, ey, ez = e[0], e[1], e[2]
-    yaw = jnp.where(ex < ey, 0.0, jnp.pi / 2) + jnp.deg2rad(10.0) * r.normal()
-    yaw = yaw + jnp.pi * r.bernoulli()
-    xy = r.uniform(-0.2, 0.2, (2,)) * jnp.minimum(ex, ey) / 2
-    z = jnp.maximum(ez - r.uniform(0.01, 0.03), ez / 2)
-    return _pose(geo.top_down(yaw), jnp.stack([xy[0], xy[1], z])), z
-
-
-def _approach(r: _Rand, T, lo=0.06, hi=0.12):
-    return _offset_local(T, _up(-r.uniform(lo, hi)))
-
-
-def _tpl_grasp(r: _Rand, ext, K):
-    g, _ = _grasp(r, ext[0])
-    lift = _offset_world(g, _up(r.uniform(0.06, 0.15)))
-    poses = [_approach(r, g), g, lift]
-    return _program(_pad([0, 0, 0], K), _pad(poses, K), _pad([1.0, -1.0, -1.0], K), [False] * K, 3, 1.0)
-
-
-def _tpl_pick_place(r: _Rand, ext, K):
-    g, zg = _grasp(r, ext[0])
-    lift = _offset_world(g, _up(r.uniform(0.06, 0.15)))
-    e1 = ext[1]
-    yaw = r.uniform(-jnp.pi, jnp.pi)
-    on_top = r.bernoulli()
-    phi = r.uniform(-jnp.pi, jnp.pi)
-    r0 = 0.5 * jnp.linalg.norm(ext[0][:2])
-    r1 = 0.5 * jnp.linalg.norm(e1[:2])
-    side = (r0 + r1 + 0.02) * jnp.stack([jnp.cos(phi), jnp.sin(phi)])
-    xy = jnp.where(on_top, r.uniform(-0.01, 0.01, (2,)), side)
-    z = jnp.where(on_top, e1[2], 0.0) + zg + 0.005
-    place = _pose(geo.top_down(yaw), jnp.stack([xy[0], xy[1], z]))
-    pre = _offset_world(place, _up(r.uniform(0.05, 0.12)))
-    retreat = _approach(r, place)
-    poses = [_approach(r, g), g, lift, pre, place, retreat]
-    return _program(_pad([0, 0, 0, 1, 1, 1], K), _pad(poses, K), _pad([1.0, -1.0, -1.0, -1.0, 1.0, 1.0], K),
-                    [False] * K, 6, 1.0)
-
-
-def _tpl_push(r: _Rand, ext, K):
-    e = ext[0]
-    phi = r.uniform(-jnp.pi, jnp.pi)
-    d = jnp.stack([jnp.cos(phi), jnp.sin(phi), 0.0])
-    rd = jnp.abs(e[0] / 2 * d[0]) + jnp.abs(e[1] / 2 * d[1])
-    z = jnp.minimum(r.uniform(0.01, 0.03), 0.8 * e[2])
-    R = geo.top_down(phi - jnp.pi / 2)  # hand x along the push direction
-    contact = _pose(R, _up(z) - d * (rd + 0.005))
-    pre = _offset_world(contact, -d * r.uniform(0.02, 0.05))
-    high = _offset_world(pre, _up(r.uniform(0.05, 0.12)))
-    end = _offset_world(contact, d * r.uniform(0.05, 0.15))
-    retreat = _offset_world(end, _up(r.uniform(0.05, 0.1)))
-    g0 = jnp.where(r.bernoulli(), 1.0, -1.0)
-    poses = [high, pre, contact, end, retreat]
-    return _program(_pad([0] * 5, K), _pad(poses, K), _pad([-1.0] * 5, K),
-                    _pad([False, False, False, True, False], K), 5, g0)
-
-
-def _tpl_arc(r: _Rand, ext, K):
-    e = ext[0]
-    g, _ = _grasp(r, e)
-    vertical = r.bernoulli(0.4)
-    along_x = r.bernoulli()
-    sgn = jnp.where(r.bernoulli(), 1.0, -1.0)
-    zero = jnp.zeros_like(sgn)
-    # Horizontal hinge on the top edge at -sgn * half-extent, along x or y; vertical hinge at a corner.
-    hx = jnp.where(along_x, jnp.stack([zero, -sgn * e[1] / 2, e[2]]), jnp.stack([-sgn * e[0] / 2, zero, e[2]]))
-    ax_h = jnp.where(along_x, jnp.array([1.0, 0.0, 0.0]), jnp.array([0.0, 1.0, 0.0]))
-    hv = jnp.stack([-sgn * e[0] / 2, -e[1] / 2, zero])
-    point = jnp.where(vertical, hv, hx)
-    axis = jnp.where(vertical, jnp.array([0.0, 0.0, 1.0]), ax_h)
-    # Grasp near the edge opposite a horizontal hinge.
-    gp = jnp.where(along_x, jnp.stack([zero, sgn * 0.3 * e[1], zero]), jnp.stack([sgn * 0.3 * e[0], zero, zero]))
-    g = _offset_world(g, jnp.where(vertical, jnp.zeros(3), gp))
-    theta = jnp.deg2rad(jnp.where(vertical, r.uniform(30.0, 100.0), r.uniform(30.0, 80.0)))
-    # Horizontal hinges lift the far edge: sign such that the grasp point goes up.
-    up = jnp.cross(axis, g[:3, 3] - point)[2]
-    theta = jnp.where(vertical, theta * jnp.where(r.bernoulli(), 1.0, -1.0), theta * jnp.where(up >= 0, 1.0, -1.0))
-    arcs = [_rotate_about(g, point, axis, theta * f) for f in (1 / 3, 2 / 3, 1.0)]
-    retreat = _offset_world(arcs[-1], _up(r.uniform(0.05, 0.08)))
-    poses = [_approach(r, g), g] + arcs + [retreat]
-    return _program([0] * K, _pad(poses, K), _pad([1.0, -1.0, -1.0, -1.0, 1.0, 1.0], K), [False] * K, 6, 1.0)
-
-
-def _tpl_lid(r: _Rand, ext, K):
-    """Open or close a lid: slot 1 lies on slot 0's top, hinged along one of its top edges (x or
-    y); grasp near the far edge, three waypoints on the arc (40-100 deg), release, retreat up.
-    Closing starts with the lid open by the arc's angle and turns it back down."""
-    e = ext[1]
-    g, _ = _grasp(r, e)
-    along_x = r.bernoulli()
-    sgn = jnp.where(r.bernoulli(), 1.0, -1.0)
-    zero = jnp.zeros_like(sgn)
-    point = jnp.where(along_x, jnp.stack([zero, -sgn * e[1] / 2, zero]), jnp.stack([-sgn * e[0] / 2, zero, zero]))
-    axis = jnp.where(along_x, jnp.array([1.0, 0.0, 0.0]), jnp.array([0.0, 1.0, 0.0]))
-    gp = jnp.where(along_x, jnp.stack([zero, sgn * 0.35 * e[1], zero]), jnp.stack([sgn * 0.35 * e[0], zero, zero]))
-    g = _offset_world(g, gp)
-    theta = jnp.deg2rad(r.uniform(40.0, 100.0))
-    theta = theta * jnp.where(jnp.cross(axis, g[:3, 3] - point)[2] >= 0, 1.0, -1.0)  # the far edge goes up
-    close = r.bernoulli()
-    turn = jnp.where(close, -theta, theta)
-    arcs = [_rotate_about(g, point, axis, turn * f) for f in (1 / 3, 2 / 3, 1.0)]
-    retreat = _offset_world(arcs[-1], _up(r.uniform(0.05, 0.08)))
-    poses = [_approach(r, g), g] + arcs + [retreat]
-    return _program([1] * K, _pad(poses, K), _pad([1.0, -1.0, -1.0, -1.0, 1.0, 1.0], K), [False] * K, 6, 1.0,
-                    lid=True, lid0=jnp.where(close, theta, 0.0), hinge_p=point, hinge_a=axis)
-
-
-def _tpl_random(r: _Rand, bank, ids, n_present, K):
-    n = r.randint(2, K + 1)
-    obj = r.randint(0, n_present, (K,))
-    S = bank["points"].shape[1]
-    si = r.randint(0, S, (K,))
-    p = bank["points"][ids[obj], si]  # [K, 3] object frame
-    nrm = bank["normals"][ids[obj], si]
-    p = p + nrm * r.uniform(0.0, 0.05, (K, 1))
-    w = r.uniform(shape=(K, 1))
-    z = -(w * nrm + (1 - w) * jnp.array([0.0, 0.0, 1.0]))
-    z = jnp.where(jnp.linalg.norm(z, axis=-1, keepdims=True) < 1e-3, jnp.array([0.0, 0.0, -1.0]), z)
-    R = geo.frame_from_z(z, r.uniform(-jnp.pi, jnp.pi, (K,)))
-    poses = geo.make_pose(R, p)
-    g0 = jnp.where(r.bernoulli(), 1.0, -1.0)
-    grips = jnp.where(r.bernoulli(0.5, (K,)), 1.0, -1.0)
-    # Guarantee a toggle among the first n waypoints: flip waypoint k onward if there is none.
-    k = r.randint(0, n)
-    none = jnp.all(jnp.where(jnp.arange(K) < n, grips == g0, True))
-    grips = jnp.where(none & (jnp.arange(K) >= k), -g0, grips)
-    return _program(obj, list(poses), grips, jnp.zeros((K,), bool), n, g0)
-
-
-def sample_program(key, bank, ids, n_present, kind, pcfg: PseudoConfig):
-    """One waypoint program (dict of [K] arrays) of family `kind` (0..4) for objects ids [n_obj]."""
-    K = pcfg.max_waypoints
-    ext = bank["extents"][ids]
-    r = _Rand(key, n_uniform=160, n_normal=16)
-    progs = [_tpl_grasp(r, ext, K), _tpl_pick_place(r, ext, K), _tpl_push(r, ext, K),
-             _tpl_arc(r, ext, K), _tpl_lid(r, ext, K), _tpl_random(r, bank, ids, n_present, K)]
-    prog = jax.tree.map(lambda *xs: jnp.stack(xs)[kind], *progs)
-    # Hook grips: some template tasks close partially (the open_lid expert's 0.2 command).
-    partial = (kind < RANDOM) & r.bernoulli(pcfg.p_partial_grip)
-    prog["grip"] = jnp.where(partial & (prog["grip"] < 0), pcfg.partial_grip, prog["grip"])
-    return prog
-
-
-# ----------------------------------------------------------------------------------------------
 # Demos: placement, segments, dense states
 # ----------------------------------------------------------------------------------------------
 
 
-def _place_objects(r: _Rand, ext, pcfg: PseudoConfig, tries: int = 8):
+def _place_objects(r: Rand, ext, pcfg: PseudoConfig, tries: int = 8):
     """Object poses [n_obj, 4, 4] on the table, yaw random, avoiding overlaps (bounding circles)."""
     n = ext.shape[0]
     lo, hi = jnp.array(pcfg.workspace_lo), jnp.array(pcfg.workspace_hi)
@@ -417,13 +160,13 @@ def _place_objects(r: _Rand, ext, pcfg: PseudoConfig, tries: int = 8):
         pick = jnp.where(jnp.any(ok), jnp.argmax(ok), tries - 1)
         placed.append(cand[i, pick])
     xy = jnp.stack(placed)
-    return geo.make_pose(_rotz(yaw), jnp.concatenate([xy, jnp.zeros((n, 1))], -1))
+    return geo.make_pose(rotz(yaw), jnp.concatenate([xy, jnp.zeros((n, 1))], -1))
 
 
-def _start_pose(r: _Rand, pcfg: PseudoConfig):
+def _start_pose(r: Rand, pcfg: PseudoConfig):
     p = r.uniform(jnp.array(pcfg.start_lo), jnp.array(pcfg.start_hi), (3,))
     R = r.rotation(jnp.deg2rad(pcfg.start_tilt_deg)) @ geo.top_down(r.uniform(-jnp.pi, jnp.pi))
-    return _pose(R, p)
+    return geo.make_pose(R, p)
 
 
 def _surface_world(bank, ids, objs):
@@ -442,11 +185,11 @@ def make_demo(key, bank, ids, present, prog, cfg: IPConfig, pcfg: PseudoConfig) 
     """
     K = pcfg.max_waypoints
     ext = bank["extents"][ids]
-    r = _Rand(key, n_uniform=ids.shape[0] * 17 + 8, n_normal=6 * K + 8)
+    r = Rand(key, n_uniform=ids.shape[0] * 17 + 8, n_normal=6 * K + 8)
     objs = _place_objects(r, ext, pcfg)
     # A lid program: slot 1 sits on slot 0's top, turned open by lid0 about its hinge.
-    lid_pose = objs[0] @ geo.make_pose(jnp.eye(3), _up(ext[0][2]))
-    lid_pose = lid_pose @ _rotate_about(jnp.eye(4), prog["hinge_p"], prog["hinge_a"], prog["lid0"])
+    lid_pose = objs[0] @ geo.make_pose(jnp.eye(3), up_offset(ext[0][2]))
+    lid_pose = lid_pose @ rotate_about(jnp.eye(4), prog["hinge_p"], prog["hinge_a"], prog["lid0"])
     objs = jnp.where(prog["lid"] & (jnp.arange(ids.shape[0]) == 1)[:, None, None], lid_pose[None], objs)
     objs0 = objs
     rest = objs
@@ -465,7 +208,7 @@ def make_demo(key, bank, ids, present, prog, cfg: IPConfig, pcfg: PseudoConfig) 
         W = jnp.where(push, geo.make_pose(P[:3, :3], flat), W)  # pushes slide on the table: no turn, no lift
         a_move = jnp.where(push, ref, att)
         r_move = jnp.where(push, geo.pose_inv(P) @ objs[ref], rel)
-        seg_move = (P, W, jnp.where(valid, _n_steps(P, W, cfg), 0), g, a_move, r_move, objs)
+        seg_move = (P, W, jnp.where(valid, n_steps(P, W, cfg), 0), g, a_move, r_move, objs)
         objs = jnp.where((slots == a_move)[:, None, None] & valid, (W @ r_move)[None], objs)
         rest = jnp.where((slots == ref)[:, None, None] & push, objs, rest)
         # grip toggle at the waypoint: a close grabs the nearest object within the capture radius
@@ -500,7 +243,7 @@ def make_demo(key, bank, ids, present, prog, cfg: IPConfig, pcfg: PseudoConfig) 
     start_new = geo.interpolate(out["T1"][0], out["T0"][0], (n0_new / jnp.maximum(n0, 1)).astype(jnp.float32))
     start = jnp.where(excess > 0, start_new, start)
     out["T0"] = out["T0"].at[0].set(start)
-    out["n"] = out["n"].at[0].set(jnp.where(excess > 0, _n_steps(start, out["T1"][0], cfg), n0))
+    out["n"] = out["n"].at[0].set(jnp.where(excess > 0, n_steps(start, out["T1"][0], cfg), n0))
     need = 1 + jnp.sum(out["n"])
     # Still too long: shorten the grip holds (odd segments; a hold does not move) down to 5 steps.
     hold = (jnp.arange(2 * K) % 2 == 1) & (out["n"] > 0)
@@ -571,7 +314,7 @@ def sample_task(key, bank: dict, cfg: IPConfig, pcfg: PseudoConfig) -> dict:
     N, L, P, H, S = cfg.n_demos, cfg.n_waypoints, cfg.n_points, cfg.horizon, pcfg.samples_per_task
     n_obj = pcfg.n_objects
     k_task, k_prog, k_demo, k_ctx, k_live = jax.random.split(key, 5)
-    r = _Rand(k_task, n_uniform=n_obj + 4, n_normal=1)
+    r = Rand(k_task, n_uniform=n_obj + 4, n_normal=1)
     ids = r.randint(0, bank["points"].shape[0], (n_obj,))
     kind = jnp.where(r.uniform() < pcfg.p_template, r.randint(0, N_TEMPLATES), RANDOM)
     cdf = jnp.cumsum(jnp.asarray(pcfg.object_count_probs))
@@ -611,14 +354,14 @@ def sample_task(key, bank: dict, cfg: IPConfig, pcfg: PseudoConfig) -> dict:
     # Live samples.
     def live_one(key):
         k_r, k_c = jax.random.split(key)
-        r = _Rand(k_r, n_uniform=8, n_normal=6)
+        r = Rand(k_r, n_uniform=8, n_normal=6)
         t = r.randint(0, live["length"])
         T_t, g_t, objs, att, rel = state_at(live, t)
         recover = r.uniform() < pcfg.p_recover
         delta = geo.make_pose(r.rotation(jnp.deg2rad(pcfg.recover_max_deg)),
                               r.unit() * r.uniform(0.005, pcfg.recover_max_m))
         delta = jnp.where(recover, delta, jnp.eye(4))
-        n_r = jnp.where(recover, _n_steps(jnp.eye(4), delta, cfg), 0)
+        n_r = jnp.where(recover, n_steps(jnp.eye(4), delta, cfg), 0)
         T_cur = T_t @ delta
         slots = jnp.arange(objs.shape[0])
         objs = jnp.where((slots == att)[:, None, None], (T_cur @ rel)[None], objs)
@@ -662,7 +405,7 @@ def sample_occupancy(key, bank: dict, bank_q: dict, n_scenes: int, n_queries: in
     def one(key):
         k_r, k_c, k_q = jax.random.split(key, 3)
         n_obj = pcfg.n_objects
-        r = _Rand(k_r, n_uniform=n_obj * 19 + 8, n_normal=4)
+        r = Rand(k_r, n_uniform=n_obj * 19 + 8, n_normal=4)
         ids = r.randint(0, bank["points"].shape[0], (n_obj,))
         cdf = jnp.cumsum(jnp.asarray(pcfg.object_count_probs))
         n_present = 1 + jnp.sum(r.uniform() > cdf[:-1])

@@ -8,7 +8,7 @@ retargeting executor, and inference throughput.
 Parts:
   heldout      held-out pseudo-tasks (seeded, never trained on): translation cm and rotation deg
                per horizon step and grip accuracy, for three samplers and the "stay still"
-               baseline (train.make_eval, the same numbers the trainer logs).
+               baseline (train_steps.make_eval, the same numbers the trainer logs).
   closed_loop  each task's forward chain on --rollouts seeded worlds (cpu engine), the policy
                given cfg.n_demos library demos of each subtask's skill as context; with
                --compare-retarget the retargeting executor runs on the same seeds beside it.
@@ -35,12 +35,12 @@ PARTS = ("heldout", "closed_loop", "throughput")
 def heldout(params, cfg, *, tasks: int, samples: int, seed: int, num_steps: int) -> dict:
     import jax
 
-    from radar_mjx.policy import meshes, pseudo, train
+    from radar_mjx.policy import meshes, pseudo, train_steps
 
     bank = pseudo.bank_to_device(meshes.get(None))
     pcfg = pseudo.PseudoConfig(samples_per_task=samples)
-    batch = train._strip(pseudo.sample_batch(jax.random.PRNGKey(10 ** 6 + seed), bank, tasks, cfg, pcfg))
-    out = jax.device_get(train.make_eval(cfg, num_steps)(params, batch, jax.random.PRNGKey(2 * 10 ** 6 + seed)))
+    batch = train_steps.strip_batch(pseudo.sample_batch(jax.random.PRNGKey(10 ** 6 + seed), bank, tasks, cfg, pcfg))
+    out = jax.device_get(train_steps.make_eval(cfg, num_steps)(params, batch, jax.random.PRNGKey(2 * 10 ** 6 + seed)))
     return {n: {k: [round(float(x), 4) for x in v] for k, v in d.items()} for n, d in out.items()}
 
 

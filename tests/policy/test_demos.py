@@ -91,7 +91,7 @@ def test_compact_task_data_pads_to_the_model_and_mixes_with_pseudo_batches(tiny_
                                                                            tmp_path):
     """A demo set stored with fewer cloud points (compact task data) loads padded to the model's
     P with invalid slots, and its records concatenate with a pseudo batch into one finite loss."""
-    from radar_mjx.policy import train
+    from radar_mjx.policy import train_steps
 
     ds = _line_demo_set(tiny_cfg)
     small = dict(ds, points=ds["points"][:, :, :24], valid=ds["valid"][:, :, :24])
@@ -103,8 +103,8 @@ def test_compact_task_data_pads_to_the_model_and_mixes_with_pseudo_batches(tiny_
     real = demos.to_device(real_np)
     rb = demos.sample_batch(jax.random.PRNGKey(0), real, 2, tiny_cfg, samples_per_task=2)
     _, pb = tiny_batch
-    pb = train._strip(pb)
+    pb = train_steps.strip_batch(pb)
     mixed = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), pb, rb)
-    loss, aux = jax.jit(lambda b: train.policy_loss(tiny_params["policy"], tiny_params["encoder"], b,
+    loss, aux = jax.jit(lambda b: train_steps.policy_loss(tiny_params["policy"], tiny_params["encoder"], b,
                                                     jax.random.PRNGKey(1), tiny_cfg))(mixed)
     assert np.isfinite(float(loss)) and mixed["ok"].shape == (4,)

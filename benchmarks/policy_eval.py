@@ -9,9 +9,11 @@ Parts:
   heldout      held-out pseudo-tasks (seeded, never trained on): translation cm and rotation deg
                per horizon step and grip accuracy, for three samplers and the "stay still"
                baseline (train_steps.make_eval, the same numbers the trainer logs).
-  closed_loop  each task's forward chain on --rollouts seeded worlds (cpu engine), the policy
+  closed_loop  each task's forward chain on --rollouts seeded worlds (cpu engine), then its LIFO
+               reverse from where the forward left each world (--no-reverse skips it), the policy
                given cfg.n_demos library demos of each subtask's skill as context; with
                --compare-retarget the retargeting executor runs on the same seeds beside it.
+               Reverse success is over the worlds whose forward succeeded.
   throughput   world-calls/s at --worlds, float32 and bfloat16 (benchmarks/policy_throughput.py).
 
 Weights must exist: this script never evaluates a random initialisation as if it were trained
@@ -51,6 +53,7 @@ def main(argv=None) -> int:
     ap.add_argument("--tasks", default="all")
     ap.add_argument("--rollouts", type=int, default=100)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--no-reverse", action="store_true", help="forward plans only")
     ap.add_argument("--compare-retarget", action="store_true", help="also run the retargeting executor, same seeds")
     ap.add_argument("--heldout-tasks", type=int, default=32)
     ap.add_argument("--num-steps", type=int, default=4, help="denoising steps K")
@@ -101,17 +104,21 @@ def main(argv=None) -> int:
             ap.error(f"--tasks: unknown {unknown}")
         gnn = executor.GNNExecutor(params=params, cfg=cfg, num_steps=args.num_steps)
         rows = result.setdefault("closed_loop", [])
-        print(f"{'task':<18} {'gnn':>6} {'retarget':>9} {'wall s':>8}", flush=True)
+        rev = not args.no_reverse
+        fmt = lambda x: "" if x is None else f"{x:.2f}"  # noqa: E731
+        print(f"{'task':<18} {'gnn fwd':>8} {'gnn rev':>8} {'ret fwd':>8} {'ret rev':>8} {'wall s':>8}", flush=True)
         for tid in ids:
             t = tasks_lib.get_task(tid)
-            r = evaluate.run_executor(t, worlds=args.rollouts, seed=args.seed, library=lib, gnn=gnn)
+            r = evaluate.run_executor(t, worlds=args.rollouts, seed=args.seed, library=lib, gnn=gnn, reverse=rev)
             row = {"task": tid, "gnn": r.summary()}
             if args.compare_retarget:
-                row["retarget"] = evaluate.run_executor(t, worlds=args.rollouts, seed=args.seed, library=lib).summary()
+                row["retarget"] = evaluate.run_executor(t, worlds=args.rollouts, seed=args.seed, library=lib,
+                                                        reverse=rev).summary()
             rows.append(row)
-            rt = row.get("retarget", {}).get("forward_success")
-            print(f"{tid:<18} {row['gnn']['forward_success']:>6.2f} {'' if rt is None else f'{rt:.2f}':>9} "
-                  f"{r.wall_s:>8.1f}", flush=True)
+            rt = row.get("retarget", {})
+            print(f"{tid:<18} {fmt(row['gnn']['forward_success']):>8} {fmt(row['gnn'].get('reverse_success')):>8} "
+                  f"{fmt(rt.get('forward_success')):>8} {fmt(rt.get('reverse_success')):>8} {r.wall_s:>8.1f}",
+                  flush=True)
             write_json(args.out, result)
 
     if "throughput" in parts:

@@ -36,17 +36,27 @@ class EvalResult:
     executor: str
     mask: bool
     seed: int
-    forward: np.ndarray          # [W] bool
-    subtasks: np.ndarray         # [W, S] bool
+    forward: np.ndarray          # [W] bool: every forward subtask and the forward plan's final goals held
+    subtasks: np.ndarray         # [W, S] bool: forward subtasks
     demos: list
     wall_s: float
     trace: list = dataclasses.field(default_factory=list)   # (subtask, sensordata [W, ns]) per control step if record
+    reverse: np.ndarray | None = None           # [W] bool: the LIFO reverse, run after the forward (reverse=True)
+    reverse_subtasks: np.ndarray | None = None  # [W, S] bool
 
     def summary(self) -> dict:
-        return {"task": self.task, "executor": self.executor, "mask": self.mask, "seed": self.seed,
-                "rollouts": int(self.forward.size), "forward_success": round(float(self.forward.mean()), 4),
-                "subtask_success": self.subtasks.mean(0).round(4).tolist(), "demos": self.demos,
-                "wall_s": round(self.wall_s, 1)}
+        out = {"task": self.task, "executor": self.executor, "mask": self.mask, "seed": self.seed,
+               "rollouts": int(self.forward.size), "forward_success": round(float(self.forward.mean()), 4),
+               "subtask_success": self.subtasks.mean(0).round(4).tolist(), "demos": self.demos,
+               "wall_s": round(self.wall_s, 1)}
+        if self.reverse is not None:
+            # As in the factory (a reverse is attempted after a successful forward): the reverse rate is
+            # over the worlds whose forward succeeded; `reverse_success_all` also counts failed forwards.
+            n_fwd = int(self.forward.sum())
+            out["reverse_success"] = round(float(self.reverse[self.forward].mean()), 4) if n_fwd else None
+            out["reverse_success_all"] = round(float((self.reverse & self.forward).mean()), 4)
+            out["reverse_subtask_success"] = self.reverse_subtasks.mean(0).round(4).tolist()
+        return out
 
 
 def demo_context(lib: Library, demo_id: str, worlds: int, L: int = 16, mask: bool = True) -> DemoContext:
@@ -85,13 +95,14 @@ def _ee(ro) -> jax.Array:
 
 
 def run_executor(task: TaskSpec, *, worlds: int, seed: int = 0, mask: bool = True, library: Library | None = None,
-                 engine: str = "cpu", horizon: int = 8, demo_index: int = 0, plan: str = "forward",
+                 engine: str = "cpu", horizon: int = 8, demo_index: int = 0, reverse: bool = False,
                  record: bool = False, gnn: GNNExecutor | None = None,
                  max_calls: int | None = None) -> EvalResult:
-    """Run an executor on `worlds` seeded worlds of `task` (forward plan): the retargeting
-    executor, or the graph-diffusion policy when `gnn` is given (its context: cfg.n_demos library
-    demos of the subtask's skill; its horizon replaces `horizon`). max_calls caps the executor
-    calls per subtask (default: the demo's duration plus slack)."""
+    """Run an executor on `worlds` seeded worlds of `task`: the forward plan, then (reverse=True)
+    its LIFO reverse from wherever the forward left each world, back to the plan-start poses. The
+    executor is the retargeting one, or the graph-diffusion policy when `gnn` is given (its context:
+    cfg.n_demos library demos of the subtask's skill; its horizon replaces `horizon`). max_calls
+    caps the executor calls per subtask (default: the demo's duration plus slack)."""
     lib = library or Library.load()
     m, info, _ = scene_lib.build_scene(task.objects)
     eng = engines_lib.make_engine(engine, m, worlds)
@@ -126,11 +137,15 @@ def run_executor(task: TaskSpec, *, worlds: int, seed: int = 0, mask: bool = Tru
     # The objects' start clouds: anchors for back-to-initial subtasks.
     start_cloud = observe(sd, jax.random.fold_in(key, 7), all_ids)
     q_cmd = jnp.tile(jnp.asarray(scene_lib.Q_HOME), (worlds, 1))
-    steps_plan = task.forward if plan == "forward" else task.reverse
+    steps_plan = task.forward + (task.reverse if reverse else ())
+    n_fwd = len(task.forward)
     ok = np.zeros((worlds, len(steps_plan)), bool)
     demos = []
     trace = []
+    fwd = None
     for si, sub in enumerate(steps_plan):
+        if si == n_fwd:   # the forward is over: judge it before the reverse moves anything
+            fwd = _plan_ok(task, info, task.forward, ok[:, :n_fwd], sd, init_ro, eng, sim)
         demo_id = pick_demo(lib, task, sub, demo_index)
         demos.append(demo_id)
         ctx = demo_context(lib, demo_id, worlds, mask=mask)
@@ -200,8 +215,16 @@ def run_executor(task: TaskSpec, *, worlds: int, seed: int = 0, mask: bool = Tru
             sd = jnp.asarray(eng.sensordata(sim))
             counter = predicates.hold_update(counter, holds(predicates.readout(info, sd), init_ro))
         ok[:, si] = np.asarray(counter) >= predicates.HOLD_STEPS
-    final = np.asarray(predicates.plan_holds(task, info, steps_plan, predicates.readout(info, sd), init_ro))
-    finite = np.asarray(eng.is_finite(sim))
-    fwd = ok.all(1) & final & finite
-    return EvalResult(task=task.id, executor="gnn" if gnn is not None else "retarget", mask=mask, seed=seed, forward=fwd, subtasks=ok,
-                      demos=demos, wall_s=time.perf_counter() - t0, trace=trace)
+    if reverse:
+        rev = _plan_ok(task, info, task.reverse, ok[:, n_fwd:], sd, init_ro, eng, sim)
+    else:
+        fwd, rev = _plan_ok(task, info, task.forward, ok, sd, init_ro, eng, sim), None
+    return EvalResult(task=task.id, executor="gnn" if gnn is not None else "retarget", mask=mask, seed=seed,
+                      forward=fwd, subtasks=ok[:, :n_fwd], demos=demos, wall_s=time.perf_counter() - t0, trace=trace,
+                      reverse=rev, reverse_subtasks=ok[:, n_fwd:] if reverse else None)
+
+
+def _plan_ok(task: TaskSpec, info, plan: tuple[Subtask, ...], sub_ok: np.ndarray, sd, init_ro, eng, sim) -> np.ndarray:
+    """[W] bool: every subtask of `plan` held, its final goals hold now, and the world is finite."""
+    final = np.asarray(predicates.plan_holds(task, info, plan, predicates.readout(info, sd), init_ro))
+    return sub_ok.all(1) & final & np.asarray(eng.is_finite(sim))

@@ -62,3 +62,13 @@ def test_run_executor_drives_the_gnn_policy_closed_loop(lib, tiny_cfg, tiny_para
     assert np.isfinite(tg).all() and np.isfinite(np.stack([t[1] for t in steps])).all()
     gr = np.stack([t[3] for t in steps])
     assert np.all((gr >= 0.0) & (gr <= 1.0))                     # continuous commands in [0, 1]
+
+
+def test_run_executor_runs_the_lifo_reverse_after_the_forward(lib):
+    """close_box with the retargeting executor: the forward closes the lid, the reverse (open_lid,
+    judged against the plan-start readout) opens it again; the summary reports both rates."""
+    res = evaluate.run_executor(tasks.get_task("close_box"), worlds=1, seed=0, library=lib, reverse=True)
+    assert res.subtasks.shape == (1, 1) and res.reverse_subtasks.shape == (1, 1)
+    s = res.summary()
+    assert res.forward.all() and res.reverse.all(), s
+    assert s["reverse_success"] == 1.0 and s["demos"][1].startswith("open_lid")

@@ -60,6 +60,8 @@ def main(argv=None) -> int:
     ap.add_argument("--worlds", type=int, nargs="+", default=[1, 64, 1024, 4096], help="throughput world counts")
     ap.add_argument("--iters", type=int, default=10)
     ap.add_argument("--out", default="benchmarks/results/policy_eval.json")
+    ap.add_argument("--beside-weights", action="store_true",
+                    help="also write the record to <weights>.eval.json, the evidence `--executor auto` reads")
     args = ap.parse_args(argv)
     parts = [p.strip() for p in args.parts.split(",") if p.strip()]
     bad = [p for p in parts if p not in PARTS]
@@ -135,6 +137,11 @@ def main(argv=None) -> int:
                 print(f"throughput W={W} {dtype}: {r.get('world_calls_per_s', r.get('error'))} world-calls/s", flush=True)
                 write_json(args.out, result)
     print(f"wrote {args.out}")
+    if args.beside_weights:
+        from radar_mjx import executor_choice
+
+        write_json(executor_choice.eval_record_path(path), result)
+        print(f"wrote {executor_choice.eval_record_path(path)}")
     return 0
 
 

@@ -58,10 +58,12 @@ class FactoryConfig:
     gate: Literal["none", "ground-truth"] = "none"
     """`ground-truth`: refuse to store an episode whose held predicate contradicts the verdict."""
     executor: Literal["auto", "retarget", "gnn"] = "auto"
-    """Cerebellum: `retarget` (demo retargeting) or `gnn` (graph-diffusion policy); auto = retarget, the
-    measured best, until trained GNN weights beat it in benchmarks/policy_eval.py."""
+    """Cerebellum: `retarget` (demo retargeting) or `gnn` (graph-diffusion policy); `auto` = the policy
+    where its evaluation record shows it at least as good as retargeting on every task of the run and
+    fast enough on the engine, else retargeting (the rule: radar_mjx/executor_choice.py)."""
     gnn_weights: str = ""
-    """Weights npz for --executor gnn (default: the shipped policy/assets/ip_s.npz)."""
+    """Weights npz for --executor gnn / auto (default: the shipped policy/assets/ip_s.npz); auto reads
+    its evaluation record `<weights>.eval.json`."""
     devices: str = "1"
     """`all` or N: shard the world axis over that many local accelerators (jax.sharding, one mesh
     axis "worlds"); each task's worlds must split evenly over them. The same code runs on one device."""
@@ -128,8 +130,10 @@ class FactoryConfig:
             raise UsageError(f"--executor gnn: no policy weights at {self.gnn_weights_path()} (none ship in this "
                              "build yet); train them with `radar-mjx train-policy --ship`, pass --gnn-weights FILE, "
                              "or use --executor retarget")
-        if self.gnn_weights and self.executor != "gnn":
-            raise UsageError("--gnn-weights only applies to --executor gnn")
+        if self.gnn_weights and self.executor == "retarget":
+            raise UsageError("--gnn-weights only applies to --executor gnn or auto")
+        if self.gnn_weights and not os.path.exists(self.gnn_weights):
+            raise UsageError(f"--gnn-weights: no such file {self.gnn_weights}")
         if self.writer_processes < -1:
             raise UsageError(f"--writer-processes must be -1 (auto), 0 or a positive count, got {self.writer_processes}")
 
@@ -151,8 +155,13 @@ class FactoryConfig:
         cpus = os.cpu_count() or 1
         return min(8, max(1, cpus - 2)) if cpus >= 2 else 0
 
-    def executor_name(self) -> str:
-        return "retarget" if self.executor == "auto" else self.executor
+    def executor_choice(self, engine: str):
+        """The executor this run uses and why (`executor_choice.Choice`); `engine` is the resolved engine."""
+        from radar_mjx import executor_choice
+
+        if self.executor != "auto":
+            return executor_choice.Choice(self.executor, f"--executor {self.executor}")
+        return executor_choice.choose(self.gnn_weights_path(), self.task_ids(), engine)
 
     def gnn_weights_path(self) -> str:
         from radar_mjx.policy.executor import DEFAULT_WEIGHTS

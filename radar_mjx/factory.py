@@ -63,7 +63,8 @@ class Factory:
         ids = cfg.task_ids()
         n_dev = cfg.device_count()
         self.mesh = sharding.world_mesh(n_dev) if n_dev > 1 else None
-        self.executor_name = cfg.executor_name()
+        self.executor_choice = cfg.executor_choice(self.engine)
+        self.executor_name = self.executor_choice.executor
         self.gnn = gnn_exec.GNNExecutor.from_weights(cfg.gnn_weights_path()) if self.executor_name == "gnn" else None
         self.groups = [TaskGroup(tasks_lib.get_task(t), s, self.engine, cfg.seed, self.mesh, self.gnn)
                        for t, s in zip(ids, cfg.world_split())]
@@ -329,7 +330,8 @@ class Factory:
         steps = self.control_steps * self.cfg.worlds
         return {
             "run": self.run_dir, "worlds": self.cfg.worlds, "tasks": [g.task.id for g in self.groups],
-            "engine": self.engine, "vlm": self.cfg.vlm, "executor": self.executor_name, "seed": self.cfg.seed,
+            "engine": self.engine, "vlm": self.cfg.vlm, "executor": self.executor_name,
+            "executor_reason": self.executor_choice.reason, "seed": self.cfg.seed,
             "devices": [str(d) for d in (self.mesh.devices.flat if self.mesh is not None else jax.local_devices()[:1])],
             "episodes_stored": self.counts["stored"], "dual_storage_D": self.counts["D"],
             "single_storage_E": self.counts["E"], "discarded_forward": self.counts["discarded_forward"],

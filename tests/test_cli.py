@@ -91,6 +91,9 @@ def test_generate_executor_gnn_without_weights_exits_2(capsys, tmp_path):
                      "--gnn-weights", str(tmp_path / "none.npz"), "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert "none.npz" in err and "train-policy" in err and "retarget" in err and not out.exists()
+    assert cli.main(["generate", "--worlds", "2", "--task", "push_block", "--executor", "retarget",
+                     "--gnn-weights", "x.npz", "--out", str(out)]) == 2
+    assert "--executor gnn or auto" in capsys.readouterr().err and not out.exists()
     assert cli.main(["generate", "--worlds", "2", "--task", "push_block", "--gnn-weights", "x.npz",
                      "--out", str(out)]) == 2
-    assert "--executor gnn" in capsys.readouterr().err and not out.exists()
+    assert "--gnn-weights: no such file x.npz" in capsys.readouterr().err and not out.exists()

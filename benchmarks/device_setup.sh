@@ -9,5 +9,9 @@ rm -rf /tmp/rp && mkdir -p /tmp/rp && cp -r radar_mjx /tmp/rp/
 for d in envs policy planner datasets; do cp -r "$d" "/tmp/rp/radar_mjx/$d"; done
 export PYTHONPATH=/tmp/site:/tmp/rp PYTHONUNBUFFERED=1 XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_triton_gemm_any=true"
 export JAX_COMPILATION_CACHE_DIR=/tmp/jaxcache
+# `python -m radar_mjx...` puts the working directory first on sys.path, where the repo's radar_mjx/
+# (without envs/, policy/, ...) shadows the laid-out tree: run modules from elsewhere, e.g.
+#   cd /tmp && python3 -m radar_mjx.policy.train ... --real-demos "$RADAR_REPO/policy/assets/taskdata.npz"
+export RADAR_REPO="$PWD"
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
 python3 -c "import jax, mujoco; print('jax', jax.__version__, jax.devices(), 'mujoco', mujoco.__version__)"

@@ -6,6 +6,9 @@
     <run>/episodes/*.mcap     one file per stored trajectory (atomic: temp name, then rename)
     <run>/planner_stats.json  per-task / per-skill success statistics
     <run>/summary.json        counts, yield, throughput, time by phase
+    <run>/progress.jsonl      append-only timeline: a row every few seconds of the loop (wall time, control
+                              steps, stored episodes, attempts, host RSS, device memory; radar_mjx/progress.py)
+    <run>/report.html         plots and tables of the run (`radar-mjx report`; generate writes it at the end)
 
 Per episode, in this order (crash safety, see ledger.py): temp file written and fsynced ->
 ledger commit row fsynced -> rename -> manifest row appended and fsynced.

@@ -45,6 +45,7 @@ from radar_mjx.planner.stats import SuccessStats
 from radar_mjx.planner.worlds import vqa_checks, world_states
 from radar_mjx.policy import context as gnn_context, executor as gnn_exec
 from radar_mjx.policy.retarget import demo_refs
+from radar_mjx.progress import ProgressLog
 from radar_mjx.task_group import H, TaskGroup
 
 
@@ -142,9 +143,11 @@ class Factory:
             self.stop_reason = self.stop_reason or "interrupted"
         signal.signal(signal.SIGINT, on_sigint)
         first = True
+        timeline = ProgressLog(self.run_dir, t_start)   # <run>/progress.jsonl (progress.py)
         self.timing["setup"] = time.perf_counter() - t_start
         try:
             while not self.stop:
+                timeline.tick(self.control_steps, self.counts, state)   # the first row: before the compile
                 t0 = time.perf_counter()
                 for g, s in zip(self.groups, state):
                     key, k = jax.random.split(key)
@@ -178,6 +181,7 @@ class Factory:
             t_drain = time.perf_counter()
             self.writer.finalize()
             self.timing["drain"] = time.perf_counter() - t_drain
+            timeline.tick(self.control_steps, self.counts, state, final=True)
             self.planner.save_stats(os.path.join(self.run_dir, "planner_stats.json"))
             self.planner.close()
             if bar is not None:

@@ -27,6 +27,7 @@ VERBS = {
     "experts": ("radar_mjx.commands.experts", "ExpertsConfig"),
     "generate": ("radar_mjx.commands.generate", "GenerateConfig"),
     "inspect": ("radar_mjx.commands.inspect", "InspectConfig"),
+    "report": ("radar_mjx.commands.report", "ReportConfig"),
     "library": ("radar_mjx.commands.library", "LibraryConfig"),
     "view": ("radar_mjx.commands.view", "ViewConfig"),
     "train-policy": ("radar_mjx.commands.train_policy", "TrainPolicyConfig"),

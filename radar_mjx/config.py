@@ -80,6 +80,9 @@ class FactoryConfig:
     """Also write a rerun recording (.rrd) of the stored episodes of `rerun_worlds`."""
     rerun_worlds: str = "0,1"
     """Comma-separated world indices for --rerun."""
+    report: bool = True
+    """Write RUN/report.html (the plots of `radar-mjx report`) when the run ends; skipped with a warning
+    where matplotlib is not installed (`pip install "radar-mjx[report]"`)."""
     writer_processes: int = -1
     """Processes that encode MCAP episodes (-1: auto = min(8, max(1, CPUs - 2)), 0 on a one-CPU
     machine; 0 = encode in the writer thread). Files are identical either way."""

@@ -54,7 +54,13 @@ def run(cfg: GenerateConfig) -> dict:
             s["rerun"] = view(ViewConfig(run=run_dir, out=cfg.rerun, worlds=cfg.rerun_worlds))["rrd"]
         except Exception as e:  # the dataset is complete either way; say why the recording is missing
             print(f"radar-mjx generate: --rerun not written: {e}", file=sys.stderr)
+    if cfg.report:   # a failure here only warns: the run is complete
+        from radar_mjx.report import write_run_report
+
+        s["report"] = write_run_report(run_dir, warn=lambda m: print(m, file=sys.stderr))
+        if s["report"]:
+            print(f"radar-mjx generate: report: {s['report']}", file=sys.stderr)
     keys = ("run", "worlds", "tasks", "engine", "episodes_stored", "dual_storage_D", "single_storage_E",
             "discarded_forward", "forward_success", "reverse_success", "physics_steps_per_s", "episodes_per_s",
-            "wall_s", "interrupted", "stop_reason", "resumed", "rerun")
+            "wall_s", "interrupted", "stop_reason", "resumed", "rerun", "report")
     return {k: s[k] for k in keys if k in s}

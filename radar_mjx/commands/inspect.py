@@ -6,14 +6,12 @@
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
-from collections import Counter
 from typing import Annotated
 
 import tyro
 
-from radar_mjx.errors import UsageError
+from radar_mjx.report import check_run_folder, read_run, task_stats, totals
 
 
 @dataclasses.dataclass(frozen=True)
@@ -24,30 +22,16 @@ class InspectConfig:
     """Also check that every manifest row's file exists and no partial file is visible."""
 
     def validate(self) -> None:
-        if not os.path.isdir(self.run):
-            raise UsageError(f"RUN: {self.run!r} is not a folder")
-        if not os.path.exists(os.path.join(self.run, "manifest.jsonl")) and not os.path.exists(
-                os.path.join(self.run, "config.json")):
-            raise UsageError(f"RUN: {self.run!r} is not a radar-mjx run folder (no manifest.jsonl or config.json)")
-
-
-def load_manifest(run: str) -> list[dict]:
-    """Manifest rows; a torn last line (a killed run, not yet resumed or repaired) is left out."""
-    from radar_mjx.datasets.ledger import read_jsonl
-
-    return read_jsonl(os.path.join(run, "manifest.jsonl"))[0]
+        check_run_folder(self.run)
 
 
 def run(cfg: InspectConfig) -> dict:
-    rows = load_manifest(cfg.run)
-    by = Counter((r["task"], r["kind"], "D" if "D" in r["fsm_path"] else "E") for r in rows)
-    tasks = sorted({r["task"] for r in rows})
+    data = read_run(cfg.run)     # the numbers `radar-mjx report` plots (radar_mjx/report.py)
+    rows, summary, tot = data.manifest, data.summary, totals(data)
     print(f"{'task':<18} {'forward D':>9} {'forward E':>9} {'reverse':>8}  verdict/ground-truth agreement")
-    for t in tasks:
-        rs = [r for r in rows if r["task"] == t]
-        agree = sum(r["verdict"] == r["ground_truth"] for r in rs)
-        print(f"{t:<18} {by[(t, 'forward', 'D')]:>9} {by[(t, 'forward', 'E')]:>9} {by[(t, 'reverse', 'D')]:>8}  "
-              f"{agree}/{len(rs)}")
+    for t in task_stats(data):
+        if t.stored:
+            print(f"{t.task:<18} {t.forward_dual:>9} {t.forward_single:>9} {t.reverse:>8}  {t.agree}/{t.stored}")
     missing, partial = [], []
     if cfg.check_files:
         missing = [r["file"] for r in rows if not os.path.exists(os.path.join(cfg.run, r["file"]))]
@@ -55,19 +39,11 @@ def run(cfg: InspectConfig) -> dict:
         if os.path.isdir(ep_dir):
             listed = {os.path.basename(r["file"]) for r in rows}
             partial = [f for f in os.listdir(ep_dir) if f.endswith(".mcap") and f not in listed]
-    summary = {}
-    sp = os.path.join(cfg.run, "summary.json")
-    if os.path.exists(sp):
-        with open(sp) as f:
-            summary = json.load(f)
-    out = {"run": os.path.abspath(cfg.run), "episodes": len(rows),
-           "forward": sum(r["kind"] == "forward" for r in rows), "reverse": sum(r["kind"] == "reverse" for r in rows),
+    out = {"run": os.path.abspath(cfg.run), "episodes": tot.episodes, "forward": tot.forward, "reverse": tot.reverse,
            "dual_D": summary.get("dual_storage_D"), "single_E": summary.get("single_storage_E"),
-           "tasks": tasks, "false_successes": sum(r["verdict"] and not r["ground_truth"] for r in rows),
+           "tasks": sorted({r["task"] for r in rows}), "false_successes": tot.false_successes,
            "missing_files": len(missing), "unlisted_files": len(partial),
-           "forward_success": summary.get("forward_success"), "reverse_success": summary.get("reverse_success"),
-           "yield": (round(len(rows) / max(1, (summary.get("forward_attempts") or 0) + (summary.get("reverse_attempts") or 0)), 4)
-                     if summary else None),
-           "physics_steps_per_s": summary.get("physics_steps_per_s"), "episodes_per_s": summary.get("episodes_per_s"),
-           "wall_s": summary.get("wall_s")}
+           "forward_success": tot.forward_success, "reverse_success": tot.reverse_success,
+           "yield": tot.yield_ if summary else None,
+           "physics_steps_per_s": tot.physics_steps_per_s, "episodes_per_s": tot.episodes_per_s, "wall_s": tot.wall_s}
     return out

@@ -139,16 +139,27 @@ def _storage(row: dict) -> str:
     return "D" if "D" in row["fsm_path"] else "E"
 
 
+def task_order(data: RunFiles) -> list[str]:
+    """The run's tasks in its own order (summary.json's: registry order), then any other task a file
+    names (manifest, planner statistics, verdict confusion), sorted."""
+    first = list(data.summary.get("tasks", []))
+    rest = ({r["task"] for r in data.manifest} | set(data.planner_stats.get("tasks", {}))
+            | set(data.summary.get("verdict_confusion", {}))) - set(first)
+    return first + sorted(rest)
+
+
 def task_stats(data: RunFiles) -> list[TaskStats]:
-    """A row per task that stored an episode or has planner statistics, sorted by task id."""
+    """A row per task of the run (task_order), stored episodes or not."""
     stats = data.planner_stats.get("tasks", {})
     out = []
-    for t in sorted({r["task"] for r in data.manifest} | set(stats)):
+    for t in task_order(data):
         rs = [r for r in data.manifest if r["task"] == t]
         fw = [r for r in rs if r["kind"] == "forward"]
+        # With planner statistics, a task they do not name finished no forward / reverse yet: 0 attempts.
+        none = (0, 0) if "tasks" in data.planner_stats else (None, None)
         st = stats.get(t, {})
-        fs, fa = st.get("forward", (None, None))
-        rsucc, ra = st.get("reverse", (None, None))
+        fs, fa = st.get("forward", none)
+        rsucc, ra = st.get("reverse", none)
         out.append(TaskStats(
             task=t, forward_dual=sum(_storage(r) == "D" for r in fw), forward_single=sum(_storage(r) == "E" for r in fw),
             reverse=sum(r["kind"] == "reverse" for r in rs), agree=sum(r["verdict"] == r["ground_truth"] for r in rs),
@@ -214,7 +225,7 @@ def confusions(data: RunFiles) -> Confusions:
             v, g = bool(r["verdict"]), bool(r["ground_truth"])
             key = ("tp" if g else "fp") if v else ("fn" if g else "tn")
             per[r["task"]] = per.get(r["task"], Confusion()) + Confusion(**{key: 1})
-    per = dict(sorted(per.items()))
+    per = {t: per[t] for t in task_order(data) if t in per}
     return Confusions(source=source, per_task=per, overall=sum(per.values(), Confusion()))
 
 

@@ -95,13 +95,14 @@ def draw_stored(rep: Report):
     return fig
 
 
-def _rate_bars(ax, y, ks, ns, color, height, label=None):
-    """Bars of k/n at y with 95% Wilson intervals; tasks without attempts are marked n/a."""
+def _rate_bars(ax, y, ks, ns, color, height, label=None, interval=True):
+    """Bars of k/n at y (with 95% Wilson intervals if `interval`); tasks without attempts are marked n/a."""
     rates = np.array([k / n if n else np.nan for k, n in zip(ks, ns)])
     lo_hi = np.array([wilson(k or 0, n or 0) for k, n in zip(ks, ns)]).reshape(-1, 2)
     err = np.abs(np.stack([rates - lo_hi[:, 0], lo_hi[:, 1] - rates]))
     ax.barh(y, np.nan_to_num(rates), height=height, color=color, label=label,
-            xerr=np.nan_to_num(err), error_kw={"elinewidth": 0.7, "capsize": 1.5, "ecolor": "#333333"})
+            xerr=np.nan_to_num(err) if interval else None,
+            error_kw={"elinewidth": 0.7, "capsize": 1.5, "ecolor": "#333333"})
     for yi, k, n in zip(y, ks, ns):
         ax.text(1.02, yi, f"{k}/{n}" if n else "n/a", va="center", fontsize=6, transform=ax.get_yaxis_transform())
 
@@ -114,10 +115,11 @@ def draw_success_yield(rep: Report):
     a, b = axes[0]
     _rate_bars(a, y, [t.successes for t in ts], [t.attempts for t in ts], POOLED, 0.7)
     a.set_title("(a) success rate")
-    a.set_xlabel("successes / attempt")
-    _rate_bars(b, y, [t.stored for t in ts], [t.attempts for t in ts], FORWARD, 0.7)
+    a.set_xlabel("success / attempt")
+    # no interval: a stored forward depends on its reverse, so stored / attempt is not one binomial
+    _rate_bars(b, y, [t.stored for t in ts], [t.attempts for t in ts], FORWARD, 0.7, interval=False)
     b.set_title("(b) yield" + (f" (all: {rep.totals.yield_:.2f})" if rep.totals.yield_ is not None else ""))
-    b.set_xlabel("stored episodes / attempt")
+    b.set_xlabel("stored / attempt")
     if rep.totals.yield_ is not None:
         b.axvline(rep.totals.yield_, color="#333333", ls="--", lw=0.8)
     for ax in (a, b):
@@ -199,7 +201,7 @@ def draw_confusion_tasks(rep: Report):
         ax.set_axis_off()
     for k, (ax, (task, c)) in enumerate(zip(axes.flat, items)):
         _matrix(ax, c, fontsize=6, ticks=False)
-        ax.set_title(f"{task} (n={c.total})", fontsize=6.5)
+        ax.set_title(f"{task}\nn = {c.total}", fontsize=6, linespacing=1.1)
         if k % ncols == 0:
             ax.set_yticks([0, 1], ["GT ok", "GT fail"], fontsize=6)
         if k >= len(items) - ncols:
@@ -213,8 +215,11 @@ def _no_timeline(rep: Report) -> str:
         "the run has no progress.jsonl (made before it existed) and its episode file times are not usable"
 
 
-def _time_axis(t: np.ndarray) -> tuple[np.ndarray, str]:
-    return (t / 60.0, "wall time (min)") if t.max(initial=0) > 600 else (t, "wall time (s)")
+def _time_axis(t: np.ndarray) -> tuple[np.ndarray, str, float]:
+    """(x values, axis label, seconds per x unit): s up to 10 min, then min up to 3 h, then h."""
+    top = t.max(initial=0)
+    unit, scale = ("s", 1.0) if top <= 600 else ("min", 60.0) if top <= 3 * 3600 else ("h", 3600.0)
+    return t / scale, f"wall time ({unit})", scale
 
 
 def _loop_start(rep: Report) -> float | None:
@@ -233,8 +238,7 @@ def draw_episodes_time(rep: Report):
         t = grid
     fig, axes = _figure(3.0, nrows=2, sharex=True, height_ratios=(1.4, 1))
     a, b = axes[:, 0]
-    x, xlabel = _time_axis(t)
-    scale = 60.0 if xlabel.endswith("(min)") else 1.0
+    x, xlabel, scale = _time_axis(t)
     a.plot(x, n, color=FORWARD, marker="o" if len(t) <= 30 else None, ms=2.5)
     a.set_ylabel("stored episodes")
     a.set_title(f"episodes stored over time ({tl.source})")
@@ -292,7 +296,7 @@ def draw_memory(rep: Report):
     """Resident host memory (factory process, encoder processes) and device memory over wall time."""
     tl = rep.timeline
     t = np.array(tl.wall_s)
-    x, xlabel = _time_axis(t)
+    x, xlabel, _ = _time_axis(t)
 
     def arr(v):
         return np.array([np.nan if a is None else a for a in v], float)
@@ -301,9 +305,10 @@ def draw_memory(rep: Report):
     dev = tl.has_device_memory
     fig, axes = _figure(2.9 if dev else 2.0, nrows=2 if dev else 1, sharex=True)
     a = axes[0, 0]
-    a.plot(x, main, color=FORWARD, label="factory process")
+    mk = {"marker": "o", "ms": 2} if len(t) <= 60 else {}   # samples: the lines between them are not measured
+    a.plot(x, main, color=FORWARD, label="factory process", **mk)
     if not np.isnan(kids).all():
-        a.plot(x, kids, color=ENCODERS, label="encoder processes")
+        a.plot(x, kids, color=ENCODERS, label="encoder processes", **mk)
         a.plot(x, main + np.nan_to_num(kids), color="#333333", ls="--", lw=0.9, label="total")
     a.set_ylabel("host RSS (MiB)")
     a.set_ylim(bottom=0)
@@ -311,7 +316,7 @@ def draw_memory(rep: Report):
     a.legend(loc="lower right", ncols=3, fontsize=6)
     if dev:
         b = axes[1, 0]
-        b.plot(x, arr(tl.device_mb), color=DEVICE)
+        b.plot(x, arr(tl.device_mb), color=DEVICE, **mk)
         b.set_ylabel("device in use (MiB)")
         b.set_ylim(bottom=0)
         b.set_xlabel(xlabel)
@@ -326,9 +331,11 @@ FIGURES = (
                "forward episodes whose reverse failed (E), and reverse episodes.", draw_stored,
                lambda r: "" if r.tasks else "the run stored no episode"),
     FigureSpec("success_yield", "Success and yield per task",
-               "(a) VQA-judged success rate per attempted trajectory, forward and reverse pooled; (b) yield: stored "
-               "episodes per attempted trajectory (dashed: all tasks). Error bars: 95% Wilson intervals; "
-               "right: count / attempts.", draw_success_yield, _no_attempts),
+               "(a) VQA-judged success rate per attempted trajectory, forward and reverse pooled, with 95% Wilson "
+               "intervals; (b) yield: stored episodes per attempted trajectory (dashed: all tasks). A successful "
+               "forward is stored once its reverse ends, so forwards whose reverse was still running when the run "
+               "stopped count as attempts without a stored episode. Right: count / attempts.",
+               draw_success_yield, _no_attempts),
     FigureSpec("forward_reverse", "Forward vs reverse success",
                "VQA-judged success rate of forward and reverse (LIFO reset) trajectories per task and over all "
                "tasks, with 95% Wilson intervals; right: successes / attempts.", draw_forward_reverse, _no_attempts),
@@ -390,12 +397,12 @@ def summary_rows(rep: Report) -> list[tuple[str, str, object]]:
         ("episodes", "stored episodes", t.episodes), ("forward", "forward episodes", t.forward),
         ("reverse", "reverse episodes", t.reverse), ("dual_pairs", "forward with reverse stored (D)", t.dual_pairs),
         ("single", "forward only (E)", t.single), ("discarded_forward", "discarded forwards", t.discarded_forward),
-        ("forward_success", "forward success (VQA)", t.forward_success),
-        ("reverse_success", "reverse success (VQA)", t.reverse_success),
+        ("forward_success", "forward success (VQA)", _ratio(_k(t.forward_success, t.forward_attempts), t.forward_attempts)),
+        ("reverse_success", "reverse success (VQA)", _ratio(_k(t.reverse_success, t.reverse_attempts), t.reverse_attempts)),
         ("yield", "yield (stored / attempt)", t.yield_),
         ("agree", "stored: verdict = ground truth", f"{t.agree}/{t.episodes}"),
         ("false_successes", "stored false successes", t.false_successes),
-        ("vqa_accuracy", f"VQA accuracy ({rep.confusion.source})", c.accuracy),
+        ("vqa_accuracy", f"VQA accuracy ({rep.confusion.source})", _ratio(c.tp + c.tn, c.total)),
         ("wall_s", "wall time (s)", t.wall_s), ("episodes_per_s", "episodes / s", t.episodes_per_s),
         ("physics_steps_per_s", "physics steps / s", t.physics_steps_per_s),
         ("worlds", "worlds", s.get("worlds", rep.config.get("worlds"))),
@@ -415,12 +422,18 @@ def _table(header: list[str], rows: list[list], keys: list[str] | None = None) -
 
 
 def _ratio(k, n) -> str:
-    return f"{k}/{n} ({k / n:.2f})" if n else "not recorded"
+    """'k/n (rate)'; 'no attempts' for n = 0; 'not recorded' for n = None."""
+    if n is None:
+        return "not recorded"
+    return f"{k}/{n} ({k / n:.2f})" if n else "no attempts"
 
 
 def task_rows(rep: Report) -> list[list]:
+    """Per task: stored counts (manifest), forward / reverse success and yield (attempts), label quality."""
+    cm = rep.confusion.per_task
     return [[t.task, t.stored, t.forward_dual, t.forward_single, t.reverse, _ratio(t.forward_successes, t.forward_attempts),
-             _ratio(t.reverse_successes, t.reverse_attempts), t.yield_, f"{t.agree}/{t.stored}", t.false_successes]
+             _ratio(t.reverse_successes, t.reverse_attempts), _ratio(t.stored, t.attempts), f"{t.agree}/{t.stored}",
+             t.false_successes, _ratio(cm[t.task].tp + cm[t.task].tn, cm[t.task].total) if t.task in cm else "not recorded"]
             for t in rep.tasks]
 
 
@@ -443,10 +456,12 @@ def render_html(rep: Report) -> str:
                                                  keys=[k for k, _, _ in rows]))
     parts.append("<h2>Per task</h2>" + _table(
         ["task", "stored", "forward D", "forward E", "reverse", "forward success", "reverse success", "yield",
-         "verdict = ground truth", "false successes"], task_rows(rep), keys=[t.task for t in rep.tasks]))
+         "stored: verdict = ground truth", "stored false successes", f"VQA accuracy ({rep.confusion.source})"],
+        task_rows(rep), keys=[t.task for t in rep.tasks]))
     c = rep.confusion.overall
-    parts.append(f"<p>VQA against ground truth ({html.escape(rep.confusion.source)}): accuracy {_fmt(c.accuracy)}, "
-                 f"precision {_fmt(c.precision)}, recall {_fmt(c.recall)}, no verdict {c.no_verdict}.</p>")
+    f3 = lambda v: "not recorded" if v is None else f"{v:.3f}"   # noqa: E731
+    parts.append(f"<p>VQA against ground truth ({html.escape(rep.confusion.source)}): accuracy {f3(c.accuracy)}, "
+                 f"precision {f3(c.precision)}, recall {f3(c.recall)}, no verdict {c.no_verdict}.</p>")
     if rep.timeline is not None and rep.timeline.sessions > 1:
         parts.append(f"<p>progress.jsonl holds {rep.timeline.sessions} sessions (the run was resumed); the plots "
                      "over time show the last, which re-derived the run from its start.</p>")

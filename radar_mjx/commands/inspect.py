@@ -29,7 +29,7 @@ def run(cfg: InspectConfig) -> dict:
     data = read_run(cfg.run)     # the numbers `radar-mjx report` plots (radar_mjx/report.py)
     rows, summary, tot = data.manifest, data.summary, totals(data)
     print(f"{'task':<18} {'forward D':>9} {'forward E':>9} {'reverse':>8}  verdict/ground-truth agreement")
-    for t in task_stats(data):
+    for t in sorted(task_stats(data), key=lambda t: t.task):
         if t.stored:
             print(f"{t.task:<18} {t.forward_dual:>9} {t.forward_single:>9} {t.reverse:>8}  {t.agree}/{t.stored}")
     missing, partial = [], []

@@ -16,6 +16,7 @@ import io
 import json
 import math
 import os
+import re
 import shutil
 from typing import Callable
 
@@ -378,7 +379,16 @@ def _svg(fig, name: str) -> str:
     with matplotlib.rc_context(STYLE | {"svg.hashsalt": name}):
         fig.savefig(buf, format="svg", metadata={"Date": None})
     s = buf.getvalue()
-    return s[s.index("<svg"):]
+    s = s[s.index("<svg"):]
+    # Several SVGs share one HTML document: prefix their element ids (patch_1, clip paths ...) and the
+    # references to them with the figure's name, so that every id on the page is unique.
+    seen: dict[str, int] = {}
+
+    def new_id(m):   # matplotlib gives identical images one id; later copies get a suffix (never referenced)
+        n = seen[m[1]] = seen.get(m[1], 0) + 1
+        return f'id="{name}-{m[1]}{"" if n == 1 else f"-{n}"}"'
+    s = re.sub(r'\bid="([^"]+)"', new_id, s)
+    return re.sub(r'(url\(#|href="#)([^)"]+)', rf"\g<1>{name}-\2", s)
 
 
 # HTML ----------------------------------------------------------------------------------------------

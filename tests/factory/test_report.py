@@ -40,6 +40,9 @@ def test_generate_writes_a_report_with_every_figure_populated(run_a):
         assert recorded == "yes", f"{name}: {body[-300:]}"
         assert "<svg" in body and "not recorded" not in body, name
     assert "<img" not in page and "src=" not in page and "href=\"http" not in page   # self-contained
+    ids = re.findall(r'\bid="([^"]+)"', page)
+    refs = set(re.findall(r'(?:url\(#|href="#)([^)"]+)', page))
+    assert len(ids) == len(set(ids)) and refs <= set(ids)   # figures' SVG ids do not collide on the page
 
 
 def test_report_tables_equal_the_manifest_counts(run_a, tmp_path):

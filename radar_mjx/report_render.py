@@ -212,8 +212,9 @@ def draw_confusion_tasks(rep: Report):
 
 # time ---------------------------------------------------------------------------------------------
 def _no_timeline(rep: Report) -> str:
-    return "" if rep.timeline is not None and len(rep.timeline.wall_s) >= 2 else \
-        "the run has no progress.jsonl (made before it existed) and its episode file times are not usable"
+    if rep.timeline is None:
+        return "the run has no progress.jsonl (made before it existed) and its episode file times are not usable"
+    return "" if len(rep.timeline.wall_s) >= 2 else f"one sample only ({rep.timeline.source})"
 
 
 def _time_axis(t: np.ndarray) -> tuple[np.ndarray, str, float]:

@@ -22,6 +22,7 @@ from typing import Callable
 
 from . import ledger as ledger_lib
 from .episode import Episode, encode_episode, write_episode
+from .episode.model import DEFAULT_ENCODING, MCAP_ENCODINGS
 
 # build(index) -> (episode, manifest row without the file fields); run in an encoder thread.
 Build = Callable[[int], tuple[Episode, dict]]
@@ -38,16 +39,19 @@ class RunWriter:
     disk: the re-derived episode is encoded and its sha256 compared, nothing is written; `dropped`
     indices (`runs drop`) are skipped.
 
-    Two stages: encoders build and encode episodes concurrently (MCAP encoding is pure-Python JSON
-    and zstd: with `processes` > 0 it runs in that many spawned processes, so it neither holds the
+    Two stages: encoders build and encode episodes concurrently (MCAP encoding is Python message
+    building, protobuf or JSON serialization and zstd: with `processes` > 0 it runs in that many spawned processes, so it neither holds the
     stepping loop's GIL nor caps a 1,000-world run at one core); one commit thread then writes,
     commits and appends in episode-index order, so the manifest is the same whatever the number of
     encoders.
     """
 
     def __init__(self, run_dir: str, start_index: int = 0, committed: dict[int, dict] | None = None,
-                 dropped: set[int] | None = None, processes: int = 0):
+                 dropped: set[int] | None = None, processes: int = 0, encoding: str = DEFAULT_ENCODING):
+        if encoding not in MCAP_ENCODINGS:
+            raise ValueError(f"unknown MCAP encoding {encoding!r}; known: {', '.join(MCAP_ENCODINGS)}")
         self.run_dir = run_dir
+        self.encoding = encoding
         self.pool = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="radar-writer")
         self.encoders = concurrent.futures.ThreadPoolExecutor(max_workers=max(1, processes),
                                                               thread_name_prefix="radar-encoder")
@@ -78,9 +82,10 @@ class RunWriter:
 
     @classmethod
     def open(cls, run_dir: str, *, committed: dict[int, dict] | None = None, dropped: set[int] | None = None,
-             processes: int = 0) -> "RunWriter":
-        """A writer for `run_dir` (made if absent); `committed`/`dropped` come from `ledger.recover` on resume."""
-        return cls(run_dir, 0, committed=committed, dropped=dropped, processes=processes)
+             processes: int = 0, encoding: str = DEFAULT_ENCODING) -> "RunWriter":
+        """A writer for `run_dir` (made if absent); `committed`/`dropped` come from `ledger.recover` on resume;
+        `encoding`: the episodes' MCAP message encoding ("protobuf" or "json")."""
+        return cls(run_dir, 0, committed=committed, dropped=dropped, processes=processes, encoding=encoding)
 
     def add(self, build: Build) -> int:
         """Queue one episode; blocks the caller while writing lags behind. Returns its episode index."""
@@ -107,9 +112,9 @@ class RunWriter:
         t0 = time.perf_counter()
         ep, row = build(idx)
         if self.procs is not None:
-            encoded = self.procs.submit(encode_episode, ep).result()
+            encoded = self.procs.submit(encode_episode, ep, self.encoding).result()
         else:
-            encoded = encode_episode(ep)
+            encoded = encode_episode(ep, self.encoding)
         with self.lock:
             self.encode_s += time.perf_counter() - t0
         return ep.num_steps, row, encoded

@@ -83,6 +83,9 @@ class FactoryConfig:
     writer_processes: int = -1
     """Processes that encode MCAP episodes (-1: auto = min(8, max(1, CPUs - 2)), 0 on a one-CPU
     machine; 0 = encode in the writer thread). Files are identical either way."""
+    mcap_encoding: Literal["protobuf", "json"] = "protobuf"
+    """Message encoding of the episode MCAP files, both with Foxglove's schemas: `protobuf` (binary,
+    measured faster to encode and smaller: benchmarks/RESULTS.md) or `json`. The reader reads both."""
 
     def validate(self) -> None:
         if self.worlds <= 0:
@@ -185,7 +188,8 @@ class FactoryConfig:
 
 # Settings that decide what a run generates: a resumed run must keep the ones in its config.json.
 CONTENT_FIELDS = ("worlds", "task", "engine", "vlm", "vqa_false_positive", "vqa_false_negative", "gate",
-                  "executor", "gnn_weights", "seed", "devices")   # devices: the per-task world split depends on the count
+                  "executor", "gnn_weights", "seed", "devices",   # devices: the per-task world split depends on the count
+                  "mcap_encoding")                                # the bytes a resume compares by sha256
 
 
 # config.json keys of older runs -> the field's name now (the CLI keeps the old flag as an alias).
@@ -207,6 +211,7 @@ def resume_config(cfg: FactoryConfig) -> FactoryConfig:
     for old, new in LEGACY_FIELDS.items():   # config.json of runs made before a field was renamed
         if old in saved and new not in saved:
             saved[new] = saved.pop(old)
+    saved.setdefault("mcap_encoding", "json")   # runs made before the flag existed wrote JSON
     if saved.get("merged_from"):
         raise UsageError(f"--resume: {run} was made by `radar-mjx runs merge`; resume its source runs instead")
     if cfg.out and os.path.abspath(cfg.out) != run:

@@ -82,7 +82,8 @@ class Factory:
         self.recovery = recovery
         st = recovery.state if recovery is not None else None
         self.writer = RunWriter.open(run_dir, committed=st.committed if st else None,
-                                     dropped=st.dropped if st else None, processes=cfg.writer_process_count)
+                                     dropped=st.dropped if st else None, processes=cfg.writer_process_count,
+                                     encoding=cfg.mcap_encoding)
         self.writer.ledger.session(pid=os.getpid(), resumed=recovery is not None, seed=cfg.seed,
                                    recovery=recovery.report() if recovery else None)
         self._demo_cache: dict[str, dict] = {}

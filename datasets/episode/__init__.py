@@ -44,12 +44,15 @@ REQUIRED_META), `writer.py` (encode_episode, the atomic write_episode), `reader.
 (read_episode, inspect_episode). This package re-exports their public names.
 """
 
-from .model import EPISODE_KINDS, REQUIRED_META, Episode, EpisodeFormatError, Replay, WriteResult, validate_meta
+from .model import (DEFAULT_ENCODING, EPISODE_KINDS, MCAP_ENCODINGS, REQUIRED_META, Episode, EpisodeFormatError, Replay,
+                    WriteResult, validate_meta)
 from .reader import inspect_episode, read_episode
 from .writer import encode_episode, temp_path, write_episode
 
 __all__ = [
+    "DEFAULT_ENCODING",
     "EPISODE_KINDS",
+    "MCAP_ENCODINGS",
     "REQUIRED_META",
     "Episode",
     "EpisodeFormatError",

@@ -51,6 +51,25 @@ _POINT_FIELDS = [
 _IDENTITY_POSE = {"position": {"x": 0.0, "y": 0.0, "z": 0.0},
                   "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}
 
+# Message encodings of an episode file (MCAP channel message_encoding); the default is the one
+# benchmarks/mcap_encoding.py measured faster (benchmarks/RESULTS.md) that Foxglove and rerun accept.
+MCAP_ENCODINGS = ("protobuf", "json")
+DEFAULT_ENCODING = "protobuf"
+
+
+def _json_codec():
+    from . import json_codec
+    return json_codec
+
+
+def _protobuf_codec():
+    from . import protobuf_codec
+    return protobuf_codec
+
+
+# encoding -> loader of its codec module (imported on first use: JSON files never import protobuf).
+CODECS = {"protobuf": _protobuf_codec, "json": _json_codec}
+
 
 class EpisodeFormatError(ValueError):
     """An episode file that cannot be read: names the file and the problem."""

@@ -1,8 +1,11 @@
-"""MCAP -> Episode: `read_episode` (checked, exact arrays back) and `inspect_episode` (metadata, counts)."""
+"""MCAP -> Episode: `read_episode` (checked, exact arrays back) and `inspect_episode` (metadata, counts).
+
+Both encodings are read: the channels' message encoding ("json" or "protobuf", one per file) picks
+the codec (json_codec.py / protobuf_codec.py) that turns message bytes into arrays; the checks
+(counts, step order, log times, shapes) are the same for both."""
 
 from __future__ import annotations
 
-import base64
 import hashlib
 import json
 import os
@@ -12,11 +15,10 @@ from typing import Any
 import numpy as np
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
-from mcap.well_known import MessageEncoding, SchemaEncoding
 
 from .. import schemas as sc
-from .model import (_FORMAT_RECORD, _MAGIC, _META_RECORD, _POINT_DTYPE, _POINT_FIELDS, _SCENE_ATTACHMENT, Episode, EpisodeFormatError,
-                    Replay, _time_ns, validate_meta)
+from .model import (_FORMAT_RECORD, _MAGIC, _META_RECORD, _POINT_DTYPE, _POINT_FIELDS, _SCENE_ATTACHMENT, CODECS,
+                    Episode, EpisodeFormatError, Replay, _time_ns, validate_meta)
 
 
 # --------------------------------------------------------------------------- reading
@@ -77,7 +79,9 @@ class _Opened:
             if ch.topic in self.channels:
                 raise EpisodeFormatError(path, f"topic {ch.topic} appears on two channels")
             self.channels[ch.topic] = ch
-        for topic, name in sc.TOPICS.items():
+        self.encoding = self._message_encoding(fmt)
+        self.codec = CODECS[self.encoding]()
+        for topic, name in self.codec.TOPICS.items():
             ch = self.channels.get(topic)
             if ch is None:
                 if topic in sc.OPTIONAL_TOPICS:
@@ -87,22 +91,20 @@ class _Opened:
             got = schema.name if schema is not None else None
             if got != name:
                 raise EpisodeFormatError(path, f"topic {topic} has schema {got!r}, expected {name!r}")
-            if schema.encoding != SchemaEncoding.JSONSchema or ch.message_encoding != MessageEncoding.JSON:
-                raise EpisodeFormatError(path, f"topic {topic}: encoding {schema.encoding!r}/"
-                                               f"{ch.message_encoding!r}, expected jsonschema/json")
-            try:
-                title = json.loads(schema.data).get("title")
-            except (ValueError, AttributeError):
-                title = None
-            if title != name:
-                raise EpisodeFormatError(path, f"topic {topic}: schema data is not the JSON schema "
-                                               f"of {name!r} (title {title!r})")
+            if schema.encoding != self.codec.SCHEMA_ENCODING:
+                raise EpisodeFormatError(path, f"topic {topic}: schema encoding {schema.encoding!r}, "
+                                               f"expected {self.codec.SCHEMA_ENCODING!r} for "
+                                               f"{self.encoding} messages")
+            if not self.codec.schema_matches(name, schema.data):
+                what = "JSON schema" if self.encoding == "json" else "FileDescriptorSet"
+                raise EpisodeFormatError(path, f"topic {topic}: schema data is not the {what} of {name!r}")
         counts = summary.statistics.channel_message_counts
         self.counts = {topic: int(counts.get(ch.id, 0)) for topic, ch in self.channels.items()}
         self.has_replay = "/replay" in self.channels
         T = self.num_steps
         expect = {"/task": 1, "/vqa": 1, "/tf": T, "/ee_pose": T, "/joint_states": T,
                   "/gripper": T, "/action": T, "/points": self.num_point_steps}
+        expect[self.codec.EE_TOPIC] = T
         if self.has_replay:
             self.replay_md = self._replay_metadata()
             expect["/replay"] = T // self.replay_md["state_every_k"] + 1
@@ -111,6 +113,23 @@ class _Opened:
                 raise EpisodeFormatError(path, f"inconsistent lengths: topic {topic} has "
                                                f"{self.counts.get(topic, 0)} messages, expected {n} "
                                                f"(num_steps={T})")
+
+    def _message_encoding(self, fmt: dict[str, str]) -> str:
+        """The file's message encoding: one for every channel, agreeing with the format record
+        (whose `encoding` key is absent in JSON files)."""
+        found = {ch.message_encoding for ch in self.channels.values()}
+        if len(found) != 1:
+            raise EpisodeFormatError(self.path, f"channels mix message encodings {sorted(found)} "
+                                                "(an episode file has one)")
+        enc = found.pop()
+        if enc not in CODECS:
+            raise EpisodeFormatError(self.path, f"message encoding {enc!r} is not one this reader "
+                                                f"knows ({', '.join(CODECS)})")
+        declared = fmt.get("encoding", "json")
+        if declared != enc:
+            raise EpisodeFormatError(self.path, f"metadata {_FORMAT_RECORD!r} says encoding {declared!r}, "
+                                                f"the channels are {enc!r}")
+        return enc
 
     def channel_md(self, topic: str, key: str) -> str:
         try:
@@ -136,6 +155,7 @@ class _Opened:
             "path": self.path,
             "format": sc.FORMAT_NAME,
             "version": self.version,
+            "encoding": self.encoding,
             "num_steps": self.num_steps,
             "num_point_steps": self.num_point_steps,
             "meta": self.meta,
@@ -173,7 +193,7 @@ def inspect_episode(path: str | os.PathLike) -> dict[str, Any]:
     """Metadata, format record and per-topic message counts of an episode file, without decoding
     any message (reads the summary and metadata records only).
 
-    Returns a dict with path, format, version, num_steps, num_point_steps, meta, message_counts,
+    Returns a dict with path, format, version, encoding, num_steps, num_point_steps, meta, message_counts,
     schemas {topic: name}, attachments, has_replay, library.
     Raises:
       EpisodeFormatError: the file is not a readable, complete episode of a known version.
@@ -226,15 +246,10 @@ def _decode(path: str, o: _Opened, validate_crcs: bool, where: list[str]) -> Epi
         if len(lst) != o.counts[topic]:
             fail(f"topic {topic}: {len(lst)} messages in the chunks, summary says {o.counts[topic]}")
 
-    def decode(topic: str) -> list[dict]:
-        where[0] = topic
-        out = []
-        for _t, d in msgs[topic]:
-            m = json.loads(d)
-            if not isinstance(m, dict):
-                fail(f"topic {topic}: message is not a JSON object")
-            out.append(m)
-        return out
+    dec = o.codec.Decoder(fail, where)
+
+    def datas(topic: str) -> list[bytes]:
+        return [d for _t, d in msgs[topic]]
 
     step_ns = [t for t, _ in msgs["/gripper"]]
 
@@ -242,56 +257,34 @@ def _decode(path: str, o: _Opened, validate_crcs: bool, where: list[str]) -> Epi
         if [t for t, _ in msgs[topic]] != step_ns:
             fail(f"topic {topic}: log times differ from /gripper's (steps out of order or missing)")
 
-    gr = decode("/gripper")
-    if [m["step"] for m in gr] != list(range(T)):
+    steps, time_s, gripper, grip_cmd = dec.gripper(datas("/gripper"))
+    if steps != list(range(T)):
         fail("topic /gripper: step indices are not 0..T-1 in order")
-    time_s = np.array([m["time_s"] for m in gr], np.float64)
     if not np.array_equal(_time_ns(time_s), np.array(step_ns, np.int64)):
         fail("topic /gripper: time_s disagrees with the log times")
-    gripper = np.array([m["opening_m"] for m in gr], np.float64)
-    grip_cmd = np.array([m["command"] for m in gr], np.float64)
 
     body_names = tuple(json.loads(o.channel_md("/tf", "body_names")))
-    B = len(body_names)
     check_steps("/tf")
-    body_pos = np.empty((T, B, 3))
-    body_quat = np.empty((T, B, 4))
-    for i, m in enumerate(decode("/tf")):
-        tfs = m["transforms"]
-        if len(tfs) != B:
-            fail(f"inconsistent lengths: /tf step {i} has {len(tfs)} transforms, expected {B}")
-        if i == 0 and tuple(t["child_frame_id"] for t in tfs) != body_names:
-            fail("topic /tf: child frames differ from the channel's body_names")
-        for b, t in enumerate(tfs):
-            p, q = t["translation"], t["rotation"]
-            body_pos[i, b] = (p["x"], p["y"], p["z"])
-            body_quat[i, b] = (q["w"], q["x"], q["y"], q["z"])
+    first, body_pos, body_quat = dec.tf(datas("/tf"), len(body_names))
+    if T and first != body_names:
+        fail("topic /tf: child frames differ from the channel's body_names")
 
     check_steps("/ee_pose")
-    ee = [m["matrix"] for m in decode("/ee_pose")]
-    ee_pose = np.array(ee, np.float64)
+    check_steps(o.codec.EE_TOPIC)
+    ee_pose = dec.ee_pose(datas(o.codec.EE_TOPIC))
     if ee_pose.shape != (T, 4, 4):
-        fail(f"inconsistent lengths: /ee_pose matrices have shape {list(ee_pose.shape)}")
+        fail(f"inconsistent lengths: {o.codec.EE_TOPIC} matrices have shape {list(ee_pose.shape)}")
 
     joint_names = tuple(json.loads(o.channel_md("/joint_states", "joint_names")))
     check_steps("/joint_states")
-    js = decode("/joint_states")
-    if js and tuple(j["name"] for j in js[0]["joints"]) != joint_names:
+    first, joint_pos = dec.joints(datas("/joint_states"), len(joint_names))
+    if T and first != joint_names:
         fail("topic /joint_states: joint names differ from the channel's joint_names")
-    J = len(joint_names)
-    joint_pos = np.empty((T, J))
-    for i, m in enumerate(js):
-        row = m["joints"]
-        if len(row) != J:
-            fail(f"inconsistent lengths: /joint_states step {i} has {len(row)} joints, expected {J}")
-        joint_pos[i] = [j["position"] for j in row]
 
     act_shape = tuple(json.loads(o.channel_md("/action", "shape")))
     check_steps("/action")
-    acts = decode("/action")
-    action_ee = np.array([m["ee_targets"] for m in acts], np.float64)
-    action_grip = np.array([m["grip_targets"] for m in acts], np.float64)
     H = act_shape[0] if len(act_shape) == 3 else 1
+    action_ee, action_grip = dec.action(datas("/action"), H)
     if action_ee.shape != (T, H, 4, 4) or action_grip.shape != (T, H):
         fail(f"inconsistent lengths: /action targets {list(action_ee.shape)} / "
              f"{list(action_grip.shape)}, expected [{T}, {H}, 4, 4] / [{T}, {H}]")
@@ -306,13 +299,12 @@ def _decode(path: str, o: _Opened, validate_crcs: bool, where: list[str]) -> Epi
     points = np.empty((Tp, P, 3), np.float32)
     point_ids = np.empty((Tp, P), np.int32)
     points_step = np.empty(Tp, np.int64)
-    for k, ((t, _), m) in enumerate(zip(msgs["/points"], decode("/points"))):
+    for k, ((t, _), (fields, stride, raw)) in enumerate(zip(msgs["/points"], dec.points(datas("/points")))):
         if t not in ns_to_step:
             fail(f"topic /points: cloud {k} at {t} ns is not at a step time")
-        if m["fields"] != _POINT_FIELDS or m["point_stride"] != _POINT_DTYPE.itemsize:
-            fail(f"topic /points: cloud {k} has fields {m['fields']}, expected x, y, z float32 "
+        if fields != _POINT_FIELDS or stride != _POINT_DTYPE.itemsize:
+            fail(f"topic /points: cloud {k} has fields {fields}, expected x, y, z float32 "
                  "+ object_id uint32")
-        raw = base64.b64decode(m["data"], validate=True)
         if len(raw) != P * _POINT_DTYPE.itemsize:
             fail(f"inconsistent lengths: /points cloud {k} has {len(raw)} bytes, "
                  f"expected {P} points x {_POINT_DTYPE.itemsize}")
@@ -330,16 +322,13 @@ def _decode(path: str, o: _Opened, validate_crcs: bool, where: list[str]) -> Epi
     if o.has_replay:
         md = o.replay_md
         K, nu, ns_ = md["state_every_k"], md["nu"], md["nstate"]
-        chunks = decode("/replay")
+        chunks = dec.replay(datas("/replay"))
         states = np.empty((len(chunks), ns_))
         ctrl_parts = []
-        for j, m in enumerate(chunks):
-            n = m["num_steps"]
-            if m["index"] != j or m["step"] != j * K or n != max(0, min(K, T - j * K)):
+        for j, (index, step, n, s, c) in enumerate(chunks):
+            if index != j or step != j * K or n != max(0, min(K, T - j * K)):
                 fail(f"topic /replay: chunk {j} has index/step/num_steps "
-                     f"{m['index']}/{m['step']}/{n}, expected {j}/{j * K}/{max(0, min(K, T - j * K))}")
-            s = np.frombuffer(base64.b64decode(m["state"], validate=True), "<f8")
-            c = np.frombuffer(base64.b64decode(m["ctrl"], validate=True), "<f8")
+                     f"{index}/{step}/{n}, expected {j}/{j * K}/{max(0, min(K, T - j * K))}")
             if s.size != ns_ or c.size != n * nu:
                 fail(f"inconsistent lengths: /replay chunk {j} has {s.size} state and {c.size} "
                      f"ctrl values, expected {ns_} and {n} x {nu}")

@@ -9,6 +9,6 @@ cd "$(git rev-parse --show-toplevel)"
 pin() { grep -iE "^$1==" requirements-lock.txt | head -1 || { echo "device_wheels: $1 not in requirements-lock.txt" >&2; exit 2; }; }
 pkgs=("$(pin mujoco)" "$(pin mujoco-core)" "$(pin mujoco-mjx)" "$(pin trimesh)" "$(pin glfw)" "$(pin PyOpenGL)")
 if [ "${1:-}" = factory ]; then
-  for p in mcap zstandard lz4 tyro docstring_parser typeguard pillow; do pkgs+=("$(pin "$p")"); done
+  for p in mcap zstandard lz4 foxglove-schemas-protobuf protobuf tyro docstring_parser typeguard pillow; do pkgs+=("$(pin "$p")"); done
 fi
 bash ../shared/tools/device_wheels.sh "${pkgs[@]}"

@@ -38,6 +38,18 @@ def load_manifest(run: str) -> list[dict]:
     return read_jsonl(os.path.join(run, "manifest.jsonl"))[0]
 
 
+def mcap_encodings(run: str) -> str | None:
+    """The episodes' MCAP message encoding from config.json ("json" for runs made before the flag;
+    a merged run lists its sources' encodings, e.g. "json+protobuf"); None without a config.json."""
+    path = os.path.join(run, "config.json")
+    if not os.path.exists(path):
+        return None
+    with open(path) as f:
+        saved = json.load(f)
+    configs = saved.get("configs", [saved]) if saved.get("merged_from") else [saved]
+    return "+".join(sorted({c.get("mcap_encoding", "json") for c in configs}))
+
+
 def run(cfg: InspectConfig) -> dict:
     rows = load_manifest(cfg.run)
     by = Counter((r["task"], r["kind"], "D" if "D" in r["fsm_path"] else "E") for r in rows)
@@ -63,6 +75,7 @@ def run(cfg: InspectConfig) -> dict:
     out = {"run": os.path.abspath(cfg.run), "episodes": len(rows),
            "forward": sum(r["kind"] == "forward" for r in rows), "reverse": sum(r["kind"] == "reverse" for r in rows),
            "dual_D": summary.get("dual_storage_D"), "single_E": summary.get("single_storage_E"),
+           "mcap_encoding": mcap_encodings(cfg.run),
            "tasks": tasks, "false_successes": sum(r["verdict"] and not r["ground_truth"] for r in rows),
            "missing_files": len(missing), "unlisted_files": len(partial),
            "forward_success": summary.get("forward_success"), "reverse_success": summary.get("reverse_success"),

@@ -98,3 +98,23 @@ def test_broken_index_is_refused(tmp_path):
     with pytest.raises(LibraryError) as e:
         Library.load(str(root))
     assert "index.json" in str(e.value)
+
+
+@pytest.mark.parametrize("encoding", ["protobuf", "json"])
+def test_import_reads_demos_of_either_mcap_encoding(tmp_path, encoding):
+    """a shipped (JSON) demo re-encoded as protobuf or JSON imports, lists with the same facts and
+    reads back with the same arrays."""
+    from radar_mjx.datasets.episode import inspect_episode, read_episode, write_episode
+
+    src = Library.load()
+    d = src.list()[0]
+    ep = src.episode(d.id)
+    path = write_episode(str(tmp_path / f"{d.id}.mcap"), ep, encoding=encoding).path
+    lib = Library.load(str(tmp_path / "lib"))
+    info = lib.add(path, d.id)
+    assert (info.skill, info.obj_kind, info.dest_kind) == (d.skill, d.obj_kind, d.dest_kind)
+    assert inspect_episode(lib.path(d.id))["encoding"] == encoding
+    back = lib.episode(d.id)
+    for k, a in ep.arrays().items():
+        assert a.tobytes() == back.arrays()[k].tobytes(), k
+    assert back.meta == ep.meta and read_episode(path).meta == ep.meta

@@ -55,7 +55,9 @@ messages are this project's own. They are declared below as a `FileDescriptorPro
 Each schema record holds a serialized `google.protobuf.FileDescriptorSet` with the message's file and
 every file it imports (dependencies first), as MCAP's protobuf profile requires. Schema and message
 bytes are deterministic for a given (foxglove-schemas-protobuf, protobuf) pair: the descriptors are
-the packages' own serialized files and messages are written with `deterministic=True`.
+the packages' own serialized files and messages are written with `deterministic=True` (protobuf
+5.29.6 and 7.37.0 gave the same files; a foxglove-schemas-protobuf release that changes a schema
+changes the schema records, and so the sha256 a resume compares).
 
 Topics: those of `schemas.TOPICS` with the same schema names, plus `/ee_matrix` (radar.Matrix4),
 the exact TCP matrix that the JSON encoding carries as an extra `matrix` property of

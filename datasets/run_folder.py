@@ -40,8 +40,9 @@ class RunWriter:
     indices (`runs drop`) are skipped.
 
     Two stages: encoders build and encode episodes concurrently (MCAP encoding is Python message
-    building, protobuf or JSON serialization and zstd: with `processes` > 0 it runs in that many spawned processes, so it neither holds the
-    stepping loop's GIL nor caps a 1,000-world run at one core); one commit thread then writes,
+    building, protobuf or JSON serialization and zstd: with `processes` > 0 it runs in that many
+    spawned processes, so it neither holds the stepping loop's GIL nor caps a 1,000-world run at one
+    core), in the writer's `encoding` ("protobuf" or "json"); one commit thread then writes,
     commits and appends in episode-index order, so the manifest is the same whatever the number of
     encoders.
     """

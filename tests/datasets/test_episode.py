@@ -403,12 +403,15 @@ def test_rerun_mcap_check_and_convert_accept_the_file(written, tmp_path):
     convert` writes an .rrd that `rerun rrd verify` loads."""
     env = {**os.environ, "RERUN_ANALYTICS": "0", "RERUN": "0"}
     rrd = str(tmp_path / "e.rrd")
+    outs = []
     for args in (["mcap", "check", "--full", written[1].path],
                  ["mcap", "convert", written[1].path, "-o", rrd], ["rrd", "verify", rrd]):
         r = subprocess.run([_RERUN, *args], capture_output=True, text=True, timeout=60, env=env)
         assert r.returncode == 0, (args, r.stdout + r.stderr)
-    assert "ok" in subprocess.run([_RERUN, "mcap", "check", written[1].path], capture_output=True,
-                                  text=True, timeout=60, env=env).stdout
+        outs.append(r.stdout)
+    status = {ln.split()[-2]: ln.split()[0] for ln in outs[0].splitlines() if " /" in ln}   # topic -> status
+    assert status and set(status) == set(written[1].message_counts), outs[0]
+    assert set(status.values()) == {"ok"}, outs[0]
 
 
 def test_message_missing_a_field_is_refused(tmp_path):

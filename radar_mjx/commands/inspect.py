@@ -6,6 +6,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 from typing import Annotated
 
@@ -25,6 +26,18 @@ class InspectConfig:
         check_run_folder(self.run)
 
 
+def mcap_encodings(run: str) -> str | None:
+    """The episodes' MCAP message encoding from config.json ("json" for runs made before the flag;
+    a merged run lists its sources' encodings, e.g. "json+protobuf"); None without a config.json."""
+    path = os.path.join(run, "config.json")
+    if not os.path.exists(path):
+        return None
+    with open(path) as f:
+        saved = json.load(f)
+    configs = saved.get("configs", [saved]) if saved.get("merged_from") else [saved]
+    return "+".join(sorted({c.get("mcap_encoding", "json") for c in configs}))
+
+
 def run(cfg: InspectConfig) -> dict:
     data = read_run(cfg.run)     # the numbers `radar-mjx report` plots (radar_mjx/report.py)
     rows, summary, tot = data.manifest, data.summary, totals(data)
@@ -41,6 +54,7 @@ def run(cfg: InspectConfig) -> dict:
             partial = [f for f in os.listdir(ep_dir) if f.endswith(".mcap") and f not in listed]
     out = {"run": os.path.abspath(cfg.run), "episodes": tot.episodes, "forward": tot.forward, "reverse": tot.reverse,
            "dual_D": summary.get("dual_storage_D"), "single_E": summary.get("single_storage_E"),
+           "mcap_encoding": mcap_encodings(cfg.run),
            "tasks": sorted({r["task"] for r in rows}), "false_successes": tot.false_successes,
            "missing_files": len(missing), "unlisted_files": len(partial),
            "forward_success": tot.forward_success, "reverse_success": tot.reverse_success,

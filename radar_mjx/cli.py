@@ -33,6 +33,7 @@ VERBS = {
     "train-policy": ("radar_mjx.commands.train_policy", "TrainPolicyConfig"),
     "replay": ("radar_mjx.commands.replay", "ReplayConfig"),
     "runs": ("radar_mjx.commands.runs", "RunsConfig"),
+    "objects": ("radar_mjx.commands.objects", "ObjectsConfig"),
 }
 
 

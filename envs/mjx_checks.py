@@ -9,7 +9,8 @@ are the factory's (envs/scene.py): dt 5 ms, implicitfast, Newton 5 / 8 iteration
 cone, Euler damping off. Collision classes are envs/objects.py's.
 
 `mjx_compatibility(xml, folder)` compiles the scene plus far-away probes (a capsule and a box
-with the robot's collision bits, a mesh with a movable object's), so that every geom pair type
+with the robot's collision bits, a convex mesh with a movable object's, a box with a fixture's),
+so that every geom pair type
 the object meets in a real scene is a candidate pair, then runs `mujoco.mjx.put_model` (MJX-JAX,
 CPU is fine): what MJX cannot collide is refused with the geom's name.
 
@@ -136,17 +137,21 @@ def preview_mjcf(entry: catalog.CatalogObject) -> str:
     return ET.tostring(root, encoding="unicode")
 
 
-def _add_probes(root: ET.Element, probe_mesh_file: str | None) -> None:
-    """Far-away mocap bodies with the robot's collision geoms (capsule, box) and, if given, a
-    movable object's mesh, so that MJX's put_model sees every pair type a scene creates."""
+def _add_probes(root: ET.Element) -> None:
+    """Far-away mocap bodies with the robot's collision geoms (capsule, box), a movable object's
+    convex mesh and a fixture's box, so that MJX's put_model sees every pair type a scene creates."""
     world = root.find("worldbody")
     robot = ET.SubElement(world, "body", {"name": "_probe_robot", "mocap": "true", "pos": "5 5 1"})
     _col(robot, "capsule", "_probe_hand", COL_ROBOT, size="0.02 0.05")
     _col(robot, "box", "_probe_pad", COL_ROBOT, size="0.01 0.01 0.01", pos="0.2 0 0")
-    if probe_mesh_file:
-        ET.SubElement(root.find("asset"), "mesh", {"name": "_probe_mesh", "file": probe_mesh_file})
-        obj = ET.SubElement(world, "body", {"name": "_probe_object", "mocap": "true", "pos": "-5 5 1"})
-        _col(obj, "mesh", "_probe_object_geom", COL_OBJECT, mesh="_probe_mesh")
+    if root.find("asset") is None:
+        root.insert(0, ET.Element("asset"))
+    cube = np.array([[x, y, z] for x in (-0.02, 0.02) for y in (-0.02, 0.02) for z in (-0.02, 0.02)])
+    ET.SubElement(root.find("asset"), "mesh", {"name": "_probe_mesh", "vertex": _fmt(cube)})
+    obj = ET.SubElement(world, "body", {"name": "_probe_object", "mocap": "true", "pos": "-5 5 1"})
+    _col(obj, "mesh", "_probe_object_geom", COL_OBJECT, mesh="_probe_mesh")
+    fix = ET.SubElement(world, "body", {"name": "_probe_fixture", "mocap": "true", "pos": "-5 -5 1"})
+    _col(fix, "box", "_probe_fixture_geom", COL_FIXTURE, size="0.02 0.02 0.02")
 
 
 def compile_in(folder: str, xml: str, name: str = "check") -> mujoco.MjModel:
@@ -166,11 +171,11 @@ def collision_geoms(m: mujoco.MjModel, bodies: set[int]) -> list[int]:
     return [g for g in range(m.ngeom) if m.geom_bodyid[g] in bodies and (m.geom_contype[g] or m.geom_conaffinity[g])]
 
 
-def mjx_compatibility(xml: str, folder: str, object_bodies: tuple[str, ...], probe_mesh_file: str | None) -> list[str]:
+def mjx_compatibility(xml: str, folder: str, object_bodies: tuple[str, ...]) -> list[str]:
     """Compile the scene with probes and put it on MJX; returns MJX's warnings, raises CheckError
     naming an unsupported geom or feature."""
     root = ET.fromstring(xml)
-    _add_probes(root, probe_mesh_file)
+    _add_probes(root)
     m = compile_in(folder, ET.tostring(root, encoding="unicode"), "mjx-check")
     ids = {m.body(b).id for b in object_bodies}
     for g in collision_geoms(m, ids):
@@ -259,7 +264,7 @@ def check_mesh_entry(entry: catalog.CatalogObject, folder: str, mjx_step: bool =
     with open(os.path.join(folder, "preview.xml"), "w") as f:
         f.write(xml)
     m = compile_in(folder, xml)
-    out = {"mjx_put_model": "ok", "mjx_warnings": mjx_compatibility(xml, folder, (entry.name,), entry.collision_meshes[0])}
+    out = {"mjx_put_model": "ok", "mjx_warnings": mjx_compatibility(xml, folder, (entry.name,))}
     if entry.role != "movable":
         out["rest"] = "not stepped (fixture: a mocap body)"
         return out

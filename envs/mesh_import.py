@@ -61,12 +61,15 @@ PLAUSIBLE_EXTENT_M = (0.02, 0.40)  # largest extent of a tabletop object, for --
 MAX_PART_VERTICES = 32
 MAX_FACET_VERTICES = 20
 MAX_PARTS = 16
+# CoACD's tree search: "full" is its defaults; "fast" (~4x quicker; a 12-sided hollow cup: part
+# volume / mesh volume 1.036 against 1.008, 16 parts either way) for quick imports and tests.
+COACD_EFFORT = {"full": {}, "fast": {"mcts_iterations": 30, "mcts_nodes": 10, "resolution": 500}}
 
 FOOT_GAP_M = 0.0005
 FOOT_HALF_Z_M = 0.001
 FOOT_MIN_HALF_M = 0.004
 CONTACT_BAND_M = 0.0015           # bottom patch: surface within this height of the lowest point
-SMALL_HOLE_FRACTION = 0.25        # --fill-holes small: holes whose span is < this x the object's diagonal
+SMALL_HOLE_FRACTION = 0.25        # --fill-holes small: holes of <= 4 edges or spanning < this x the diagonal
 
 
 class MeshImportError(ValueError):
@@ -97,6 +100,7 @@ class ImportOptions:
     foot: str = "auto"              # auto | off
     coacd_threshold: float = 0.05
     max_parts: int = MAX_PARTS
+    effort: str = "full"            # full (CoACD's defaults) | fast (lighter tree search, ~4x quicker)
     num_samples: int = 2048
     seed: int = 0
 
@@ -197,8 +201,9 @@ def load_mesh(path: str) -> trimesh.Trimesh:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             mesh = trimesh.load(path, force="mesh", process=False)
-    except Exception as e:   # trimesh raises many types for bad files
-        raise MeshImportError(path, f"cannot be read as a mesh ({type(e).__name__}: {str(e).splitlines()[0] if str(e) else 'no detail'})") from None
+    except Exception as e:   # trimesh raises many types for bad files (an ImportError when it guesses a text encoding)
+        detail = str(e).splitlines()[0] if str(e) and not isinstance(e, ImportError) else "unrecognised content"
+        raise MeshImportError(path, f"cannot be read as a {ext} mesh ({detail}); is it a valid, uncorrupted {ext} file?") from None
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
         raise MeshImportError(path, "holds no triangles (empty mesh, or only points/lines)")
     if not np.isfinite(mesh.vertices).all():
@@ -275,8 +280,10 @@ def _boundary_loops(mesh: trimesh.Trimesh) -> list[list[int]] | None:
 
 def repair(mesh: trimesh.Trimesh, path: str, fill_holes: str = "small") -> tuple[trimesh.Trimesh, RepairReport]:
     """A watertight, consistently wound, outward-facing copy of `mesh`, or MeshImportError naming
-    what stays broken. fill_holes: "small" fills holes spanning < 25 % of the object's diagonal
-    (a fan from the hole's centroid), "all" fills every hole, "none" fills nothing."""
+    what stays broken. fill_holes: "small" fills holes of <= 4 edges (a missing triangle or quad)
+    or spanning < 25 % of the object's diagonal (a fan from the hole's centroid), "all" fills every
+    hole, "none" fills nothing. A large many-edged hole is usually an open shell (a cup made of one
+    sheet): capping it would turn a container into a solid, so "small" refuses it."""
     try:
         import networkx  # noqa: F401  (trimesh's winding repair needs it)
     except ImportError:
@@ -306,7 +313,8 @@ def repair(mesh: trimesh.Trimesh, path: str, fill_holes: str = "small") -> tuple
         n = len(m.vertices)
         for loop in loops:
             span = float(np.linalg.norm(np.ptp(m.vertices[loop], axis=0)))
-            if fill_holes == "none" or (fill_holes == "small" and span > SMALL_HOLE_FRACTION * diag):
+            small = len(loop) <= 4 or span <= SMALL_HOLE_FRACTION * diag      # a missing triangle or quad, or a pinhole
+            if fill_holes == "none" or (fill_holes == "small" and not small):
                 continue
             ring = np.asarray(loop)
             if len(ring) == 3:
@@ -550,7 +558,8 @@ def _limit_vertices(hull: trimesh.Trimesh, max_vertices: int, max_facet: int) ->
         keep -= 2
 
 
-def decompose(mesh: trimesh.Trimesh, path: str, threshold: float, max_parts: int, seed: int = 0) -> Parts:
+def decompose(mesh: trimesh.Trimesh, path: str, threshold: float, max_parts: int, seed: int = 0,
+              effort: str = "full") -> Parts:
     """Convex decomposition with CoACD; every part a convex hull within MJX's limits. The mesh is
     already repaired, so CoACD's own remeshing is off (it voxelises a mesh whose closed
     components intersect, e.g. a handle sunk into a wall: minutes instead of seconds)."""
@@ -562,7 +571,7 @@ def decompose(mesh: trimesh.Trimesh, path: str, threshold: float, max_parts: int
     try:
         raw = coacd.run_coacd(coacd.Mesh(np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int32)),
                               threshold=threshold, max_convex_hull=max_parts, preprocess_mode="off",
-                              decimate=True, max_ch_vertex=MAX_PART_VERTICES, seed=seed)
+                              decimate=True, max_ch_vertex=MAX_PART_VERTICES, seed=seed, **COACD_EFFORT[effort])
     except Exception as e:   # coacd raises RuntimeError / ValueError from its C++ core
         raise MeshImportError(path, f"convex decomposition (coacd) failed: {type(e).__name__}: {e}") from None
     meshes, simplified = [], 0
@@ -683,7 +692,7 @@ def import_mesh(path: str, opt: ImportOptions) -> ImportResult:
             c = an.container
             an = dataclasses.replace(an, container=catalog.Container(c.inner_half_m, round(c.floor_z_m + lift, 5),
                                                                      round(c.rim_z_m + lift, 5)))
-    parts = decompose(body, path, opt.coacd_threshold, opt.max_parts, opt.seed)
+    parts = decompose(body, path, opt.coacd_threshold, opt.max_parts, opt.seed, opt.effort)
     samples = surface_samples(body, opt.num_samples, opt.seed)
     size = tuple(float(v) for v in (body.extents[0], body.extents[1], body.bounds[1, 2]))
 
@@ -714,7 +723,7 @@ def import_mesh(path: str, opt: ImportOptions) -> ImportResult:
         container=an.container if "container" in tags else None,
         source={"file": os.path.basename(path), "sha256": file_sha256(path), "unit": unit.unit,
                 "scale": float(opt.scale), "up": opt.up, "yaw_deg": round(yaw_deg, 4), "density_kg_m3": round(mp.density, 4),
-                "coacd_threshold": float(opt.coacd_threshold), "guessed": guessed, "importer_version": IMPORTER_VERSION})
+                "coacd_threshold": float(opt.coacd_threshold), "coacd_effort": opt.effort, "guessed": guessed, "importer_version": IMPORTER_VERSION})
     entry.check(f"{opt.name}/{catalog.ENTRY_FILE}")
     report = {
         "unit": {"unit": unit.unit, "guessed": unit.guessed, "also_plausible": list(unit.alternatives),

@@ -66,8 +66,8 @@ def _hull(points: np.ndarray):
 
 def footprint_yaw(xy: np.ndarray) -> float:
     """Yaw (rad) that, applied to the points xy [N, 2], puts the footprint's narrowest width on y
-    and its long side on x (the convex hull's edge directions and a 0.5 deg grid; among widths
-    within 1 % of the narrowest, the direction of greatest length; deterministic)."""
+    and its long side on x (candidates: the convex hull's edge directions and a 0.5 deg grid; among
+    widths within 1 % of the narrowest: no turn if that is one, else the clearly longest; deterministic)."""
     try:
         hv = xy[_hull(xy).vertices]
     except (spatial.QhullError, ValueError):
@@ -76,11 +76,20 @@ def footprint_yaw(xy: np.ndarray) -> float:
     yaws = -np.arctan2(edges[:, 1], edges[:, 0])               # each hull edge onto x (exact minima) ...
     yaws = np.concatenate([yaws, np.linspace(-np.pi / 2, np.pi / 2, 360, endpoint=False)])   # ... and a 0.5 deg grid
     c, s = np.cos(yaws)[:, None], np.sin(yaws)[:, None]
-    u, v = hv[:, 0] * c + hv[:, 1] * s, -hv[:, 0] * s + hv[:, 1] * c     # [E, V]
+    u, v = hv[:, 0] * c - hv[:, 1] * s, hv[:, 0] * s + hv[:, 1] * c      # R(yaw) @ p: [E, V]
     width, length = np.ptp(v, axis=1), np.ptp(u, axis=1)
-    # Narrowest width; among near-ties (a round body with a handle) the longest length: handle on x.
-    near = width <= width.min() * 1.01 + 1e-12
-    best_yaw = float(yaws[near][np.argmax(length[near])])
+    # The narrowest width; but among near-ties (within 1 %: a round body with a handle) the file's own
+    # orientation if it is one, else the clearly longest (> 2 % longer: the handle on x).
+    exact = int(np.argmin(width))
+    near = np.flatnonzero(width <= width[exact] * 1.01 + 1e-12)
+    zero = near[np.abs(np.sin(yaws[near])) < 1e-9]
+    longest = near[np.argmax(length[near])]
+    if len(zero):
+        best_yaw = 0.0
+    elif length[longest] > length[exact] * 1.02:
+        best_yaw = float(yaws[longest])
+    else:
+        best_yaw = float(yaws[exact])
     c, s = np.cos(best_yaw), np.sin(best_yaw)
     r = hv @ np.array([[c, s], [-s, c]])
     if np.ptp(r[:, 1]) > np.ptp(r[:, 0]) * (1 + 1e-9):        # a footprint wider than long: turn it

@@ -74,6 +74,8 @@ class ImportConfig:
     """CoACD concavity threshold (0.01-1; lower: more, tighter parts)."""
     max_parts: int = 16
     """Most convex collision parts (1-16)."""
+    effort: Literal["full", "fast"] = "full"
+    """Decomposition search: full (CoACD's defaults) or fast (~4x quicker, slightly looser parts)."""
     samples: int = 2048
     """Surface samples stored for point clouds."""
     seed: int = 0
@@ -205,7 +207,8 @@ def _run_import(cfg: ImportConfig) -> dict:
                 name=cfg.name, unit=cfg.unit, scale=cfg.scale, up=cfg.up, yaw_align=cfg.yaw_align,
                 density=cfg.density, mass_kg=cfg.mass_kg, tags=cfg.tag_tuple(), shape=cfg.shape.replace(" ", "_"),
                 label=cfg.label, role=cfg.role, friction=cfg.friction, fill_holes=cfg.fill_holes, foot=cfg.foot,
-                coacd_threshold=cfg.coacd_threshold, max_parts=cfg.max_parts, num_samples=cfg.samples, seed=cfg.seed)
+                coacd_threshold=cfg.coacd_threshold, max_parts=cfg.max_parts, effort=cfg.effort, num_samples=cfg.samples,
+                seed=cfg.seed)
             result = mesh_import.import_mesh(cfg.file, opt)
             checks = {}
 

@@ -1,0 +1,227 @@
+"""Mesh import pipeline: a good mesh becomes an entry that loads, weighs what its density says, has
+its samples on the surface, convex parts within MJX's limit and a foot; repairs and refusals."""
+
+import os
+
+import numpy as np
+import pytest
+import trimesh
+
+from radar_mjx.envs import catalog, mesh_import as mi, mjx_checks, shape_descriptor
+
+BOX_MM = (40.0, 60.0, 50.0)        # file units (mm): after yaw alignment 60 x 40 x 50 mm
+
+
+def _import(path, catalog_dir, **kw):
+    opt = mi.ImportOptions(**{"name": "thing", "effort": "fast", **kw})
+    result = mi.import_mesh(str(path), opt)
+    checks = {}
+    folder = mi.write_entry(result.entry, str(catalog_dir), False, mi.fill_mesh_entry(result),
+                            lambda f: checks.update(mjx_checks.check_mesh_entry(result.entry, f)))
+    return result, folder, checks
+
+
+def _cup(sections=12) -> trimesh.Trimesh:
+    """Hollow cup: outer radius 3 cm, 7 cm tall, 4 mm wall, 5 mm floor."""
+    m = trimesh.creation.revolve(np.array([[0, 0], [0.03, 0], [0.03, 0.07], [0.026, 0.07], [0.026, 0.005], [0, 0.005]]),
+                                 sections=sections)
+    m.merge_vertices()
+    return m
+
+
+@pytest.fixture(scope="module")
+def box(tmp_path_factory):
+    d = tmp_path_factory.mktemp("box")
+    trimesh.creation.box(BOX_MM).export(d / "box.stl")
+    result, folder, checks = _import(d / "box.stl", d / "catalog", name="box", density=1000.0)
+    return result, folder, checks
+
+
+def test_entry_loads_back_with_catalog_load(box):
+    """The folder written is a valid catalog entry equal to the one computed, with every file it names."""
+    result, folder, _ = box
+    assert catalog.load(folder) == result.entry
+    assert os.path.basename(folder) == "box" and not [n for n in os.listdir(os.path.dirname(folder)) if n.startswith(".")]
+    assert len(result.entry.descriptor) == shape_descriptor.DIM
+
+
+def test_units_are_guessed_and_the_narrow_side_turned_onto_y(box):
+    """40 x 60 x 50 file units read as mm; the 4 cm side ends on y; the foot lifts the mesh 0.5 mm."""
+    result, _, _ = box
+    assert result.report["unit"] == {"unit": "mm", "guessed": True, "also_plausible": [], "factor_to_m": 0.001}
+    np.testing.assert_allclose(result.entry.size_m, (0.06, 0.04, 0.05 + mi.FOOT_GAP_M), atol=1e-6)
+    assert result.entry.grasp_width_m == pytest.approx(0.04, abs=1e-6)
+
+
+def test_mass_follows_density_within_one_percent(box):
+    """1000 kg/m^3 x 40 x 60 x 50 mm = 0.12 kg; the COM is the box centre; inertia is m(a^2+b^2)/12."""
+    e = box[0].entry
+    assert e.mass_kg == pytest.approx(0.12, rel=0.01)
+    np.testing.assert_allclose(e.com_m, (0, 0, 0.025 + mi.FOOT_GAP_M), atol=1e-6)
+    a, b, c = 0.06, 0.04, 0.05
+    np.testing.assert_allclose(e.inertia_kgm2, [0.12 * (b * b + c * c) / 12, 0.12 * (a * a + c * c) / 12,
+                                                0.12 * (a * a + b * b) / 12], rtol=0.01)
+
+
+def test_samples_lie_on_the_surface_with_outward_normals(box):
+    """Every sample is on one of the six faces (to 1 um) and its normal is that face's outward normal."""
+    _, folder, _ = box
+    s = np.load(os.path.join(folder, "samples.npy"))
+    assert s.shape == (2048, 6) and s.dtype == np.float32
+    lo, hi = np.array([-0.03, -0.02, mi.FOOT_GAP_M]), np.array([0.03, 0.02, 0.05 + mi.FOOT_GAP_M])
+    p, n = s[:, :3].astype(np.float64), s[:, 3:].astype(np.float64)
+    assert (p >= lo - 1e-6).all() and (p <= hi + 1e-6).all()
+    dist = np.minimum(np.abs(p - lo), np.abs(p - hi))            # [N, 3] distance to each face pair
+    face_axis = dist.argmin(1)
+    assert dist.min(1).max() < 1e-6
+    sign = np.where(np.abs(p - hi)[np.arange(len(p)), face_axis] < 1e-6, 1.0, -1.0)
+    expect = np.zeros_like(n)
+    expect[np.arange(len(p)), face_axis] = sign
+    np.testing.assert_allclose(n, expect, atol=1e-5)
+
+
+def test_parts_are_convex_and_within_the_mjx_vertex_limit(box):
+    """Each collision part file is a convex hull of <= 32 vertices."""
+    result, folder, _ = box
+    for name in result.entry.collision_meshes:
+        part = trimesh.load(os.path.join(folder, name), force="mesh")
+        assert part.is_convex and len(part.vertices) <= mi.MAX_PART_VERTICES
+
+
+def test_foot_sits_inside_the_bottom_and_the_box_rests(box):
+    """A foot inside the 6 x 4 cm bottom; MuJoCo C leaves it at rest; MJX put_model accepts it."""
+    result, folder, checks = box
+    hx, hy, hz = result.entry.foot_half_m
+    assert mi.FOOT_MIN_HALF_M <= hx <= 0.03 and mi.FOOT_MIN_HALF_M <= hy <= 0.02 and hz == mi.FOOT_HALF_Z_M
+    assert 'name="box_foot" type="box"' in open(os.path.join(folder, "preview.xml")).read()
+    assert checks["mjx_put_model"] == "ok"
+    assert checks["rest"]["at_rest"] and checks["rest"]["speed_mps"] <= mjx_checks.REST_MAX_SPEED_MPS
+
+
+def test_guesses_for_a_box(box):
+    """A 6 x 4 x 5 cm box: graspable, pushable, a surface; shape cuboid; guesses are reported."""
+    result, _, _ = box
+    assert set(result.entry.tags) == {"graspable", "pushable", "surface"}
+    assert result.entry.shape == "cuboid" and result.report["tags"]["guessed"] and result.report["shape"]["guessed"]
+    assert result.entry.source["guessed"] == ["tags", "shape"]
+
+
+def test_hollow_cup_becomes_a_container(tmp_path):
+    """An open-topped cup: container guessed, its region measured (floor, rim, inside the inner wall)."""
+    _cup().export(tmp_path / "cup.obj")
+    result, folder, checks = _import(tmp_path / "cup.obj", tmp_path / "cat", name="cup", unit="m")
+    e = result.entry
+    assert "container" in e.tags and e.shape == "cup"
+    c = e.container
+    assert c.floor_z_m == pytest.approx(0.005 + mi.FOOT_GAP_M, abs=1e-3)
+    assert c.rim_z_m == pytest.approx(0.07 + mi.FOOT_GAP_M, abs=1e-3)
+    assert 0.01 <= min(c.inner_half_m) and np.hypot(*c.inner_half_m) <= 0.026     # inside the inner wall
+    assert 1 < len(e.collision_meshes) <= mi.MAX_PARTS
+    assert all(v <= mi.MAX_PART_VERTICES for v in result.report["parts"]["vertices"])
+    assert checks["rest"]["at_rest"]
+
+
+def test_small_hole_is_filled_large_hole_refused():
+    """A missing triangle or quad is capped; an open shell (a tube without its top cap) is refused
+    with the count of open edges, and capped only with fill_holes="all"."""
+    m = trimesh.creation.box((0.04, 0.05, 0.06))
+    for n_missing in (1, 2):
+        holed = trimesh.Trimesh(m.vertices, m.faces[:-n_missing], process=False)
+        fixed, rep = mi.repair(holed, "box.obj")
+        assert fixed.is_watertight and rep.filled_holes == 1 and fixed.volume == pytest.approx(0.04 * 0.05 * 0.06)
+    tube = trimesh.creation.cylinder(radius=0.03, height=0.08, sections=24)
+    top = tube.face_normals[:, 2] > 0.99
+    open_top = trimesh.Trimesh(tube.vertices, tube.faces[~top], process=False)
+    with pytest.raises(mi.MeshImportError, match=r"tube.obj: not watertight: 24 open edges in 1 holes"):
+        mi.repair(open_top, "tube.obj")
+    fixed, rep = mi.repair(open_top, "tube.obj", fill_holes="all")
+    assert fixed.is_watertight and rep.filled_edges == 24
+
+
+def test_inside_out_mesh_is_turned_outward():
+    """Inverted winding is fixed: positive volume, outward normals."""
+    m = trimesh.creation.box((0.04, 0.05, 0.06))
+    m.invert()
+    fixed, _ = mi.repair(m, "inv.obj")
+    assert fixed.volume == pytest.approx(0.04 * 0.05 * 0.06)
+
+
+def test_non_manifold_edge_is_refused():
+    """A fin sharing an edge with a closed box (three triangles on one edge) is refused, counted."""
+    m = trimesh.creation.box((0.04, 0.05, 0.06))
+    a, b = m.edges_unique[0]
+    v = np.vstack([m.vertices, [[0.1, 0.1, 0.1]]])
+    bad = trimesh.Trimesh(v, np.vstack([m.faces, [[a, b, len(v) - 1]]]), process=False)
+    with pytest.raises(mi.MeshImportError, match="fin.obj: non-manifold: 1 edges"):
+        mi.repair(bad, "fin.obj")
+
+
+@pytest.mark.parametrize("extents,path,unit", [((40, 60, 50), "a.stl", "mm"), ((4, 6, 5), "a.obj", "cm"),
+                                               ((0.04, 0.06, 0.05), "a.obj", "m"), ((0.2, 0.1, 0.1), "a.glb", "m")])
+def test_unit_guess(extents, path, unit):
+    """auto picks the unit that makes the object a tabletop size; glTF is metres."""
+    assert mi.choose_unit(path, np.array(extents), "auto", 1.0).unit == unit
+
+
+def test_y_up_file_is_turned_z_up():
+    """--up y: the file's y extent becomes the height."""
+    m = trimesh.creation.box((0.03, 0.09, 0.04))
+    out, _ = mi.orient(m, "y", yaw_align=False)
+    np.testing.assert_allclose(out.extents, (0.03, 0.04, 0.09), atol=1e-9)
+
+
+def test_glb_scene_is_concatenated(tmp_path):
+    """A .glb with two nodes loads as one mesh holding both, with the node transforms applied."""
+    a = trimesh.creation.box((0.02, 0.02, 0.02))
+    scene = trimesh.Scene()
+    scene.add_geometry(a, node_name="a")
+    scene.add_geometry(a.copy(), node_name="b", transform=trimesh.transformations.translation_matrix([0.05, 0, 0]))
+    scene.export(tmp_path / "two.glb")
+    m = mi.load_mesh(str(tmp_path / "two.glb"))
+    m.merge_vertices()
+    assert m.body_count == 2 and m.extents[0] == pytest.approx(0.07)
+
+
+@pytest.mark.parametrize("extents,tags,words", [
+    ((0.005, 0.03, 0.03), None, "too small: 0.5 x 3 x 3 cm"),
+    ((0.5, 0.1, 0.1), None, "too large: 50 x 10 x 10 cm"),
+    ((0.12, 0.09, 0.05), ("graspable",), "9 cm across its narrow side"),
+])
+def test_sizes_the_panda_cannot_handle_are_refused(extents, tags, words):
+    """The message names the size and the flags that fix it."""
+    unit = mi.UnitChoice("m", 1.0, False, ())
+    with pytest.raises(mi.MeshImportError, match=words):
+        mi.check_size("x.obj", np.array(extents), unit, tags)
+
+
+def test_write_entry_leaves_nothing_when_a_check_fails(tmp_path, box):
+    """A failing check removes the temporary folder; an existing entry needs overwrite, which replaces it."""
+    result = box[0]
+    fill = mi.fill_mesh_entry(result)
+
+    def boom(folder):
+        raise mjx_checks.CheckError("nope")
+
+    with pytest.raises(mjx_checks.CheckError):
+        mi.write_entry(result.entry, str(tmp_path), False, fill, boom)
+    assert os.listdir(tmp_path) == []
+    folder = mi.write_entry(result.entry, str(tmp_path), False, fill)
+    with pytest.raises(mi.MeshImportError, match="already exists"):
+        mi.write_entry(result.entry, str(tmp_path), False, fill)
+    (tmp_path / "box" / "stale.txt").write_text("old")
+    assert mi.write_entry(result.entry, str(tmp_path), True, fill) == folder
+    assert sorted(os.listdir(tmp_path)) == ["box"] and not (tmp_path / "box" / "stale.txt").exists()
+
+
+def test_object_that_tips_over_is_refused(tmp_path):
+    """A post with a long arm at the top (COM far outside its base) gets no foot and fails the rest check."""
+    base = trimesh.creation.box((0.03, 0.03, 0.01))
+    base.apply_translation([0, 0, 0.005])
+    post = trimesh.creation.box((0.01, 0.01, 0.15))
+    post.apply_translation([0, 0, 0.085])
+    arm = trimesh.creation.box((0.2, 0.012, 0.012))
+    arm.apply_translation([0.1, 0, 0.166])
+    trimesh.util.concatenate([base, post, arm]).export(tmp_path / "crane.obj")
+    with pytest.raises(mjx_checks.CheckError, match="tips over"):
+        _import(tmp_path / "crane.obj", tmp_path / "cat", name="crane", unit="m", yaw_align=False, tags=())
+    assert not os.path.exists(tmp_path / "cat" / "crane") and os.listdir(tmp_path / "cat") == []

@@ -1,0 +1,121 @@
+"""Articulated MJCF import: the drawer example becomes an entry whose body tree compiles on its own,
+sits in the catalog body frame and opens when pulled; malformed objects are refused by name."""
+
+import os
+
+import mujoco
+import numpy as np
+import pytest
+
+from radar_mjx.envs import catalog, mesh_import, mjcf_import, mjx_checks
+
+DRAWER = os.path.join(os.path.dirname(__file__), "..", "..", "examples", "objects", "drawer.xml")
+
+
+@pytest.fixture(scope="module")
+def drawer(tmp_path_factory):
+    cat = tmp_path_factory.mktemp("cat")
+    opt = mjcf_import.MjcfOptions(name="drawer", joint="drawer_slide", handle="drawer_handle_site")
+    result = mjcf_import.import_mjcf(DRAWER, opt)
+    checks = {}
+    folder = mesh_import.write_entry(result.entry, str(cat), False, mjcf_import.fill_entry(result),
+                                     lambda f: checks.update(mjcf_import.check_entry(result, f)))
+    return result, folder, checks
+
+
+def test_drawer_entry_has_its_articulation(drawer):
+    """Role articulated; joint, kind, range, set points (range ends), tolerance and handle from the file."""
+    result, folder, checks = drawer
+    e = catalog.load(folder)
+    assert e == result.entry and e.role == "articulated" and e.shape == "drawer"
+    a = e.articulation
+    assert (a.joint, a.kind, a.range, a.closed, a.open, a.tolerance, a.handle_site) == (
+        "drawer_slide", "slide", (0.0, 0.12), 0.0, 0.12, 0.01, "drawer_handle_site")
+    assert sorted(os.listdir(folder)) == ["drawer.xml", "drawer_handle.obj", "object.toml", "preview.xml",
+                                          "samples.npy", "visual.obj"]
+    assert checks["mjx_put_model"] == "ok" and checks["rest"]["joint_speed"] <= mjx_checks.REST_MAX_JOINT_SPEED
+
+
+def test_body_tree_compiles_alone_in_the_catalog_frame(drawer):
+    """The copied MJCF compiles from the entry folder; its bounding box's bottom-face centre is the origin."""
+    _, folder, _ = drawer
+    m = mujoco.MjModel.from_xml_path(os.path.join(folder, "drawer.xml"))
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    lo, hi = mjcf_import.model_mesh(m, d).bounds
+    np.testing.assert_allclose([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, lo[2]], 0.0, atol=1e-6)
+    np.testing.assert_allclose(hi - lo, drawer[0].entry.size_m, atol=1e-6)
+
+
+def test_drawer_opens_when_pulled(drawer):
+    """Pulling the drawer body along -x for 1.5 s (15 N) brings the joint to the open set point."""
+    result, folder, _ = drawer
+    m = mujoco.MjModel.from_xml_path(os.path.join(folder, "preview.xml"))
+    d = mujoco.MjData(m)
+    b = m.body("drawer_box").id
+    for _ in range(300):
+        d.xfrc_applied[b, :3] = (-15.0, 0.0, 0.0)
+        mujoco.mj_step(m, d)
+    a = result.entry.articulation
+    assert d.qpos[m.jnt_qposadr[m.joint(a.joint).id]] >= a.open - a.tolerance
+
+
+_GOOD_BODY = """
+  <worldbody>
+    <body name="box">
+      <geom type="box" size="0.05 0.05 0.02" pos="0 0 0.02"/>
+      <body name="lid" pos="0 -0.05 0.04">
+        <joint name="hinge" type="hinge" axis="1 0 0" range="0 1.5"/>
+        <geom type="box" size="0.05 0.05 0.005" pos="0 0.05 0.005"/>
+        {extra}
+        <site name="knob" pos="0 0.08 0.02"/>
+      </body>
+      {outer}
+    </body>
+  </worldbody>"""
+
+
+def _write(tmp_path, extra="", outer="", head="", tail=""):
+    path = tmp_path / "obj.xml"
+    path.write_text(f'<mujoco>{head}<compiler angle="radian"/>{_GOOD_BODY.format(extra=extra, outer=outer)}{tail}</mujoco>')
+    return str(path)
+
+
+@pytest.mark.parametrize("kw,opt,words", [
+    ({}, {"joint": "nope"}, "--joint: no joint 'nope' in"),
+    ({"outer": '<body name="b2"><joint name="j2" type="slide"/><geom type="box" size="0.01 0.01 0.01"/></body>'}, {},
+     "has 2 joints (hinge, j2)"),
+    ({"extra": '<geom name="roller" type="cylinder" size="0.01 0.02"/>'}, {}, "geom 'roller' is a cylinder"),
+    ({"outer": '<site name="fixed_site"/>'}, {"handle": "fixed_site"}, "--handle: site 'fixed_site' is not on the part"),
+    ({}, {"handle": "nope"}, "--handle: no site 'nope' in"),
+    ({"tail": '<actuator><motor joint="hinge"/></actuator>'}, {}, "has an <actuator> section"),
+    ({}, {"closed": 2.0}, "--closed: 2 is outside 'hinge''s range [0, 1.5]"),
+    ({}, {"tags": ("graspable",)}, "--tags: 'graspable' does not apply"),
+])
+def test_bad_articulated_objects_are_refused_by_name(tmp_path, kw, opt, words):
+    """Each problem is one MeshImportError naming the flag or the file and the element."""
+    path = _write(tmp_path, **kw)
+    options = mjcf_import.MjcfOptions(**{"name": "thing", "joint": "hinge", "handle": "knob", **opt})
+    with pytest.raises(mesh_import.MeshImportError, match=None) as info:
+        mjcf_import.import_mjcf(path, options)
+    assert words in str(info.value)
+
+
+def test_free_joint_and_bad_xml_are_refused(tmp_path):
+    """A free body (the scene places objects) and a file that is not XML are refused."""
+    path = tmp_path / "free.xml"
+    path.write_text('<mujoco><worldbody><body name="b"><freejoint/><geom type="box" size="0.05 0.05 0.05"/>'
+                    '<site name="s"/></body></worldbody></mujoco>')
+    with pytest.raises(mesh_import.MeshImportError, match="has a free joint"):
+        mjcf_import.import_mjcf(str(path), mjcf_import.MjcfOptions(name="b", joint="x", handle="s"))
+    path.write_text("<mujoco><worldbody>")
+    with pytest.raises(mesh_import.MeshImportError, match="free.xml: not valid XML"):
+        mjcf_import.import_mjcf(str(path), mjcf_import.MjcfOptions(name="b", joint="x", handle="s"))
+
+
+def test_hinged_lid_defaults_and_guess(tmp_path):
+    """A hinge about a horizontal axis: closed/open are the range ends, tolerance 0.1 rad, shape hinged_lid."""
+    result = mjcf_import.import_mjcf(_write(tmp_path), mjcf_import.MjcfOptions(name="thing", joint="hinge", handle="knob"))
+    a = result.entry.articulation
+    assert (a.kind, a.closed, a.open, a.tolerance) == ("hinge", 0.0, 1.5, 0.1)
+    assert result.entry.shape == "hinged_lid" and result.report["shape"]["guessed"]

@@ -5,7 +5,8 @@ Each step is a function with a typed result; `import_mesh` runs them in this ord
 
   load_mesh      trimesh, forced to one mesh (a .glb/.gltf scene is concatenated with its node transforms)
   choose_unit    file units -> metres: --unit, or guessed from the bounding box; times --scale
-  orient         --up y turns a y-up file z-up; --yaw-align turns the footprint's long side onto x
+  orient         --up y turns a y-up file z-up (auto: y for glTF, z otherwise); --yaw-align turns the
+                 footprint's narrowest width onto y and its length onto x
   repair         merge vertices, drop degenerate and duplicate faces, fill holes, fix winding and
                  normals; refuses what stays open or non-manifold, naming the count
   check_size     refuses what the Panda cannot handle (any extent < 1 cm, footprint or height > 40 cm,
@@ -87,7 +88,7 @@ class ImportOptions:
     name: str
     unit: str = "auto"
     scale: float = 1.0
-    up: str = "z"
+    up: str = "auto"                # auto (glTF: y, its spec; other formats: z) | z | y
     yaw_align: bool = True
     density: float | None = None
     mass_kg: float | None = None
@@ -226,6 +227,13 @@ def choose_unit(path: str, extents: np.ndarray, unit: str, scale: float) -> Unit
     else:
         pick = min(ok, key=lambda u: abs(math.log(largest * UNITS[u] * scale / 0.1)))
     return UnitChoice(pick, UNITS[pick] * scale, True, tuple(u for u in ok if u != pick))
+
+
+def resolve_up(path: str, up: str) -> str:
+    """The file's up axis: `up` unless "auto", then y for glTF (+Y is up by its spec), else z."""
+    if up != "auto":
+        return up
+    return "y" if os.path.splitext(path)[1].lower() in (".glb", ".gltf") else "z"
 
 
 def orient(mesh: trimesh.Trimesh, up: str, yaw_align: bool) -> tuple[trimesh.Trimesh, float]:
@@ -470,6 +478,25 @@ def _hull_mask(cells: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return inside.reshape(cells.shape)
 
 
+def _spill_height(top: np.ndarray, hit: np.ndarray, x: np.ndarray, y: np.ndarray, cx: float, cy: float,
+                  directions: int = 32) -> float:
+    """Lowest rim height around (cx, cy): along each of `directions` rays out of the footprint, the
+    highest surface crossed; the minimum over rays (where poured water would spill over)."""
+    cell = min(x[1] - x[0] if len(x) > 1 else 1.0, y[1] - y[0] if len(y) > 1 else 1.0)
+    reach = math.hypot(np.ptp(x), np.ptp(y)) + cell
+    t = np.arange(0.0, reach, cell / 2)
+    highs = []
+    for a in 2 * np.pi * np.arange(directions) / directions:
+        i = np.rint((cx + t * np.cos(a) - x[0]) / (x[1] - x[0] if len(x) > 1 else 1.0)).astype(int)
+        j = np.rint((cy + t * np.sin(a) - y[0]) / (y[1] - y[0] if len(y) > 1 else 1.0)).astype(int)
+        ok = (i >= 0) & (i < len(x)) & (j >= 0) & (j < len(y))
+        i, j = i[ok], j[ok]
+        h = top[i, j][hit[i, j]]
+        if len(h):
+            highs.append(float(h.max()))
+    return min(highs) if highs else float(np.nanmax(top))
+
+
 def analyse(mesh: trimesh.Trimesh) -> Analysis:
     """Cavity, flat top and bottom patch of a body-frame (unlifted) mesh."""
     hm = heightmaps(mesh)
@@ -491,10 +518,10 @@ def analyse(mesh: trimesh.Trimesh) -> Analysis:
         ring = ndimage.binary_dilation(comp) & ~comp
         touches_edge = comp[0].any() or comp[-1].any() or comp[:, 0].any() or comp[:, -1].any()
         if not touches_edge and ring.any() and hit[ring].all():
-            floor_z = float(np.median(top[comp]))
-            rim_z = float(np.median(top[ring]))
             gx, gy = np.meshgrid(hm.x, hm.y, indexing="ij")
             cx, cy = float(gx[comp].mean()), float(gy[comp].mean())
+            floor_z = float(np.percentile(top[comp], 2))          # the lowest inner surface (a bowl's bottom)
+            rim_z = _spill_height(top, hit, hm.x, hm.y, cx, cy)
             offset = math.hypot(cx, cy)
             ext = (np.ptp(gx[comp]), np.ptp(gy[comp]))
             hx, hy = _centred_rect(comp, hm.x, hm.y, ext[1] / max(ext[0], 1e-9))
@@ -646,8 +673,8 @@ def guess_shape(size_m, analysis: Analysis, samples: np.ndarray) -> tuple[str, s
     if box_fill > 0.9:
         return "cuboid", f"fills {box_fill:.0%} of its bounding box"
     round_foot = 0.72 <= foot_fill <= 0.84
-    if round_foot and h > 1.5 * wide and prof[-2:].max() < 0.6:
-        return "bottle", "round, tall, with a neck (top radius < 60 % of the widest)"
+    if round_foot and h > 1.5 * wide and prof[-1] < 0.6 and prof[:3].min() > 0.85:
+        return "bottle", "round, tall, with a neck (top radius < 60 % of the body's)"
     if round_foot and prof.min() > 0.8:
         return "cylinder", "round footprint, near-constant radius"
     if round_foot:
@@ -673,7 +700,8 @@ def import_mesh(path: str, opt: ImportOptions) -> ImportResult:
     scaled = raw.copy()
     scaled.apply_scale(unit.factor)
     repaired, rep = repair(scaled, path, opt.fill_holes)
-    oriented, yaw_deg = orient(repaired, opt.up, opt.yaw_align)
+    up = resolve_up(path, opt.up)
+    oriented, yaw_deg = orient(repaired, up, opt.yaw_align)
     check_size(path, oriented.extents, unit, opt.tags)
     body, _ = to_body_frame(oriented)
     mp = mass_props(body, opt.density, opt.mass_kg)
@@ -722,13 +750,13 @@ def import_mesh(path: str, opt: ImportOptions) -> ImportResult:
         descriptor=tuple(float(f"{v:.6g}") for v in desc),
         container=an.container if "container" in tags else None,
         source={"file": os.path.basename(path), "sha256": file_sha256(path), "unit": unit.unit,
-                "scale": float(opt.scale), "up": opt.up, "yaw_deg": round(yaw_deg, 4), "density_kg_m3": round(mp.density, 4),
+                "scale": float(opt.scale), "up": up, "yaw_deg": round(yaw_deg, 4), "density_kg_m3": round(mp.density, 4),
                 "coacd_threshold": float(opt.coacd_threshold), "coacd_effort": opt.effort, "guessed": guessed, "importer_version": IMPORTER_VERSION})
     entry.check(f"{opt.name}/{catalog.ENTRY_FILE}")
     report = {
         "unit": {"unit": unit.unit, "guessed": unit.guessed, "also_plausible": list(unit.alternatives),
                  "factor_to_m": unit.factor},
-        "size_cm": [round(v * 100, 2) for v in size], "yaw_deg": round(yaw_deg, 2),
+        "size_cm": [round(v * 100, 2) for v in size], "up": up, "yaw_deg": round(yaw_deg, 2),
         "repair": dataclasses.asdict(rep),
         "mass": {"kg": round(mp.mass_kg, 5), "volume_cm3": round(mp.volume_m3 * 1e6, 3), "density_kg_m3": round(mp.density, 2),
                  "inertia_offdiag_ratio": round(mp.offdiag_ratio, 4)},

@@ -325,7 +325,7 @@ def scene_mjcf(entry_xml: str) -> str:
     """The entry's MJCF with the factory's physics options and the table added (preview / checks)."""
     root = ET.fromstring(entry_xml)
     base, _, world = mjx_checks._root("check")
-    for tag in ("option",):
+    for tag in ("custom", "option"):
         root.insert(1 if root.find("compiler") is not None else 0, base.find(tag))
     if root.find("asset") is None:
         root.insert(2, ET.Element("asset"))

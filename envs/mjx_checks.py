@@ -41,6 +41,11 @@ REST_MAX_SPEED_MPS = 0.005       # residual linear speed at rest (predicates set
 REST_MAX_ANG_RADPS = 0.05
 REST_MAX_TILT_DEG = 10.0
 REST_MAX_JOINT_SPEED = 0.05      # rad/s or m/s for an articulated object's joint
+# MJX's contact budget for one resting object in a scene (envs/scene.py: 4 per movable object).
+# It matters: the example mug without its foot rests on MuJoCo C and on uncapped MJX, but with
+# this cap MJX keeps flipping between its 16 parts' contacts and it chatters (0.9 cm/s, 0.8 rad/s
+# after 1 s on MJX-JAX, CPU); with the foot it rests (0.007 cm/s).
+CONTACTS_PER_OBJECT = 4
 # Geom types MJX-JAX cannot collide with boxes, meshes or planes (the table, the robot's pads and
 # hand, other objects' parts): mujoco docs, MJX feature parity, note [3].
 MJX_BAD_TYPES = {int(mujoco.mjtGeom.mjGEOM_CYLINDER): "cylinder", int(mujoco.mjtGeom.mjGEOM_ELLIPSOID): "ellipsoid",
@@ -97,12 +102,14 @@ def _col(parent, gtype, name, col, **attrs) -> ET.Element:
     return ET.SubElement(parent, "geom", a)
 
 
-def _root(model_name: str) -> tuple[ET.Element, ET.Element, ET.Element]:
+def _root(model_name: str, contacts: int = CONTACTS_PER_OBJECT) -> tuple[ET.Element, ET.Element, ET.Element]:
     root = ET.Element("mujoco", {"model": model_name})
     ET.SubElement(root, "compiler", {"angle": "radian", "inertiafromgeom": "false", "autolimits": "true"})
     opt = ET.SubElement(root, "option", {"timestep": f"{SIM_DT_S}", "integrator": "implicitfast", "solver": "Newton",
                                          "iterations": "5", "ls_iterations": "8", "cone": "pyramidal"})
     ET.SubElement(opt, "flag", {"eulerdamp": "disable"})
+    custom = ET.SubElement(root, "custom")
+    ET.SubElement(custom, "numeric", {"name": "max_contact_points", "data": str(contacts)})
     asset = ET.SubElement(root, "asset")
     world = ET.SubElement(root, "worldbody")
     ET.SubElement(world, "light", {"pos": "0 -0.6 1.5", "dir": "0 0.4 -1", "directional": "true"})

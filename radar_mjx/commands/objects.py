@@ -44,8 +44,8 @@ class ImportConfig:
     """Length unit of the file; auto guesses it from the bounding box (glTF: metres)."""
     scale: float = 1.0
     """Extra scale factor applied after the unit."""
-    up: Literal["z", "y"] = "z"
-    """The file's up axis (y: rotated to z up)."""
+    up: Literal["auto", "z", "y"] = "auto"
+    """The file's up axis (y: rotated to z up); auto: y for .glb/.gltf (their spec), else z."""
     yaw_align: bool = True
     """Turn the footprint's long side onto x (tight bounding box; the narrow side is the grasp side)."""
     density: float | None = None

@@ -225,3 +225,22 @@ def test_object_that_tips_over_is_refused(tmp_path):
     with pytest.raises(mjx_checks.CheckError, match="tips over"):
         _import(tmp_path / "crane.obj", tmp_path / "cat", name="crane", unit="m", yaw_align=False, tags=())
     assert not os.path.exists(tmp_path / "cat" / "crane") and os.listdir(tmp_path / "cat") == []
+
+
+_EXAMPLES = os.path.join(os.path.dirname(__file__), "..", "..", "examples", "objects")
+
+
+@pytest.mark.parametrize("file,shape,container", [("mug.obj", "mug", True), ("bowl.stl", "bowl", True),
+                                                  ("bottle.obj", "bottle", False)])
+def test_example_meshes_are_read_as_their_shapes(file, shape, container):
+    """The shipped examples: watertight, guessed as the shape they are, containers measured (floor, rim)."""
+    path = os.path.join(_EXAMPLES, file)
+    raw = mi.load_mesh(path)
+    assert os.path.getsize(path) < 200_000
+    body, _ = mi.to_body_frame(mi.orient(mi.repair(raw, path)[0], "z", True)[0])
+    an = mi.analyse(body)
+    assert mi.guess_shape(tuple(body.extents), an, mi.surface_samples(body, 2048, 0))[0] == shape
+    assert (an.container is not None) == container
+    if container:
+        assert an.container.rim_z_m == pytest.approx(body.bounds[1, 2], abs=1e-3)   # both rims are level
+        assert an.container.floor_z_m == pytest.approx(0.006, abs=1e-3)             # both floors are 6 mm thick

@@ -120,3 +120,23 @@ def test_import_then_list_and_show(tmp_path, capsys, monkeypatch):
     assert "foot" in out and "preview.xml" in out
     rc, _, err = _run(capsys, "show", "nosuch")
     assert rc == 2 and "no catalog object 'nosuch'" in _errors_only(err)[0]
+
+
+def test_articulated_import_and_a_broken_entry_in_list(tmp_path, capsys):
+    """The drawer example imports through the CLI (and needs --joint); list reports a broken entry, not crashes."""
+    drawer = os.path.join(os.path.dirname(__file__), "..", "examples", "objects", "drawer.xml")
+    cat = tmp_path / "catalog"
+    rc, _, err = _run(capsys, "import", drawer, "--name", "drawer", "--out", str(cat))
+    assert rc == 2 and "--joint: an MJCF object needs" in _errors_only(err)[0] and not cat.exists()
+    rc, out, err = _run(capsys, "import", drawer, "--name", "drawer", "--out", str(cat), "--joint", "drawer_slide",
+                        "--handle", "drawer_handle_site")
+    assert rc == 0, err
+    assert json.loads(out.strip().splitlines()[-1])["articulation"]["kind"] == "slide"
+    (cat / "broken").mkdir()
+    (cat / "broken" / "object.toml").write_text("name = \n")
+    rc, out, _ = _run(capsys, "list", "--dir", str(cat))
+    summary = json.loads(out.strip().splitlines()[-1])
+    assert rc == 0 and summary["objects"] == ["drawer"] and summary["errors"] == 1
+    assert "broken" in out and "not valid TOML" in out
+    rc, out, _ = _run(capsys, "show", "drawer", "--dir", str(cat))
+    assert rc == 0 and "slide joint drawer_slide range (0.0, 0.12)" in out

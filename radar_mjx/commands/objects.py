@@ -36,7 +36,7 @@ def _default_out() -> str:
 class ImportConfig:
     """Import a mesh (.obj .stl .glb .gltf .ply .off) or an articulated MJCF (.xml) as a catalog entry."""
 
-    file: Annotated[str, tyro.conf.Positional]
+    file: Annotated[str, tyro.conf.Positional, tyro.conf.arg(metavar="FILE")]
     """The mesh or MJCF file."""
     name: str
     """Catalog id: lower-case letters, digits, underscores (e.g. mug, red_bowl)."""
@@ -67,7 +67,7 @@ class ImportConfig:
     overwrite: bool = False
     """Replace an entry of the same name in --out."""
     fill_holes: Literal["small", "all", "none"] = "small"
-    """Repair: fill holes spanning < 25 % of the object (small), every hole (all), or none."""
+    """Repair: small = missing triangles/quads and holes under 25 % of the object's size; all; none."""
     foot: Literal["auto", "off"] = "auto"
     """Add a thin box foot under a flat bottom (MJX rests boxes still; convex meshes chatter)."""
     coacd_threshold: float = 0.05
@@ -80,8 +80,8 @@ class ImportConfig:
     """Surface samples stored for point clouds."""
     seed: int = 0
     """Seed of the decomposition and the surface samples."""
-    mjx_step: bool = False
-    """Also step the rest check on MJX (jit-compiles: slow on a CPU, quick on a GPU)."""
+    mjx_step: Literal["auto", "on", "off"] = "auto"
+    """Also run the rest check on MJX: auto = when JAX sees a GPU/TPU (on a CPU it takes about a minute)."""
     joint: str = ""
     """MJCF only: the hinge or slide joint of the moving part."""
     handle: str = ""
@@ -167,7 +167,7 @@ class ListConfig:
 class ShowConfig:
     """Show one entry: its fields, files, checks and guesses."""
 
-    name: Annotated[str, tyro.conf.Positional]
+    name: Annotated[str, tyro.conf.Positional, tyro.conf.arg(metavar="NAME")]
     dir: str = ""
     """Look only in this catalog folder (default: the search path)."""
 
@@ -182,6 +182,14 @@ ObjectsConfig = Union[
 def _print_report(report: dict) -> None:
     for k, v in report.items():
         print(f"  {k}: {v}")
+
+
+def _mjx_step(choice: str) -> bool:
+    if choice != "auto":
+        return choice == "on"
+    import jax
+
+    return jax.default_backend() != "cpu"
 
 
 def _run_import(cfg: ImportConfig) -> dict:
@@ -213,7 +221,7 @@ def _run_import(cfg: ImportConfig) -> dict:
             checks = {}
 
             def check(folder):
-                checks.update(mjx_checks.check_mesh_entry(result.entry, folder, cfg.mjx_step))
+                checks.update(mjx_checks.check_mesh_entry(result.entry, folder, _mjx_step(cfg.mjx_step)))
 
             folder = mesh_import.write_entry(result.entry, out_dir, cfg.overwrite, mesh_import.fill_mesh_entry(result),
                                              check)

@@ -561,7 +561,7 @@ def plan_foot(analysis: Analysis, com_m, role: str, mode: str) -> tuple[tuple[fl
 # -------------------------------------------------------------------------------- decomposition
 
 
-def _limit_vertices(hull: trimesh.Trimesh, max_vertices: int, max_facet: int) -> tuple[trimesh.Trimesh, bool]:
+def limit_vertices(hull: trimesh.Trimesh, max_vertices: int, max_facet: int) -> tuple[trimesh.Trimesh, bool]:
     """Convex hull cut down (farthest-point subset of its vertices, extremes first) until it has
     <= max_vertices vertices and no coplanar facet of more than max_facet vertices."""
     v = np.asarray(hull.vertices)
@@ -611,7 +611,7 @@ def decompose(mesh: trimesh.Trimesh, path: str, threshold: float, max_parts: int
             continue
         if hull.volume < 1e-9:
             continue
-        hull, cut = _limit_vertices(hull, MAX_PART_VERTICES, MAX_FACET_VERTICES)
+        hull, cut = limit_vertices(hull, MAX_PART_VERTICES, MAX_FACET_VERTICES)
         simplified += int(cut)
         meshes.append(hull)
     if not meshes:

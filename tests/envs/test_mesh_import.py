@@ -244,3 +244,13 @@ def test_example_meshes_are_read_as_their_shapes(file, shape, container):
     if container:
         assert an.container.rim_z_m == pytest.approx(body.bounds[1, 2], abs=1e-3)   # both rims are level
         assert an.container.floor_z_m == pytest.approx(0.006, abs=1e-3)             # both floors are 6 mm thick
+
+
+def test_a_part_over_the_vertex_limit_is_cut_down():
+    """A 64-sided cylinder hull (128 vertices, 64-gon caps) becomes <= 32 vertices with no facet
+    over 20, still convex and keeping most of its volume."""
+    hull = trimesh.creation.cylinder(radius=0.03, height=0.05, sections=64).convex_hull
+    out, cut = mi.limit_vertices(hull, mi.MAX_PART_VERTICES, mi.MAX_FACET_VERTICES)
+    assert cut and len(out.vertices) <= mi.MAX_PART_VERTICES and out.is_convex
+    assert max(len(np.unique(out.faces[f])) for f in out.facets) <= mi.MAX_FACET_VERTICES
+    assert 0.85 * hull.volume <= out.volume <= hull.volume

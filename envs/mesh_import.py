@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import importlib.util
 import math
 import os
 import shutil
@@ -292,10 +293,8 @@ def repair(mesh: trimesh.Trimesh, path: str, fill_holes: str = "small") -> tuple
     or spanning < 25 % of the object's diagonal (a fan from the hole's centroid), "all" fills every
     hole, "none" fills nothing. A large many-edged hole is usually an open shell (a cup made of one
     sheet): capping it would turn a container into a solid, so "small" refuses it."""
-    try:
-        import networkx  # noqa: F401  (trimesh's winding repair needs it)
-    except ImportError:
-        raise MeshImportError(path, "mesh repair needs the networkx package: pip install 'radar-mjx[objects]'") from None
+    if importlib.util.find_spec("networkx") is None:      # trimesh's winding repair needs it
+        raise MeshImportError(path, "mesh repair needs the networkx package: pip install 'radar-mjx[objects]'")
     m = mesh.copy()
     nv, nf = len(m.vertices), len(m.faces)
     m.merge_vertices(merge_tex=True, merge_norm=True)

@@ -18,7 +18,6 @@ geom as one mesh at the closed pose), samples and descriptor from it. <option>, 
 from __future__ import annotations
 
 import dataclasses
-import math
 import os
 import shutil
 import xml.etree.ElementTree as ET

@@ -685,11 +685,9 @@ def guess_shape(size_m, analysis: Analysis, samples: np.ndarray) -> tuple[str, s
 
 
 def file_sha256(path: str) -> str:
-    h = hashlib.sha256()
+    """Hex sha256 of a (small) source file, for the entry's provenance."""
     with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
+        return hashlib.sha256(f.read()).hexdigest()
 
 
 def import_mesh(path: str, opt: ImportOptions) -> ImportResult:

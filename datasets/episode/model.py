@@ -395,3 +395,38 @@ def validate_meta(meta: Mapping[str, Any]) -> dict[str, Any]:
 
 def _time_ns(time_s: np.ndarray) -> np.ndarray:
     return np.round(time_s * 1e9).astype(np.int64)
+
+
+@dataclasses.dataclass(frozen=True)
+class StepColumns:
+    """Per-step values both message encodings write, converted to Python lists once (fast), then
+    sliced per step. body_pos [T][B][3] m, body_quat [T][B][4] (x, y, z, w), ee_pos [T][3] m,
+    ee_quat [T][4] (x, y, z, w), joints [T][J], grip / cmd / time_s [T]; cloud_at: step -> row of
+    `packed`, the packed /points clouds [C, P] of _POINT_DTYPE (None without clouds)."""
+
+    body_pos: list
+    body_quat: list
+    ee_pos: list
+    ee_quat: list
+    joints: list
+    grip: list
+    cmd: list
+    time_s: list
+    cloud_at: dict
+    packed: np.ndarray | None
+
+
+def step_columns(ep: "Episode") -> StepColumns:
+    from ..rotations import mat_to_quat_xyzw
+
+    cloud_at = {int(s): i for i, s in enumerate(ep.points_step)}
+    packed = None
+    if cloud_at:
+        packed = np.empty(ep.points.shape[:2], _POINT_DTYPE)
+        pts = ep.points.astype(np.float32, copy=False)
+        packed["x"], packed["y"], packed["z"] = pts[..., 0], pts[..., 1], pts[..., 2]
+        packed["object_id"] = ep.point_ids
+    return StepColumns(body_pos=ep.body_pos.tolist(), body_quat=ep.body_quat[..., [1, 2, 3, 0]].tolist(),
+                       ee_pos=ep.ee_pose[:, :3, 3].tolist(), ee_quat=mat_to_quat_xyzw(ep.ee_pose[:, :3, :3]).tolist(),
+                       joints=ep.joint_pos.tolist(), grip=ep.gripper.tolist(), cmd=ep.grip_cmd.tolist(),
+                       time_s=ep.time_s.tolist(), cloud_at=cloud_at, packed=packed)

@@ -17,8 +17,7 @@ from mcap.well_known import MessageEncoding, SchemaEncoding
 
 from .. import protobuf_schemas as ps
 from .. import schemas as sc
-from ..rotations import mat_to_quat_xyzw
-from .model import _POINT_DTYPE, _POINT_FIELDS, Episode, _time_ns
+from .model import _POINT_DTYPE, _POINT_FIELDS, Episode, _time_ns, step_columns
 
 NAME = "protobuf"
 SCHEMA_ENCODING = SchemaEncoding.Protobuf
@@ -56,21 +55,12 @@ def messages(ep: Episode) -> Iterator[tuple[str, int, bytes]]:
     last = T - 1
     yield "/task", ns[0], _ser(ps.Log(timestamp=stamps[0], level=sc.LOG_INFO, message=ep.meta["text"],
                                       name=ep.meta["task"], file="", line=0))
-    body_p = ep.body_pos.tolist()
-    body_q = ep.body_quat[..., [1, 2, 3, 0]].tolist()  # (w,x,y,z) -> (x,y,z,w)
+    c = step_columns(ep)
+    body_p, body_q, ee_p, ee_q, joints = c.body_pos, c.body_quat, c.ee_pos, c.ee_quat, c.joints
+    grip, cmd, t_s, cloud_at, packed = c.grip, c.cmd, c.time_s, c.cloud_at, c.packed
     ee_m = ep.ee_pose.reshape(T, 16).tolist()
-    ee_p = ep.ee_pose[:, :3, 3].tolist()
-    ee_q = mat_to_quat_xyzw(ep.ee_pose[:, :3, :3]).tolist()
-    joints = ep.joint_pos.tolist()
-    grip, cmd, t_s = ep.gripper.tolist(), ep.grip_cmd.tolist(), ep.time_s.tolist()
     act_ee = ep.action_ee.reshape(T, -1).tolist()
     act_g = ep.action_grip.reshape(T, -1).tolist()
-    cloud_at = {int(s): i for i, s in enumerate(ep.points_step)}
-    if cloud_at:
-        packed = np.empty(ep.points.shape[:2], _POINT_DTYPE)
-        pts = ep.points.astype(np.float32, copy=False)
-        packed["x"], packed["y"], packed["z"] = pts[..., 0], pts[..., 1], pts[..., 2]
-        packed["object_id"] = ep.point_ids
     r = ep.replay
     K = r.state_every_k if r is not None else 0
     names, jnames, W = ep.body_names, ep.joint_names, sc.WORLD_FRAME

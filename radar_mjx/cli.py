@@ -32,6 +32,7 @@ VERBS = {
     "train-policy": ("radar_mjx.commands.train_policy", "TrainPolicyConfig"),
     "replay": ("radar_mjx.commands.replay", "ReplayConfig"),
     "runs": ("radar_mjx.commands.runs", "RunsConfig"),
+    "export": ("radar_mjx.commands.export", "ExportConfig"),
 }
 
 

@@ -64,11 +64,11 @@ def _quat_angle(a, b):
     return 2 * np.arccos(np.clip(d, 0.0, 1.0))
 
 
-def resimulate(ep):
+def resimulate(ep, state_every_k: int | None = None):
     """Re-simulate an episode's replay record on one MuJoCo C world.
 
     Returns (sensordata [T, nsensordata] after each control step, states [T//K + 1, nstate] at steps
-    0, K, 2K, ..., the MjModel).
+    0, K, 2K, ..., the MjModel); K = state_every_k, default the record's (1: every step's state).
     """
     import mujoco
     import numpy as np
@@ -89,7 +89,7 @@ def resimulate(ep):
         sim = engines.CpuSim(state=ro(r.states[:1].copy()), ctrl=ro(r.ctrl[:1].copy()),
                              mocap_pos=ro(r.mocap_pos[None].copy()), mocap_quat=ro(r.mocap_quat[None].copy()),
                              sensordata=ro(np.zeros((1, m.nsensordata))), stalled=ro(np.zeros(1, bool)))
-        T, K = r.ctrl.shape[0], r.state_every_k
+        T, K = r.ctrl.shape[0], state_every_k or r.state_every_k
         sds = np.empty((T, m.nsensordata))
         states = [r.states[0].copy()]
         for t in range(T):

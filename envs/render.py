@@ -50,11 +50,12 @@ class WorldRenderer:
     """RGB of the fixed camera for many world states, one renderer reused.
 
     model: the scene's MjModel (build_scene). objects: the scene's objects (SceneInfo.objects),
-    whose `<name>_site` sites give the marks. height, width: pixels.
+    whose `<name>_site` sites give the marks. height, width: pixels. effects: shadows and
+    reflections (off: about 10x faster with software OpenGL, measured at 64-224 px on 2 cores).
     """
 
     def __init__(self, model: mujoco.MjModel, objects: tuple[ObjectSpec, ...], *, height: int = 240,
-                 width: int = 320, camera: str = "scene"):
+                 width: int = 320, camera: str = "scene", effects: bool = True):
         if height <= 0 or width <= 0:
             raise ValueError(f"image size must be positive, got {width}x{height}")
         self.model = model
@@ -71,6 +72,9 @@ class WorldRenderer:
         self._lift = np.array([[0.0, 0.0, 0.0 if o.movable else o.height / 2] for o in objects])
         self._data = mujoco.MjData(model)
         self._renderer = headless.make_renderer(model, height, width)   # RuntimeError names the fix
+        if not effects:
+            self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
+            self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
 
     def render(self, qpos: np.ndarray, mocap_pos: np.ndarray | None = None,
                mocap_quat: np.ndarray | None = None) -> Frames:

@@ -57,6 +57,7 @@ class VideoStream:
         self.frames_in_file = 0
         self._container = None
         self._stream = None
+        self._bytes = 0
         self.first_file: str | None = None
 
     def _path(self) -> str:
@@ -73,13 +74,18 @@ class VideoStream:
         s.width, s.height, s.pix_fmt = self.width, self.height, "yuv420p"
         self._stream = s
         self.frames_in_file = 0
+        self._bytes = 0                              # muxed so far (the encoder may hold packets back)
         self.first_file = self.first_file or path
+
+    def _mux(self, packets) -> None:
+        for pkt in packets:
+            self._bytes += pkt.size
+            self._container.mux(pkt)
 
     def _close_file(self) -> None:
         if self._container is None:
             return
-        for pkt in self._stream.encode():        # flush the encoder
-            self._container.mux(pkt)
+        self._mux(self._stream.encode())        # flush the encoder
         self._container.close()
         self._container = self._stream = None
         self.file_number += 1
@@ -90,7 +96,7 @@ class VideoStream:
         if frames.dtype != np.uint8 or frames.shape[1:] != (self.height, self.width, 3):
             raise ValueError(f"{self.key}: frames must be [T, {self.height}, {self.width}, 3] uint8, "
                              f"got {list(frames.shape)} {frames.dtype}")
-        if self._container is not None and os.path.getsize(self._path()) >= self.max_file_mb * 1024 ** 2:
+        if self._container is not None and self._bytes >= self.max_file_mb * 1024 ** 2:
             self._close_file()
         if self._container is None:
             self._open()
@@ -100,8 +106,7 @@ class VideoStream:
         for img in frames:
             f = self.av.VideoFrame.from_ndarray(img, format="rgb24")
             f.pts, f.time_base = self.frames_in_file, tb
-            for pkt in self._stream.encode(f):
-                self._container.mux(pkt)
+            self._mux(self._stream.encode(f))
             self.frames_in_file += 1
         return {f"videos/{self.key}/chunk_index": chunk, f"videos/{self.key}/file_index": file,
                 f"videos/{self.key}/from_timestamp": start / self.fps,

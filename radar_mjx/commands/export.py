@@ -64,6 +64,9 @@ class ExportConfig:
     """Comma-separated camera streams rendered from the replay record: front, wrist, front_left."""
     image_size: int = 128
     """Height and width of the rendered images, pixels (even, 64..1024)."""
+    render_effects: bool = True
+    """Render shadows and reflections (as the scene camera does for the VLM); off is ~10x faster
+    with software OpenGL (no GPU), measured at 64-224 px."""
     video_codec: Literal["libsvtav1", "h264", "hevc"] = "libsvtav1"
     """mp4 codec of the camera streams (LeRobot's default is libsvtav1)."""
     points: bool = False
@@ -127,6 +130,7 @@ def request(cfg: ExportConfig, run: str, rows: list[dict]) -> dict:
     return {"format": "lerobot", "export_version": EXPORT_FORMAT_VERSION, "run": run, "episodes": len(rows),
             "episodes_sha256": digest, "where": cfg.where, "cameras": list(cfg.camera_names()),
             "image_size": cfg.image_size if cfg.cameras else None,
+            "render_effects": cfg.render_effects if cfg.cameras else None,
             "video_codec": cfg.video_codec if cfg.cameras else None, "points": cfg.points}
 
 
@@ -141,7 +145,7 @@ def _render_model(ep, cameras: tuple[str, ...]):
     return spec.compile()
 
 
-def render_episode(ep, cameras: tuple[str, ...], size: int) -> dict:
+def render_episode(ep, cameras: tuple[str, ...], size: int, effects: bool = True) -> dict:
     """camera name -> [T, size, size, 3] uint8: frame t shows the re-simulated state after control step t."""
     import mujoco
     import numpy as np
@@ -164,7 +168,8 @@ def render_episode(ep, cameras: tuple[str, ...], size: int) -> dict:
     objects = tasks.get_task(ep.meta["task"]).objects
     out = {}
     for name in cameras:
-        with render.WorldRenderer(rm, objects, height=size, width=size, camera=CAMERAS[name]) as r:
+        with render.WorldRenderer(rm, objects, height=size, width=size, camera=CAMERAS[name],
+                                  effects=effects) as r:
             out[name] = r.render(qpos, mpos, mquat).rgb
     return out
 
@@ -209,7 +214,7 @@ def run(cfg: ExportConfig) -> dict:
                     schema = lr.Schema.for_episode(ep, points=cfg.points, cameras=tuple(
                         lr.Camera(c, cfg.image_size, cfg.image_size) for c in cams))
                     writer = lr.LeRobotWriter(out, schema, video=lr.VideoOptions(codec=cfg.video_codec))
-                images = render_episode(ep, cams, cfg.image_size) if cams else {}
+                images = render_episode(ep, cams, cfg.image_size, cfg.render_effects) if cams else {}
                 writer.add_episode(lr.episode_columns(ep, writer.schema), lr.frame_tasks(ep), images,
                                    lr.episode_record(ep, r))
             except ValueError as e:

@@ -15,12 +15,31 @@ differs is counted as `mismatched` and the committed file is kept.
 
 from __future__ import annotations
 
-from radar_mjx.config import FactoryConfig as GenerateConfig
+import dataclasses
+from typing import Literal
+
+from radar_mjx.config import FactoryConfig
+from radar_mjx.errors import UsageError
+
+
+@dataclasses.dataclass(frozen=True)
+class GenerateConfig(FactoryConfig):
+    """`radar-mjx generate` options: the factory's (FactoryConfig) and what to do with the finished run."""
+
+    export: Literal["none", "lerobot"] = "none"
+    """After the run, also export its stored episodes: `lerobot` writes a LeRobot v3.0 dataset (state,
+    EE pose, action, tasks; `radar-mjx export lerobot` adds cameras and point clouds)."""
+    export_out: str = ""
+    """Folder of --export (default: <run>/lerobot)."""
+
+    def validate(self) -> None:
+        super().validate()
+        if self.export_out and self.export == "none":
+            raise UsageError("--export-out only applies with --export lerobot")
 
 
 def _probe_vlm(cfg: GenerateConfig) -> None:
     """One request to the server before anything is written; UsageError (exit 2) naming URL and cause."""
-    from radar_mjx.errors import UsageError
     from radar_mjx.planner.openai_backend import VlmUnreachable, probe
 
     try:
@@ -36,6 +55,7 @@ def run(cfg: GenerateConfig) -> dict:
     from radar_mjx.config import prepare_run_dir, resume_config
     from radar_mjx.factory import Factory
 
+    export, export_out = cfg.export, cfg.export_out
     if cfg.resume:
         cfg = resume_config(cfg)
     if cfg.vlm == "openai":
@@ -54,7 +74,15 @@ def run(cfg: GenerateConfig) -> dict:
             s["rerun"] = view(ViewConfig(run=run_dir, out=cfg.rerun, worlds=cfg.rerun_worlds))["rrd"]
         except Exception as e:  # the dataset is complete either way; say why the recording is missing
             print(f"radar-mjx generate: --rerun not written: {e}", file=sys.stderr)
+    if export == "lerobot":
+        from radar_mjx.commands.export import export_run
+
+        try:
+            s["export"] = export_run(run_dir, export_out)["out"]
+            print(f"radar-mjx generate: LeRobot dataset in {s['export']}", file=sys.stderr)
+        except Exception as e:  # the run is complete either way; say why the dataset is missing
+            print(f"radar-mjx generate: --export lerobot not written: {e}", file=sys.stderr)
     keys = ("run", "worlds", "tasks", "engine", "episodes_stored", "dual_storage_D", "single_storage_E",
             "discarded_forward", "forward_success", "reverse_success", "physics_steps_per_s", "episodes_per_s",
-            "wall_s", "interrupted", "stop_reason", "resumed", "rerun")
+            "wall_s", "interrupted", "stop_reason", "resumed", "rerun", "export")
     return {k: s[k] for k in keys if k in s}

@@ -183,38 +183,41 @@ class LeRobotWriter:
         if T < 1:
             raise ValueError("an episode needs at least one frame")
         ep_index = len(self._episodes)
+        new_tasks = {t: len(self._tasks) + i for i, t in enumerate(t for t in dict.fromkeys(tasks) if t not in self._tasks)}
+        task_ids = {**self._tasks, **new_tasks}
         cols = dict(columns)
         cols["timestamp"] = (np.arange(T) / self.schema.fps).astype(np.float32)
         cols["frame_index"] = np.arange(T, dtype=np.int64)
         cols["episode_index"] = np.full(T, ep_index, np.int64)
         cols["index"] = np.arange(self._frames, self._frames + T, dtype=np.int64)
-        for t in tasks:
-            self._tasks.setdefault(t, len(self._tasks))
-        cols["task_index"] = np.array([self._tasks[t] for t in tasks], np.int64)
-        arrays = []
-        for k in self._data_keys:
+        cols["task_index"] = np.array([task_ids[t] for t in tasks], np.int64)
+        for k in self._data_keys:                      # check everything before anything is written
             ft = self.features[k]
             if k not in cols:
                 raise ValueError(f"episode is missing feature {k!r}")
-            v = np.asarray(cols[k])
+            v = cols[k] = np.asarray(cols[k])
             want = (T,) if ft["shape"] == [1] else (T, *ft["shape"])
             if v.shape != want or v.dtype != np.dtype(ft["dtype"]):
                 raise ValueError(f"{k}: expected {list(want)} {ft['dtype']}, got {list(v.shape)} {v.dtype}")
             if v.dtype.kind == "f" and not np.all(np.isfinite(v)):
                 raise ValueError(f"{k}: non-finite values")
-            arrays.append(_column(v, self._arrow.field(k).type))
         if set(images) != set(self._videos):
             raise ValueError(f"images for cameras {sorted(images)}, the export has {sorted(self._videos)}")
+        for c in self.schema.cameras:
+            frames = images[c.name] = np.asarray(images[c.name])
+            if frames.shape != (T, c.height, c.width, 3) or frames.dtype != np.uint8:
+                raise ValueError(f"camera {c.name!r}: expected [{T}, {c.height}, {c.width}, 3] uint8, "
+                                 f"got {list(frames.shape)} {frames.dtype}")
 
+        self._tasks.update(new_tasks)
+        table = pa.Table.from_arrays([_column(cols[k], self._arrow.field(k).type) for k in self._data_keys],
+                                     schema=self._arrow)
         row: dict[str, Any] = {"episode_index": ep_index, "tasks": list(dict.fromkeys(tasks)), "length": T}
-        row.update(self._write_data(pa.Table.from_arrays(arrays, schema=self._arrow), T))
+        row.update(self._write_data(table, T))
         ep_stats = self._episode_stats(cols)
         for name, vs in self._videos.items():
-            frames = np.asarray(images[name])
-            if len(frames) != T:
-                raise ValueError(f"camera {name!r}: {len(frames)} frames for {T} steps")
-            row.update(vs.add_episode(frames))
-            ep_stats[vs.key] = st.image_stats(frames)
+            row.update(vs.add_episode(images[name]))
+            ep_stats[vs.key] = st.image_stats(images[name])
         row["meta/episodes/chunk_index"] = 0
         row["meta/episodes/file_index"] = 0
         for f, s in ep_stats.items():

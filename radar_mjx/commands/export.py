@@ -96,6 +96,12 @@ class ExportConfig:
             raise UsageError(f"--cameras: unknown camera(s) {unknown}; known: {', '.join(CAMERAS)}")
         if len(set(names)) != len(names):
             raise UsageError(f"--cameras: {self.cameras!r} names a camera twice")
+        if not names:
+            defaults = ExportConfig(format=self.format, run=self.run)
+            given = [f"--{n.replace('_', '-')}" for n in ("image_size", "video_codec", "render_effects")
+                     if getattr(self, n) != getattr(defaults, n)]
+            if given:
+                raise UsageError(f"{', '.join(given)} only apply with --cameras")
         if not (64 <= self.image_size <= 1024 and self.image_size % 2 == 0):
             raise UsageError(f"--image-size must be an even number of pixels in 64..1024, got {self.image_size}")
         out = self.out_dir()
@@ -128,7 +134,7 @@ def request(cfg: ExportConfig, run: str, rows: list[dict]) -> dict:
     """What an export is made of: the source episodes (by sha256) and every option that changes its content."""
     digest = hashlib.sha256("\n".join(f"{r['file']} {r.get('sha256', '')}" for r in rows).encode()).hexdigest()
     return {"format": "lerobot", "export_version": EXPORT_FORMAT_VERSION, "run": run, "episodes": len(rows),
-            "episodes_sha256": digest, "where": cfg.where, "cameras": list(cfg.camera_names()),
+            "episodes_sha256": digest, "cameras": list(cfg.camera_names()),
             "image_size": cfg.image_size if cfg.cameras else None,
             "render_effects": cfg.render_effects if cfg.cameras else None,
             "video_codec": cfg.video_codec if cfg.cameras else None, "points": cfg.points}

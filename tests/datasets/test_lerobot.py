@@ -169,6 +169,7 @@ def test_rerun_skips_a_complete_export_and_overwrite_rewrites(run, tmp_path, cap
     (["--cameras", "front,top"], ["--cameras", "top"]),
     (["--cameras", "front,front"], ["--cameras", "twice"]),
     (["--cameras", "front", "--image-size", "65"], ["--image-size"]),
+    (["--image-size", "96"], ["--image-size", "only apply with --cameras"]),
 ])
 def test_bad_flags_exit_2_and_write_nothing(run, tmp_path, capsys, args, words):
     """Misuse exits 2 with a message naming the flag; no dataset and no temporary folder appear."""

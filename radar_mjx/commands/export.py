@@ -242,14 +242,13 @@ def run(cfg: ExportConfig) -> dict:
 
 def export_run(run_dir: str, out: str = "", *, replace_stale: bool = True) -> dict:
     """`generate --export lerobot`: export a finished run with the default options. replace_stale: an
-    earlier export of this run from other episodes (the run was resumed) is replaced."""
-    cfg = ExportConfig(format="lerobot", run=run_dir, out=out, progress=False)
-    cfg.validate()
-    prov = None
+    earlier export of this run made from other episodes (the run was resumed or edited) is replaced."""
     from radar_mjx.datasets import lerobot as lr
 
-    if os.path.isdir(cfg.out_dir()):
-        prov = lr.read_provenance(cfg.out_dir())
-    stale_of_this_run = prov is not None and prov.get("request", {}).get("run") == os.path.abspath(run_dir)
-    return run(dataclasses.replace(cfg, overwrite=replace_stale and stale_of_this_run))
-
+    cfg = ExportConfig(format="lerobot", run=run_dir, out=out, progress=False)
+    cfg.validate()
+    run_abs = os.path.abspath(run_dir)
+    prov = lr.read_provenance(cfg.out_dir()) if os.path.isdir(cfg.out_dir()) else None
+    stale = (prov is not None and prov.get("request", {}).get("run") == run_abs
+             and prov["request"] != request(cfg, run_abs, select_rows(run_abs, "")[0]))
+    return run(dataclasses.replace(cfg, overwrite=replace_stale and stale))

@@ -273,3 +273,19 @@ def test_generate_export_out_needs_export(capsys):
     assert cli.main(["generate", "--export-out", "/tmp/x", "--worlds", "2", "--task", "container_block",
                      "--no-progress"]) == 2
     assert "--export-out" in capsys.readouterr().err
+
+
+def test_generate_export_replaces_its_own_stale_export(run, tmp_path):
+    """`generate --export` (export_run) replaces an export of the same run made before it grew or shrank;
+    the verb without --overwrite refuses that folder."""
+    src = str(tmp_path / "r")
+    make_run(src, steps=(20, 20, 20, 20))
+    assert export_cmd.export_run(src)["episodes"] == 4
+    manifest = os.path.join(src, "manifest.jsonl")
+    lines = open(manifest).readlines()
+    with open(manifest, "w") as f:
+        f.writelines(lines[:2])
+    assert cli.main(["export", "lerobot", src, *QUIET]) == 2
+    assert export_cmd.export_run(src)["episodes"] == 2
+    assert read_export(os.path.join(src, "lerobot"))["info"]["total_episodes"] == 2
+    assert export_cmd.export_run(src)["skipped"] is True

@@ -130,9 +130,9 @@ def frame_tasks(ep: Episode) -> list[str]:
     if not spans or len(parts) != len(spans):
         return [text] * T
     out = [parts[0]] * T
-    for part, sp in zip(parts, spans):
-        for t in range(max(0, int(sp["start_step"])), T):
-            out[t] = part
+    for part, sp in zip(parts, spans):           # spans in order: a later start overwrites the tail
+        start = max(0, int(sp["start_step"]))
+        out[start:] = [part] * max(0, T - start)
     return out
 
 
@@ -147,7 +147,6 @@ def episode_columns(ep: Episode, schema: Schema) -> dict[str, np.ndarray]:
     Raises ValueError naming the field when the episode does not fit the schema (other joints,
     another control rate, a larger cloud).
     """
-    T = ep.num_steps
     if arm_joints(ep) != schema.arm_joints:
         raise ValueError(f"joints {list(arm_joints(ep))} differ from the export's {list(schema.arm_joints)}")
     fps = episode_fps(ep)
@@ -163,9 +162,6 @@ def episode_columns(ep: Episode, schema: Schema) -> dict[str, np.ndarray]:
     }
     if schema.num_points:
         cols.update(_point_columns(ep, schema.num_points))
-    for k, v in cols.items():
-        if len(v) != T:
-            raise ValueError(f"{k} has {len(v)} rows, expected {T}")
     return cols
 
 

@@ -16,6 +16,8 @@ features: radar_mjx.datasets.lerobot.
 camera added on the hand looking along the fingers, `front_left` the scene's second camera. An
 image shows the state at the end of its control step; observation.state and the poses come from
 the sensors, which MuJoCo evaluates at the start of the step's last physics substep (5 ms earlier).
+Episodes of the `mjx` engine are rendered from their MuJoCo C re-simulation, which drifts from the
+recorded trajectory by what `radar-mjx replay` reports for them (cpu episodes replay exactly).
 Videos are mp4 (libsvtav1 by default, as LeRobot encodes them). `--points` adds the segmented
 point cloud (the latest stored one per frame, padded to a fixed size with a mask).
 

@@ -34,6 +34,7 @@ VERBS = {
     "replay": ("radar_mjx.commands.replay", "ReplayConfig"),
     "runs": ("radar_mjx.commands.runs", "RunsConfig"),
     "objects": ("radar_mjx.commands.objects", "ObjectsConfig"),
+    "export": ("radar_mjx.commands.export", "ExportConfig"),
 }
 
 

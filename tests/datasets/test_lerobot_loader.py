@@ -13,6 +13,7 @@ its default `torchcodec` backend; torchcodec needs FFmpeg's shared libraries, wh
 lacks, so the child is pointed at the FFmpeg 7 libraries inside lerobot's own PyAV wheel.
 """
 
+import fcntl
 import json
 import os
 import shutil
@@ -73,11 +74,31 @@ def _link_ffmpeg(venv: Path) -> None:
             (out / f"{name}.so.{rest.split('.so.')[1].split('.')[0]}").symlink_to(os.path.relpath(f, out))
 
 
+NEEDS_DISK_GB = 10                   # torch with its CUDA libraries, from PyPI
+
+
 def lerobot_venv() -> Path:
-    """The cached lerobot environment, built on first use (atomically: a temporary folder renamed at the end)."""
+    """The cached lerobot environment, built on first use (atomically: a temporary folder renamed at the end).
+
+    One builder at a time (a lock file beside it): .ci/run starts a build in the background before
+    the suite, and this test, arriving while it runs, waits for it instead of building a second one."""
     if (VENV / MARKER).is_file():
         _link_ffmpeg(VENV)
         return VENV
+    VENV.parent.mkdir(parents=True, exist_ok=True)
+    free_gb = shutil.disk_usage(VENV.parent).free / 2 ** 30
+    if free_gb < NEEDS_DISK_GB:
+        pytest.skip(f"not enough disk for lerobot's environment: {free_gb:.1f} GB free at {VENV.parent}, "
+                    f"it needs ~{NEEDS_DISK_GB} GB")
+    with open(f"{VENV}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if (VENV / MARKER).is_file():      # built by the process that held the lock
+            _link_ffmpeg(VENV)
+            return VENV
+        return _build_venv()
+
+
+def _build_venv() -> Path:
     reason = _offline_reason(sys.executable)
     if reason:
         pytest.skip(f"offline: pip cannot fetch lerobot=={LEROBOT_VERSION} to build {VENV} ({reason})")
@@ -211,3 +232,12 @@ def test_lerobot_decodes_the_camera_streams(venv, exports, backend):
         im = rep[f"image:{c}"]
         assert im["frames"] == rep["num_frames"]
         assert im["max_mean_abs_err"] < 5.0 and im["mean_abs_err"] < im["shift5_mean_abs_err"], im
+
+
+if __name__ == "__main__":   # `python tests/datasets/test_lerobot_loader.py --build`: .ci/run's background build
+    if sys.argv[1:] != ["--build"]:
+        sys.exit("usage: test_lerobot_loader.py --build")
+    try:
+        print(f"lerobot environment ready: {lerobot_venv()}")
+    except BaseException as e:  # pytest's skip/fail outcomes are exceptions outside pytest too
+        print(f"lerobot environment not built: {type(e).__name__}: {e}")

@@ -9,7 +9,8 @@ from radar_mjx import cli
 
 @pytest.fixture(scope="session")
 def run_a(tmp_path_factory):
-    """An uninterrupted `generate` run with ARGS (the reference the other runs are compared with)."""
+    """An uninterrupted `generate` run with ARGS (the reference the other runs are compared with), and
+    its report.html (the other runs skip the report, 1.5-6 s each)."""
     out = str(tmp_path_factory.mktemp("runs") / "a")
-    assert cli.main(["generate", *ARGS, "--out", out]) == 0
+    assert cli.main(["generate", *[a for a in ARGS if a != "--no-report"], "--out", out]) == 0
     return out

@@ -8,7 +8,7 @@ from radar_mjx.datasets.ledger import load_state, read_jsonl
 # 2 worlds of one task, stopped after 2 stored episodes (the tick that stores them stores 4: two D pairs,
 # at control step 800 with seed 0). The step bound is a guard by work, never by the machine's speed.
 ARGS = ["--worlds", "2", "--task", "container_block", "--episodes", "2", "--duration-s", "0",
-        "--max-control-steps", "6000", "--no-progress"]
+        "--max-control-steps", "6000", "--no-progress", "--no-report"]
 
 
 def manifest(run: str) -> list[dict]:

@@ -105,6 +105,7 @@ class Library:
         self.root = root
         self._demos = {d.id: d for d in demos}
         self.errors = errors
+        self._shapes: dict[str, tuple[float, ...]] = {}
 
     # -- loading ---------------------------------------------------------------------------
     @classmethod
@@ -169,6 +170,30 @@ class Library:
         score = lambda d: (d.obj_kind == obj_kind) * 2 + (d.dest_kind == dest_kind)  # noqa: E731
         return sorted(cands, key=lambda d: (-score(d), d.id))[:k]
 
+    def shape(self, demo_id: str) -> tuple[float, ...]:
+        """Shape descriptor of the object a demo moves, from the geometry in the demo's own scene.xml
+        (envs.shapes.xml_descriptor; () for a demo without the attachment). Cached per demo."""
+        if demo_id not in self._shapes:
+            from radar_mjx.envs import shapes
+
+            xml = scene_attachment(self.path(demo_id))
+            self._shapes[demo_id] = shapes.xml_descriptor(xml, self.info(demo_id).obj) if xml else ()
+        return self._shapes[demo_id]
+
+    def nearest(self, skill: str, dest_kind: str, shape: tuple[float, ...], k: int = 1) -> list[DemoInfo]:
+        """Rank demos for a subtask by geometry: same skill; the same destination kind (the motion)
+        first; then the object shape nearest `shape` (envs.shapes.distance; within SAME_SHAPE counts as
+        equal); then id."""
+        from radar_mjx.envs import shapes
+
+        def key(d: DemoInfo):
+            ds = self.shape(d.id)
+            dist = shapes.distance(ds, shape) if ds and shape else float("inf")
+            return (d.dest_kind != dest_kind, dist >= shapes.SAME_SHAPE, dist if dist >= shapes.SAME_SHAPE else 0.0,
+                    d.id)
+
+        return sorted(self.list(skill=skill), key=key)[:k]
+
     # -- writing ---------------------------------------------------------------------------
     def add(self, src: str, demo_id: str | None = None, *, overwrite: bool = False) -> DemoInfo:
         """Import a demo file: validate it fully, copy it in, rewrite the index atomically."""
@@ -199,6 +224,17 @@ class Library:
         os.makedirs(self.root, exist_ok=True)
         rows = [dataclasses.asdict(d) for d in sorted(self._demos.values(), key=lambda d: d.id)]
         write_json_atomic(os.path.join(self.root, INDEX), {"version": VERSION, "demos": rows})
+
+
+def scene_attachment(path: str) -> str:
+    """The scene.xml attachment of an episode file ('' if it has none), without decoding the episode."""
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        for a in make_reader(f).iter_attachments():
+            if a.name == "scene.xml":
+                return bytes(a.data).decode()
+    return ""
 
 
 # --- demo -> waypoint arrays (both executors consume these) -------------------------------

@@ -87,14 +87,16 @@ def _stack(wps):
 
 
 def _grasp_params(o: objs.ObjectSpec, obj_yaw, ref_yaw):
-    """Grasp TCP height above the object origin (m) and gripper yaw (rad)."""
-    if o.kind == "cube":
-        return 0.022, _near_yaw(obj_yaw, ref_yaw, math.pi / 2)
-    if o.kind == "laptop":  # close across the short (local y) side
-        return 0.018, _near_yaw(obj_yaw + math.pi / 2, ref_yaw, math.pi)
-    if o.kind == "cup":
-        return 0.05, ref_yaw
-    raise ValueError(f"cannot grasp a {o.kind}")
+    """Grasp TCP height above the object origin (m) and gripper yaw (rad), from the object's
+    geometry (objects.ObjectSpec.grasp_height / grasp_axis)."""
+    zg, axis = o.grasp_height, o.grasp_axis
+    if axis == "square":
+        return zg, _near_yaw(obj_yaw, ref_yaw, math.pi / 2)
+    if axis == "y":  # close across the short (local y) side
+        return zg, _near_yaw(obj_yaw + math.pi / 2, ref_yaw, math.pi)
+    if axis == "x":
+        return zg, _near_yaw(obj_yaw, ref_yaw, math.pi)
+    return zg, ref_yaw
 
 
 def _z(xy, z):
@@ -108,17 +110,17 @@ def _place_xy(info: SceneInfo, sub: Subtask, ro: Readout, init: Readout, k: int)
     j = info.object_index(sub.dest)
     d = info.objects[j]
     c = ro.obj_pos[:, j]
-    if d.kind == "container":
-        return c[:, :2], c[:, 2] + objs.CONTAINER_T
     if d.kind == "tray":
         # Two slots along the tray's x axis: laptops left, everything else right.
         off = -0.075 if info.objects[k].kind == "laptop" else 0.095
         yaw = quat_yaw(ro.obj_quat[:, j])
         xy = c[:, :2] + off * jnp.stack([jnp.cos(yaw), jnp.sin(yaw)], -1)
         return xy, c[:, 2] + objs.TRAY_T
-    if d.kind == "cube":  # stack on top
-        return c[:, :2], c[:, 2] + 2 * objs.CUBE_HALF
-    raise ValueError(f"cannot place onto a {d.kind}")
+    if d.region() is not None:   # a container: its floor, at the centre
+        return c[:, :2], c[:, 2] + d.region()[1]
+    if d.top() is not None:      # stack / place onto a flat top
+        return c[:, :2], c[:, 2] + d.top()[1]
+    raise ValueError(f"cannot place onto a {d.type_name}")
 
 
 def pick_place(info: SceneInfo, sub: Subtask, ro: Readout, init: Readout, start_pos, start_yaw) -> Program:
@@ -158,7 +160,7 @@ def push(info: SceneInfo, sub: Subtask, ro: Readout, init: Readout, start_pos, s
     n = d / jnp.maximum(dist, 1e-6)
     # Pushing face is the pads' x face: hand x = (-sin yaw, cos yaw) = n.
     yaw = _near_yaw(jnp.arctan2(-n[:, 0], n[:, 1]), start_yaw, math.pi)
-    contact = objs.CUBE_HALF + PAD_HALF_X
+    contact = info.objects[k].push_half + PAD_HALF_X
     frac = PUSH_FRACTIONS[phase]
     behind = _z(p - (contact + 0.035) * n, PUSH_Z)
     end = _z(p + frac * d - contact * n, PUSH_Z)
@@ -233,12 +235,56 @@ def lid(info: SceneInfo, sub: Subtask, ro: Readout, init: Readout, start_pos, st
     return _stack(wps)
 
 
+def handle_position(jf, base_pos, base_quat, q):
+    """World handle position [...,3] of an imported articulation (scene.JointFrame jf) with its base
+    at (base_pos [...,3], base_quat [...,4]; yaw only) and joint value q [...] (rad or m)."""
+    dq = q - jf.q0
+    if jf.kind == "slide":
+        local = jnp.asarray(jf.handle) + dq[..., None] * jnp.asarray(jf.axis)
+    else:   # Rodrigues: the handle turned about the hinge axis through its anchor
+        a, r = jnp.asarray(jf.axis), jnp.asarray(jf.handle - jf.anchor)
+        c, s = jnp.cos(dq)[..., None], jnp.sin(dq)[..., None]
+        local = jnp.asarray(jf.anchor) + r * c + jnp.cross(a, r) * s + a * jnp.dot(a, r) * (1 - c)
+    yaw = quat_yaw(base_quat)
+    cy, sy = jnp.cos(yaw), jnp.sin(yaw)
+    return base_pos + jnp.stack([cy * local[..., 0] - sy * local[..., 1], sy * local[..., 0] + cy * local[..., 1],
+                                 local[..., 2]], -1)
+
+
+def articulation(info: SceneInfo, sub: Subtask, ro: Readout, init: Readout, start_pos, start_yaw) -> Program:
+    """open_lid / close_lid of an imported hinge or drawer: pinch the handle site, the fingers
+    closing across the motion (along a hinge's axis, across a drawer's slide), carry it along the
+    joint's arc or line to the open / closed set point, release, lift."""
+    k = info.object_index(sub.obj)
+    o, jf = info.objects[k], info.joints[info.objects[k].name]
+    a = o.entry.articulation
+    q0 = ro.lid[:, k]
+    q1 = jnp.full_like(q0, a.open if sub.skill == "open_lid" else a.closed)
+    bp, bq = ro.obj_pos[:, k], ro.obj_quat[:, k]
+    yaw_b = quat_yaw(bq)
+    ax = jf.axis if jf.kind == "hinge" else np.array([-jf.axis[1], jf.axis[0], 0.0])
+    across = jnp.arctan2(ax[1], ax[0]) + yaw_b          # closing axis (hand y) along `ax`, world
+    yaw = _near_yaw(across, start_yaw, math.pi)
+    at = lambda q: handle_position(jf, bp, bq, q)  # noqa: E731
+    first = at(q0)
+    pre = first.at[:, 2].add(APPROACH_DZ)
+    wps = [(start_pos, start_yaw, OPEN, 0.0), (pre, yaw, OPEN, _travel(start_pos, pre)),
+           (first, yaw, OPEN, 0.8), (first, yaw, CLOSED, 0.5)]
+    for i in range(1, ARC_STEPS + 1):
+        wps.append((at(q0 + (q1 - q0) * i / ARC_STEPS), yaw, CLOSED, 0.25))
+    last = wps[-1][0]
+    wps += [(last, yaw, OPEN, 0.4), (last.at[:, 2].add(0.10), yaw, OPEN, 0.6)]
+    return _stack(wps)
+
+
 def program(info: SceneInfo, sub: Subtask, ro: Readout, init: Readout, start_pos, start_yaw, phase: int = 0):
     """The waypoint program of one subtask phase for all worlds."""
     if sub.skill in ("pick_place", "stack"):
         return pick_place(info, sub, ro, init, start_pos, start_yaw)
     if sub.skill == "push":
         return push(info, sub, ro, init, start_pos, start_yaw, phase)
+    if info.objects[info.object_index(sub.obj)].imported:
+        return articulation(info, sub, ro, init, start_pos, start_yaw)
     return lid(info, sub, ro, init, start_pos, start_yaw)
 
 

@@ -30,6 +30,8 @@ import xml.etree.ElementTree as ET
 
 import numpy as np
 
+from radar_mjx.envs.catalog import CatalogObject
+
 # Collision classes (contype, conaffinity).
 COL_FIXTURE = (1, 6)
 COL_OBJECT = (2, 7)
@@ -85,36 +87,81 @@ SHAPES = {  # grounding vocabulary: the shape attribute a VLM would name
 }
 
 
+CATALOG_KIND = "catalog"    # ObjectSpec.kind of an imported catalog entry (see `ObjectSpec.entry`)
+# Affordance tags of the built-in kinds (the imported entries carry their own, envs/catalog.py).
+# "target" is a flat push target; the others are envs.catalog.AFFORDANCES.
+BUILTIN_TAGS = {
+    "cube": ("graspable", "pushable", "surface"), "cup": ("graspable",), "laptop": ("graspable", "surface"),
+    "container": ("container",), "tray": ("container",), "target_pad": ("target",), "box": ("lid",),
+}
+GRASP_HEIGHT = {"cube": 0.022, "laptop": 0.018, "cup": 0.05}   # TCP above the origin when grasped (m)
+IMPORTED_GRASP_Z = (0.015, 0.06)   # imported objects: grasp at half height, clipped to this range (m)
+ROUND_XY = 0.1                      # imported objects: |sx - sy| / max below this = round or square (no long axis)
+
+
 @dataclasses.dataclass(frozen=True)
 class ObjectSpec:
     """One object instance in a scene.
 
     name: unique MJCF body name, also the object's id string (e.g. "red_cube").
-    kind: one of KINDS.  color: key of COLORS.  distractor: not part of the task.
+    kind: one of KINDS, or CATALOG_KIND for an imported catalog entry.  color: key of COLORS.
+    distractor: not part of the task.  entry / entry_dir: the catalog entry (envs.catalog.CatalogObject)
+    and its folder, for kind CATALOG_KIND only (the meshes, samples and MJCF are read from the folder).
     """
 
     name: str
     kind: str
     color: str = "red"
     distractor: bool = False
+    entry: CatalogObject | None = None
+    entry_dir: str = ""
 
     def __post_init__(self):
-        if self.kind not in KINDS:
+        if self.kind == CATALOG_KIND:
+            if self.entry is None or not self.entry_dir:
+                raise ValueError(f"object {self.name!r}: kind {CATALOG_KIND!r} needs a catalog entry and its folder")
+        elif self.kind not in KINDS:
             raise ValueError(f"unknown object kind {self.kind!r}; known: {', '.join(KINDS)}")
+        elif self.entry is not None:
+            raise ValueError(f"object {self.name!r}: a built-in {self.kind} takes no catalog entry")
         if self.color not in COLORS:
             raise ValueError(f"unknown colour {self.color!r}; known: {', '.join(COLORS)}")
 
     @property
+    def imported(self) -> bool:
+        """True for an imported catalog entry (kind CATALOG_KIND)."""
+        return self.entry is not None
+
+    @property
+    def type_name(self) -> str:
+        """The object type: the built-in kind, or the catalog entry's name."""
+        return self.entry.name if self.imported else self.kind
+
+    @property
     def movable(self) -> bool:
+        if self.imported:
+            return self.entry.role == "movable"
         return self.kind in MOVABLE_KINDS
 
     @property
+    def articulated(self) -> bool:
+        """Has a moving part on a joint (the box lid, an imported hinge or drawer)."""
+        return self.kind == "box" or (self.imported and self.entry.role == "articulated")
+
+    @property
+    def tags(self) -> tuple[str, ...]:
+        """Affordance tags (BUILTIN_TAGS, or the entry's)."""
+        return tuple(self.entry.tags) if self.imported else BUILTIN_TAGS[self.kind]
+
+    @property
     def shape(self) -> str:
-        return SHAPES[self.kind]
+        return self.entry.shape if self.imported else SHAPES[self.kind]
 
     @property
     def label(self) -> str:
         """Human name for prompts, e.g. 'red cube'."""
+        if self.imported:
+            return f"{self.color} {self.entry.label}" if self.movable else self.entry.label
         noun = {"target_pad": "target", "cube": "block"}.get(self.kind, self.kind)
         if self.kind in ("container", "tray", "box"):
             return {"container": "large container", "tray": "tray", "box": "box"}[self.kind]
@@ -123,6 +170,8 @@ class ObjectSpec:
     @property
     def footprint_radius(self) -> float:
         """Radius (m) of a disc covering the object's footprint, for spawn spacing."""
+        if self.imported:
+            return math.hypot(self.entry.size_m[0] / 2, self.entry.size_m[1] / 2)
         return {
             "cube": CUBE_HALF * math.sqrt(2),
             "cup": CUP_R_TOP,
@@ -141,6 +190,8 @@ class ObjectSpec:
     @property
     def height(self) -> float:
         """Object height (m) above its origin."""
+        if self.imported:
+            return float(self.entry.size_m[2])
         return {"cube": 2 * CUBE_HALF, "cup": CUP_HEIGHT, "laptop": 2 * LAPTOP_HALF[2],
                 "container": CONTAINER_WALL_H, "tray": TRAY_RIM_H, "target_pad": 0.001,
                 "box": BOX_H}[self.kind]
@@ -148,8 +199,57 @@ class ObjectSpec:
     @property
     def grasp_width(self) -> float:
         """Finger opening (m) across the grasp axis."""
+        if self.imported:
+            return float(self.entry.grasp_width_m)
         return {"cube": 2 * CUBE_HALF, "cup": 2 * CUP_R_BOTTOM + (CUP_R_TOP - CUP_R_BOTTOM),
                 "laptop": 2 * LAPTOP_HALF[1]}.get(self.kind, 0.0)
+
+    @property
+    def grasp_height(self) -> float:
+        """TCP height (m) above the object origin for a top-down grasp (GRASP_HEIGHT; imported
+        objects: half their height, clipped to IMPORTED_GRASP_Z)."""
+        if self.imported:
+            return float(min(max(0.5 * self.height, IMPORTED_GRASP_Z[0]), IMPORTED_GRASP_Z[1]))
+        if self.kind not in GRASP_HEIGHT:
+            raise ValueError(f"cannot grasp a {self.kind}")
+        return GRASP_HEIGHT[self.kind]
+
+    @property
+    def grasp_axis(self) -> str:
+        """How the fingers close: 'round' (any yaw), 'square' (every quarter turn, the cube),
+        'x' or 'y' (across that body axis, the narrow one)."""
+        if self.imported:
+            sx, sy = self.entry.size_m[:2]
+            if abs(sx - sy) <= ROUND_XY * max(sx, sy):
+                return "round" if "round" in self.entry.shape or "cyl" in self.entry.shape else "square"
+            return "y" if sy < sx else "x"
+        return {"cube": "square", "laptop": "y", "cup": "round"}.get(self.kind, "round")
+
+    @property
+    def push_half(self) -> float:
+        """Half-extent (m) of the object along a push (the pusher's contact offset)."""
+        if self.imported:
+            return 0.5 * float(min(self.entry.size_m[:2]))
+        return CUBE_HALF
+
+    def region(self) -> tuple[np.ndarray, float] | None:
+        """Where "in" holds, body frame: (inner half-extents [2] m, floor z m), or None."""
+        if self.kind == "container":
+            return np.array([CONTAINER_INNER_HALF] * 2), CONTAINER_T
+        if self.kind == "tray":
+            return np.array(TRAY_INNER_HALF), TRAY_T
+        if self.imported and self.entry.container is not None:
+            return np.array(self.entry.container.inner_half_m), float(self.entry.container.floor_z_m)
+        return None
+
+    def top(self) -> tuple[np.ndarray, float] | None:
+        """Flat top for "on" (stack, place onto), body frame: (half-extents [2] m, z m), or None."""
+        if "surface" not in self.tags or self.region() is not None:
+            return None
+        if self.imported:
+            return np.array(self.entry.size_m[:2]) / 2, self.height
+        half = {"cube": (CUBE_HALF, CUBE_HALF), "laptop": LAPTOP_HALF[:2]}[self.kind]
+        return np.array(half), self.height
 
 
 def cup_mesh() -> tuple[np.ndarray, np.ndarray]:
@@ -270,8 +370,9 @@ def body_xml(obj: ObjectSpec) -> ET.Element:
 
 
 def welded(obj: ObjectSpec) -> bool:
-    """True for fixtures whose body is welded to a mocap anchor instead of being one (the box)."""
-    return obj.kind == "box"
+    """True for fixtures whose body is welded to a mocap anchor instead of being one: the articulated
+    ones (the box, imported hinges and drawers), whose moving parts MJX would misplace under a mocap body."""
+    return obj.articulated
 
 
 def anchor_xml(obj: ObjectSpec) -> ET.Element | None:

@@ -117,6 +117,7 @@ class CloudSpec:
         *,
         samples_per_object: int = 1024,
         seed: int = 0,
+        surfaces: dict[int, tuple[np.ndarray, np.ndarray]] | None = None,
     ) -> "CloudSpec":
         """Sample the surfaces of the visible geoms of each object's bodies (host side, numpy).
 
@@ -131,6 +132,9 @@ class CloudSpec:
             and its lid). A body may belong to one object only.
           samples_per_object: samples per object, so S = len(objects) * samples_per_object.
           seed: seed of the host-side sampler; the same model, objects and seed give the same spec.
+          surfaces: object id -> (points [samples_per_object, 3], outward normals [.., 3]) given in the
+            frame of the object's first body, used instead of sampling its geoms (imported meshes come
+            with their own surface samples); these objects draw nothing from the sampler.
 
         Raises:
           ValueError: an id < 1, an unknown or repeated body name, or an object with no visible geom.
@@ -149,6 +153,7 @@ class CloudSpec:
             if int(obj) < 1:
                 raise ValueError(f"object ids must be >= 1 (0 means 'none'), got {obj}")
             geoms = []  # (row in tracked, geom id)
+            given = (surfaces or {}).get(obj)
             for name in objects[obj]:
                 bid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, name)
                 if bid < 0:
@@ -158,9 +163,19 @@ class CloudSpec:
                 tracked.append(name)
                 body_ids.append(bid)
                 row = len(tracked) - 1
+                if given is not None:
+                    if name == objects[obj][0]:     # given samples ride on the object's first body
+                        p, q = (np.asarray(a, np.float64) for a in given)
+                        pts.append(p)
+                        nrm.append(q / np.maximum(np.linalg.norm(q, axis=1, keepdims=True), 1e-12))
+                        bidx.append(np.full(len(p), row))
+                        oid.append(np.full(len(p), int(obj)))
+                    continue
                 for g in np.flatnonzero(m.geom_bodyid == bid):
                     if m.geom_group[g] <= MAX_VISIBLE_GROUP:
                         geoms.append((row, int(g)))
+            if given is not None:
+                continue
             if not geoms:
                 raise ValueError(f"object {obj}: bodies {list(objects[obj])} have no visible geom "
                                  f"(geom_group <= {MAX_VISIBLE_GROUP})")

@@ -20,16 +20,19 @@ import numpy as np
 
 from radar_mjx.envs import objects as objs
 from radar_mjx.envs.scene import SceneInfo
-from radar_mjx.envs.tasks import INITIAL, Subtask, TaskSpec
+from radar_mjx.envs.tasks import Subtask, TaskSpec, relation
 
 HOLD_STEPS = 20              # 0.4 s at 50 Hz
 SPEED_MAX = 0.02             # m/s, every movable object
 LID_SPEED_MAX = 0.2          # rad/s
+SLIDE_SPEED_MAX = 0.02       # m/s, an imported drawer
 RETURN_TOL_XY = 0.03         # back-to-initial tolerance (m)
 RETURN_TOL_Z = 0.012
 TARGET_TOL_XY = 0.033        # block centre on the push target (RLBench: 0.0331)
 STACK_TOL_XY = 0.02
 STACK_Z = (0.044, 0.058)     # top-cube bottom above bottom-cube bottom (m)
+ON_BELOW, ON_ABOVE = 0.006, 0.008   # other flat tops: the top object's bottom this far below / above it (m)
+PLACE_MARGIN = 0.01          # "in" / placed "on": origin this far inside the region's edges (m)
 LID_CLOSED_MAX = 0.1         # rad
 LID_OPEN_MIN = math.pi / 2
 UPRIGHT_COS = math.cos(math.radians(30))
@@ -43,8 +46,9 @@ class Readout:
 
     tcp_pos [...,3] m, tcp_quat [...,4] (w,x,y,z), q_arm [...,7] rad, finger [...] opening (m),
     obj_pos [...,K,3] body origin (bottom centre), obj_quat [...,K,4], obj_vel [...,K,3] m/s
-    (0 for fixtures), lid [...,K] hinge angle rad (0 where no lid), lid_vel [...,K],
-    knob [...,K,3] knob centre (0 where no lid).
+    (0 for fixtures), lid [...,K] articulation joint value (the box lid's hinge angle, rad; an
+    imported hinge rad or drawer slide m; 0 where none), lid_vel [...,K] its rate,
+    knob [...,K,3] handle centre (the box knob, an imported handle site; 0 where none).
     """
 
     tcp_pos: jax.Array
@@ -75,7 +79,7 @@ def readout(info: SceneInfo, sd) -> Readout:
         pos.append(s(f"{o.name}_pos"))
         quat.append(s(f"{o.name}_quat"))
         vel.append(s(f"{o.name}_linvel") if o.movable else zeros3)
-        if o.kind == "box":
+        if o.articulated:
             lid.append(s(f"{o.name}_hinge_q")[..., 0])
             lidv.append(s(f"{o.name}_hinge_qd")[..., 0])
             knob.append(s(f"{o.name}_knob_pos"))
@@ -110,16 +114,38 @@ def _upright(quat):
     return 1 - 2 * (x * x + y * y)
 
 
+def articulation_holds(o: objs.ObjectSpec, q, want_open: bool):
+    """Is articulated object `o` open (want_open) or closed at joint value q [...]? The box: lid
+    angle thresholds; imported: within the entry's tolerance of its closed / open set point."""
+    if o.kind == "box":
+        return q > LID_OPEN_MIN if want_open else q < LID_CLOSED_MAX
+    a = o.entry.articulation
+    if not want_open:
+        return jnp.abs(q - a.closed) <= a.tolerance
+    return (q >= a.open - a.tolerance) if a.open >= a.closed else (q <= a.open + a.tolerance)
+
+
+def stack_z(bottom: objs.ObjectSpec) -> tuple[float, float]:
+    """Range (m) of the top object's origin above the bottom object's origin for "on"."""
+    if bottom.kind == "cube":
+        return STACK_Z
+    return (bottom.height - ON_BELOW, bottom.height + ON_ABOVE)
+
+
 def subtask_holds(task: TaskSpec, info: SceneInfo, sub: Subtask, ro: Readout, init: Readout) -> jax.Array:
-    """Does subtask `sub`'s goal hold now? [...] bool. `init` holds the poses at plan start."""
+    """Does subtask `sub`'s goal hold now? [...] bool. `init` holds the poses at plan start.
+
+    The goal is derived from the subtask's relation (tasks.relation): open / closed (the joint),
+    initial (back within RETURN_TOL of the plan-start pose), at (on the push target), on (on a
+    flat top: stacked, or placed onto a surface), in (inside a container's region, on its floor).
+    """
     k = info.object_index(sub.obj)
     p = ro.obj_pos[..., k, :]
-    if sub.skill == "open_lid":
-        return ro.lid[..., k] > LID_OPEN_MIN
-    if sub.skill == "close_lid":
-        return ro.lid[..., k] < LID_CLOSED_MAX
+    rel = relation(info.objects, sub)
+    if rel in ("open", "closed"):
+        return articulation_holds(info.objects[k], ro.lid[..., k], rel == "open")
     up = _upright(ro.obj_quat[..., k, :]) >= UPRIGHT_COS
-    if sub.dest == INITIAL:
+    if rel == "initial":
         p0 = init.obj_pos[..., k, :]
         tol = TARGET_TOL_XY if sub.skill == "push" else RETURN_TOL_XY
         ok = jnp.linalg.norm(p[..., :2] - p0[..., :2], axis=-1) <= tol
@@ -127,22 +153,19 @@ def subtask_holds(task: TaskSpec, info: SceneInfo, sub: Subtask, ro: Readout, in
     j = info.object_index(sub.dest)
     d = info.objects[j]
     xy, z = _local_xy(p, ro.obj_pos[..., j, :], ro.obj_quat[..., j, :])
-    if sub.skill == "push":
+    if rel == "at":
         return jnp.all(jnp.abs(xy) <= TARGET_TOL_XY, -1) & (z <= 0.01) & up
-    if sub.skill == "stack":
+    if rel == "on":
+        lo, hi = stack_z(d)
         under_ok = _upright(ro.obj_quat[..., j, :]) >= UPRIGHT_COS
-        return (jnp.linalg.norm(xy, axis=-1) <= STACK_TOL_XY) & (z >= STACK_Z[0]) & (z <= STACK_Z[1]) & up & under_ok
-    # pick_place into a container or tray: body origin inside the floor area, resting on it.
-    if d.kind == "container":
-        half = np.array([objs.CONTAINER_INNER_HALF] * 2)
-        floor = objs.CONTAINER_T
-    elif d.kind == "tray":
-        half = np.array(objs.TRAY_INNER_HALF)
-        floor = objs.TRAY_T
-    else:
-        raise ValueError(f"pick_place destination must be a container or tray, got {d.kind}")
-    margin = 0.01
-    inside = jnp.all(jnp.abs(xy) <= half - margin, -1)
+        if sub.skill == "stack":
+            near = jnp.linalg.norm(xy, axis=-1) <= STACK_TOL_XY
+        else:   # placed onto a surface: the origin anywhere on the top, a margin in from its edges
+            near = jnp.all(jnp.abs(xy) <= d.top()[0] - PLACE_MARGIN, -1)
+        return near & (z >= lo) & (z <= hi) & up & under_ok
+    # in: body origin inside the container's floor area (shrunk by a margin), resting on the floor.
+    half, floor = d.region()
+    inside = jnp.all(jnp.abs(xy) <= half - PLACE_MARGIN, -1)
     return inside & (z >= floor - 0.006) & (z <= floor + 0.02) & up
 
 
@@ -151,11 +174,15 @@ def settled(info: SceneInfo, ro: Readout) -> jax.Array:
     movable = np.array([o.movable for o in info.objects])
     speed = jnp.linalg.norm(ro.obj_vel, axis=-1)
     still = jnp.all(jnp.where(movable, speed < SPEED_MAX, True), -1)
-    still &= jnp.all(jnp.abs(ro.lid_vel) < LID_SPEED_MAX, -1)
+    slides = np.array([o.imported and o.articulated and o.entry.articulation.kind == "slide" for o in info.objects])
+    if slides.any():
+        still &= jnp.all(jnp.abs(ro.lid_vel) < np.where(slides, SLIDE_SPEED_MAX, LID_SPEED_MAX), -1)
+    else:
+        still &= jnp.all(jnp.abs(ro.lid_vel) < LID_SPEED_MAX, -1)
     centre = ro.obj_pos + np.array([0, 0, 0.02])
     dist = jnp.linalg.norm(centre - ro.tcp_pos[..., None, :], axis=-1)
     far = jnp.all(jnp.where(movable, dist > FREE_HAND_DIST, True), -1)
-    has_lid = np.array([o.kind == "box" for o in info.objects])
+    has_lid = np.array([o.articulated for o in info.objects])
     kdist = jnp.linalg.norm(ro.knob - ro.tcp_pos[..., None, :], axis=-1)
     far &= jnp.all(jnp.where(has_lid, kdist > 0.035, True), -1)
     released = (ro.finger > OPEN_FINGERS) | far

@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from radar_mjx.envs import objects as objs
+from radar_mjx.envs import imported, objects as objs, observation
 
 ASSETS = os.path.join(os.path.dirname(__file__), "assets")
 PANDA_XML = os.path.join(ASSETS, "panda.xml")
@@ -41,6 +41,18 @@ GRIPPER_CLOSED = 0.0
 
 
 @dataclasses.dataclass(frozen=True)
+class JointFrame:
+    """An imported articulation's joint in its base body's frame (m), at joint value q0: kind
+    ("hinge" | "slide"), anchor [3] and unit axis [3] of the joint, handle [3] = the handle site."""
+
+    kind: str
+    anchor: np.ndarray
+    axis: np.ndarray
+    handle: np.ndarray
+    q0: float
+
+
+@dataclasses.dataclass(frozen=True)
 class SceneInfo:
     """Static index maps of one compiled scene.
 
@@ -49,8 +61,10 @@ class SceneInfo:
     movable object's free joint (-1 for fixtures). mocap_id [K]: mocap index of fixtures
     (-1 for movable; for a welded fixture, the index of its anchor). weld_qadr [K]: qpos address
     of a welded fixture's free joint, set to the anchor pose at spawn (-1 otherwise).
-    hinge_qadr: {box name: qpos address of its lid hinge}.
+    hinge_qadr: {articulated object name: qpos address of its joint (the box lid hinge, an imported
+    hinge or drawer slide)}.
     sensors: {sensor name: (adr, dim)} into sensordata.
+    joints: {imported articulated object name: JointFrame} (the static geometry its expert follows).
     """
 
     objects: tuple[objs.ObjectSpec, ...]
@@ -67,6 +81,7 @@ class SceneInfo:
     sensors: dict
     nsensordata: int
     max_contact_points: int
+    joints: dict = dataclasses.field(default_factory=dict)
 
     def object_index(self, name: str) -> int:
         for i, o in enumerate(self.objects):
@@ -84,7 +99,7 @@ class SceneInfo:
 
     def object_bodies(self) -> dict[int, list[str]]:
         """Object id (1..K, in `objects` order) -> names of the MuJoCo bodies that make it up."""
-        return {k + 1: [o.name] + ([f"{o.name}_lid"] if o.kind == "box" else []) for k, o in enumerate(self.objects)}
+        return {k + 1: [o.name] + list(imported.moving_bodies(o)) for k, o in enumerate(self.objects)}
 
     def tracked_bodies(self) -> tuple[str, ...]:
         """Every object body with pose sensors, in object order (the body axis of `body_poses`)."""
@@ -100,8 +115,10 @@ class SceneInfo:
 
 
 def _contact_cap(objects: tuple[objs.ObjectSpec, ...]) -> int:
-    movable = sum(o.movable for o in objects)
-    return 4 * movable + 8 + 4 * sum(o.kind in ("container", "tray") for o in objects)
+    builtin = [o for o in objects if not o.imported]
+    movable = sum(o.movable for o in builtin)
+    return (4 * movable + 8 + 4 * sum(o.kind in ("container", "tray") for o in builtin)
+            + sum(imported.contact_points(o) for o in objects if o.imported))
 
 
 def build_mjcf(objects: tuple[objs.ObjectSpec, ...], model_name: str = "radar_scene") -> str:
@@ -129,7 +146,7 @@ def build_mjcf(objects: tuple[objs.ObjectSpec, ...], model_name: str = "radar_sc
     ET.SubElement(asset, "texture", {"name": "grid", "type": "2d", "builtin": "checker", "rgb1": "0.82 0.8 0.76",
                                      "rgb2": "0.76 0.74 0.7", "width": "512", "height": "512"})
     ET.SubElement(asset, "material", {"name": "table", "texture": "grid", "texrepeat": "8 8", "reflectance": "0.05"})
-    for a in objs.assets_xml(objects):
+    for a in objs.assets_xml(objects) + imported.assets_xml(objects):
         asset.append(a)
     world = ET.SubElement(root, "worldbody")
     ET.SubElement(world, "light", {"name": "key", "pos": "0.4 -0.6 1.6", "dir": "0 0.3 -1", "directional": "true"})
@@ -142,7 +159,7 @@ def build_mjcf(objects: tuple[objs.ObjectSpec, ...], model_name: str = "radar_sc
     for child in panda.find("worldbody"):
         world.append(child)
     for o in objects:
-        world.append(objs.body_xml(o))
+        world.append(imported.body_xml(o) if o.imported else objs.body_xml(o))
         anchor = objs.anchor_xml(o)
         if anchor is not None:
             world.append(anchor)
@@ -168,14 +185,14 @@ def build_mjcf(objects: tuple[objs.ObjectSpec, ...], model_name: str = "radar_sc
         ET.SubElement(sensor, "framequat", {"name": f"{o.name}_quat", "objtype": "xbody", "objname": o.name})
         if o.movable:
             ET.SubElement(sensor, "framelinvel", {"name": f"{o.name}_linvel", "objtype": "xbody", "objname": o.name})
-        if o.kind == "box":
-            ET.SubElement(sensor, "framepos", {"name": f"{o.name}_lid_pos", "objtype": "xbody", "objname": f"{o.name}_lid"})
-            ET.SubElement(sensor, "framequat", {"name": f"{o.name}_lid_quat", "objtype": "xbody",
-                                                "objname": f"{o.name}_lid"})
-            ET.SubElement(sensor, "jointpos", {"name": f"{o.name}_hinge_q", "joint": f"{o.name}_hinge"})
-            ET.SubElement(sensor, "jointvel", {"name": f"{o.name}_hinge_qd", "joint": f"{o.name}_hinge"})
+        if o.articulated:
+            for b in imported.moving_bodies(o):
+                ET.SubElement(sensor, "framepos", {"name": f"{b}_pos", "objtype": "xbody", "objname": b})
+                ET.SubElement(sensor, "framequat", {"name": f"{b}_quat", "objtype": "xbody", "objname": b})
+            ET.SubElement(sensor, "jointpos", {"name": f"{o.name}_hinge_q", "joint": imported.joint_name(o)})
+            ET.SubElement(sensor, "jointvel", {"name": f"{o.name}_hinge_qd", "joint": imported.joint_name(o)})
             ET.SubElement(sensor, "framepos", {"name": f"{o.name}_knob_pos", "objtype": "site",
-                                               "objname": f"{o.name}_knob_site"})
+                                               "objname": imported.handle_site(o)})
     ET.indent(root)
     return ET.tostring(root, encoding="unicode")
 
@@ -193,15 +210,44 @@ def scene_info(m: mujoco.MjModel, objects: tuple[objs.ObjectSpec, ...]) -> Scene
 
     mocap = np.array([-1 if o.movable else int(m.body_mocapid[m.body(mocap_body(o)).id]) for o in objects],
                      np.int32)
-    hinges = {o.name: qadr(f"{o.name}_hinge") for o in objects if o.kind == "box"}
+    hinges = {o.name: qadr(imported.joint_name(o)) for o in objects if o.articulated}
     sensors = {m.sensor(i).name: (int(m.sensor_adr[i]), int(m.sensor_dim[i])) for i in range(m.nsensor)}
-    return SceneInfo(
+    return SceneInfo(joints=_joint_frames(m, objects),
         objects=tuple(objects), nq=m.nq, nv=m.nv, nu=m.nu, nmocap=m.nmocap,
         arm_qadr=np.array([qadr(j) for j in ARM_JOINTS], np.int32),
         finger_qadr=np.array([qadr(j) for j in FINGER_JOINTS], np.int32),
         free_qadr=free, mocap_id=mocap, weld_qadr=weld, hinge_qadr=hinges, sensors=sensors, nsensordata=m.nsensordata,
         max_contact_points=_contact_cap(objects),
     )
+
+
+def _joint_frames(m: mujoco.MjModel, objects) -> dict:
+    """JointFrame of every imported articulated object, read at qpos0 with its base at the origin."""
+    arts = [o for o in objects if o.imported and o.articulated]
+    if not arts:
+        return {}
+    d = mujoco.MjData(m)
+    mujoco.mj_kinematics(m, d)
+    out = {}
+    for o in arts:
+        j = m.joint(imported.joint_name(o)).id
+        base = m.body(o.name).id
+        R = d.xmat[base].reshape(3, 3)
+        p0 = d.xpos[base]
+        to_base = lambda v: R.T @ (v - p0)  # noqa: E731
+        kind = "hinge" if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE else "slide"
+        out[o.name] = JointFrame(kind=kind, anchor=to_base(d.xanchor[j].copy()), axis=R.T @ d.xaxis[j],
+                                 handle=to_base(d.site_xpos[m.site(imported.handle_site(o)).id].copy()),
+                                 q0=float(m.qpos0[m.jnt_qposadr[j]]))
+    return out
+
+
+def cloud_spec(m: mujoco.MjModel, info: SceneInfo, samples_per_object: int = 1024,
+               seed: int = 0) -> observation.CloudSpec:
+    """The scene's point-cloud spec: geom surface samples of every object (imported rigid objects:
+    their entry's samples.npy)."""
+    return observation.CloudSpec.from_model(m, info.object_bodies(), samples_per_object=samples_per_object, seed=seed,
+                                            surfaces=imported.cloud_surfaces(info.objects, samples_per_object, seed))
 
 
 @functools.lru_cache(maxsize=32)

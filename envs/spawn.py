@@ -143,8 +143,9 @@ def initial_state(task: TaskSpec, info: scene_lib.SceneInfo, layout: Layout):
                 a = info.weld_qadr[k]
                 qpos[:, a:a + 3] = xyz
                 qpos[:, a + 3:a + 7] = quat
+    joint_init = dict(task.joint_init)
     for name, adr in info.hinge_qadr.items():
-        qpos[:, adr] = task.lid_init
+        qpos[:, adr] = joint_init.get(name, task.lid_init)
     return qpos, mpos, mquat
 
 

@@ -18,10 +18,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 
 from radar_mjx.envs.objects import ObjectSpec
 
 SKILLS = ("pick_place", "push", "stack", "open_lid", "close_lid")
+LID_SKILLS = ("open_lid", "close_lid")   # open / close of any articulation (box lid, imported hinge or drawer)
 INITIAL = "initial"
 
 # Reachable tabletop workspace for spawned objects (world frame, m).
@@ -75,6 +77,8 @@ class TaskSpec:
     lid_init: float = 0.0            # initial lid angle (rad) of a box, if the scene has one
     spawn_gap: float = 0.03          # extra clearance (m) between spawned footprints
     clear_paths: tuple[tuple[str, str], ...] = ()   # (a, b): keep other objects off the a->b corridor
+    joint_init: tuple[tuple[str, float], ...] = ()  # (object, joint value): overrides lid_init per object
+    proposed: bool = False           # composed from the scene's affordances (envs.compose), not written down
 
     @property
     def reverse(self) -> tuple[Subtask, ...]:
@@ -108,6 +112,33 @@ def lifo_reverse(forward: tuple[Subtask, ...]) -> tuple[Subtask, ...]:
     return tuple(inv(s) for s in reversed(forward))
 
 
+RELATIONS = ("in", "on", "at", "open", "closed", "initial")
+
+
+def relation(objects: tuple[ObjectSpec, ...], s: Subtask) -> str:
+    """The goal relation of a subtask over a scene's objects (one of RELATIONS): open / closed for
+    lid skills, initial for a return to the plan-start pose, at for a push onto a target, on for a
+    stack or a placement onto a flat top, in for a placement into a container's region."""
+    if s.skill == "open_lid":
+        return "open"
+    if s.skill == "close_lid":
+        return "closed"
+    if s.dest == INITIAL:
+        return "initial"
+    if s.skill == "push":
+        return "at"
+    if s.skill == "stack":
+        return "on"
+    d = next((o for o in objects if o.name == s.dest), None)
+    if d is None:
+        raise KeyError(f"no object {s.dest!r} among {[o.name for o in objects]}")
+    if d.region() is not None:
+        return "in"
+    if d.top() is not None:
+        return "on"
+    raise ValueError(f"pick_place destination must be a container or a flat top, {d.name} is a {d.type_name}")
+
+
 def subtask_text(task: TaskSpec, s: Subtask) -> str:
     """Instruction text for one subtask, e.g. 'put the red cup into the large container'."""
     o = task.object(s.obj).label
@@ -123,100 +154,42 @@ def subtask_text(task: TaskSpec, s: Subtask) -> str:
         return f"push the {o} onto the {d}"
     if s.skill == "stack":
         return f"stack the {o} on the {d}"
-    prep = "into" if task.object(s.dest).kind in ("container", "tray") else "onto"
+    prep = "into" if task.object(s.dest).region() is not None else "onto"
     return f"put the {o} {prep} the {d}"
 
 
-# --- the ten tasks ------------------------------------------------------------------------
+# --- the ten tasks: ten scene files (envs/scenes/<id>.toml), in the registry's order --------------
 
-_NEAR = (0.36, 0.50)
-_FAR = (0.48, 0.64)
-_LEFT = (0.10, 0.28)
-_RIGHT = (-0.28, -0.10)
+REGISTRY_ORDER = ("container_cup", "container_block", "container_laptop", "push_block", "stack_block", "close_box",
+                  "open_box", "laptop_cup_tray", "push_stack_blocks", "close_open_box")
 
 
-def _container_task(tid: str, title: str, item: ObjectSpec) -> TaskSpec:
-    distractors = (ObjectSpec("blue_cup", "cup", "blue", True), ObjectSpec("green_cube", "cube", "green", True))
-    return TaskSpec(
-        id=tid, title=title, instruction=f"put the {item.label} into the large container",
-        objects=(item, ObjectSpec("container", "container", "red")) + distractors,
-        placements=(
-            Placement("container", x=(0.46, 0.56), y=_LEFT, yaw=(-math.pi / 4, math.pi / 4)),
-            Placement(item.name, x=(0.38, 0.60), y=(-0.26, -0.02)),
-            Placement("blue_cup", x=(0.36, 0.62), y=(-0.26, 0.02)),
-            Placement("green_cube", x=(0.36, 0.62), y=(-0.26, 0.02)),
-        ),
-        forward=(Subtask("pick_place", item.name, "container"),),
-    )
+class _Registry(Mapping):
+    """The ten tasks by id, read from their scene files on first use (envs/scene_file.py builds on
+    this module, so the files cannot be read while it is being imported)."""
+
+    def __init__(self):
+        self._tasks: dict[str, TaskSpec] | None = None
+
+    def _load(self) -> dict[str, TaskSpec]:
+        if self._tasks is None:
+            from radar_mjx.envs import scene_file
+
+            self._tasks = {tid: scene_file.builtin(tid).tasks[0] for tid in REGISTRY_ORDER}
+        return self._tasks
+
+    def __getitem__(self, tid: str) -> TaskSpec:
+        return self._load()[tid]
+
+    def __iter__(self):
+        return iter(self._load())
+
+    def __len__(self) -> int:
+        return len(REGISTRY_ORDER)
 
 
-def _box_task(tid: str, title: str, instruction: str, forward, lid_init: float) -> TaskSpec:
-    return TaskSpec(
-        id=tid, title=title, instruction=instruction,
-        objects=(ObjectSpec("box", "box", "brown"),),
-        placements=(Placement("box", x=(0.42, 0.52), y=(0.0, 0.14), yaw=(-math.pi / 8, math.pi / 8)),),
-        forward=forward, lid_init=lid_init,
-    )
-
-
-def _make_tasks() -> dict[str, TaskSpec]:
-    red_cube = ObjectSpec("red_cube", "cube", "red")
-    tasks = [
-        _container_task("container_cup", "Large Container (Cup)", ObjectSpec("red_cup", "cup", "red")),
-        _container_task("container_block", "Large Container (Block)", red_cube),
-        _container_task("container_laptop", "Large Container (Laptop)", ObjectSpec("laptop", "laptop", "grey")),
-        TaskSpec(
-            id="push_block", title="Push Block", instruction="push the red block onto the green target",
-            objects=(red_cube, ObjectSpec("target", "target_pad", "green"),
-                     ObjectSpec("blue_cube", "cube", "blue", True), ObjectSpec("yellow_cup", "cup", "yellow", True)),
-            placements=(
-                Placement("red_cube", x=(0.42, 0.56), y=(-0.12, 0.12), yaw=(-math.pi / 4, math.pi / 4)),
-                Placement("target", relative_to="red_cube", distance=0.175, direction=(-math.pi, math.pi),
-                          yaw=(0.0, 0.0)),
-                Placement("blue_cube"), Placement("yellow_cup"),
-            ),
-            forward=(Subtask("push", "red_cube", "target"),),
-            clear_paths=(("red_cube", "target"),),
-        ),
-        TaskSpec(
-            id="stack_block", title="Stack Block", instruction="stack the red block on the blue block",
-            objects=(red_cube, ObjectSpec("blue_cube", "cube", "blue"), ObjectSpec("green_cube", "cube", "green", True)),
-            placements=(Placement("red_cube", y=(-0.25, 0.0)), Placement("blue_cube", y=(0.0, 0.25)),
-                        Placement("green_cube")),
-            forward=(Subtask("stack", "red_cube", "blue_cube"),),
-        ),
-        _box_task("close_box", "Close Box", "close the box", (Subtask("close_lid", "box"),), 2.0),
-        _box_task("open_box", "Open Box", "open the box", (Subtask("open_lid", "box"),), 0.0),
-        TaskSpec(
-            id="laptop_cup_tray", title="Put Laptop & Cup into Tray", instruction="put the laptop and the cup into the tray",
-            objects=(ObjectSpec("laptop", "laptop", "grey"), ObjectSpec("red_cup", "cup", "red"),
-                     ObjectSpec("tray", "tray", "white")),
-            placements=(Placement("tray", x=(0.46, 0.54), y=(0.08, 0.16), yaw=(-math.pi / 10, math.pi / 10)),
-                        Placement("laptop", x=(0.38, 0.58), y=(-0.28, -0.12)),
-                        Placement("red_cup", x=(0.38, 0.60), y=(-0.28, -0.08))),
-            forward=(Subtask("pick_place", "laptop", "tray"), Subtask("pick_place", "red_cup", "tray")),
-        ),
-        TaskSpec(
-            id="push_stack_blocks", title="Push & Stack Blocks",
-            instruction="push the red block onto the green target, then stack the blue block on it",
-            objects=(red_cube, ObjectSpec("target", "target_pad", "green"), ObjectSpec("blue_cube", "cube", "blue")),
-            placements=(
-                Placement("red_cube", x=(0.42, 0.56), y=(-0.12, 0.12), yaw=(-math.pi / 4, math.pi / 4)),
-                Placement("target", relative_to="red_cube", distance=0.175, direction=(-math.pi, math.pi),
-                          yaw=(0.0, 0.0)),
-                Placement("blue_cube"),
-            ),
-            forward=(Subtask("push", "red_cube", "target"), Subtask("stack", "blue_cube", "red_cube")),
-            clear_paths=(("red_cube", "target"),),
-        ),
-        _box_task("close_open_box", "Close then Open Box", "close the box, then open it again",
-                  (Subtask("close_lid", "box"), Subtask("open_lid", "box")), 2.0),
-    ]
-    return {t.id: t for t in tasks}
-
-
-TASKS: dict[str, TaskSpec] = _make_tasks()
-TASK_IDS: tuple[str, ...] = tuple(TASKS)
+TASKS: Mapping[str, TaskSpec] = _Registry()
+TASK_IDS: tuple[str, ...] = REGISTRY_ORDER
 
 
 def get_task(task_id: str) -> TaskSpec:

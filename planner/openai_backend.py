@@ -46,6 +46,7 @@ class OpenAIConfig:
     max_retries: SDK retries per request. budget_s: wall-clock cap per request, retries included.
     temperature: sampling temperature (0 = greedy). *_tokens: completion caps per stage.
     image_format: png | jpeg. draw_marks: draw segment ids on the grounding image.
+    max_candidates: candidate tasks listed in the plan prompt (the best-ranked ones).
     """
 
     base_url: str | None = None
@@ -61,6 +62,7 @@ class OpenAIConfig:
     short_tokens: int = 200
     image_format: str = "png"
     draw_marks: bool = True
+    max_candidates: int = 16
 
     def __post_init__(self):
         if self.max_concurrency < 1:
@@ -238,9 +240,12 @@ class OpenAIBackend:
 
         async def one(r: PlanRequest) -> Reply:
             cands = "\n".join(f"{i + 1}. {c.task_id}: {c.instruction} [{c.successes}/{c.attempts}]"
-                              for i, c in enumerate(r.candidates))
-            _, proposal = prop.render(candidates=cands)
-            system, user = p.render(grounding="\n".join(json.dumps(o) for o in r.grounding.to_dict()["objects"]),
+                              for i, c in enumerate(r.candidates[:self.config.max_candidates]))
+            _, proposal = prop.render(candidates=cands, open=OPEN_TASKS if r.world.open_tasks else "")
+            objects = r.world.info.objects
+            grounding = [dict(o, affords=list(objects[schema.segment_index(o["id"])].tags))
+                         for o in r.grounding.to_dict()["objects"]]
+            system, user = p.render(grounding="\n".join(json.dumps(o) for o in grounding),
                                     proposal=proposal, demos=_demo_text(r), feedback=_feedback(r.feedback))
             content: list[dict] = [{"type": "text", "text": user}]
             if r.world.image is not None:
@@ -285,6 +290,13 @@ class OpenAIBackend:
             await self._client.close()
             self._client = None
         self._sem = None
+
+
+OPEN_TASKS = ("\n\nThis scene also lets you propose a task of your own: any chain of one to three steps of the "
+              "skills below over the objects that afford them (for example put a graspable object into a container, "
+              "then stack another on a block), whose every step is possible after the ones before it. Then give it a "
+              "short id and say why it is worth practising; its goal is checked from the relation of each step (in, "
+              "on, at the target, open, closed).")
 
 
 def _feedback(text: str) -> str:

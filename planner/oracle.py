@@ -29,7 +29,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from radar_mjx.envs import predicates
+from radar_mjx.envs import predicates, shapes
 from radar_mjx.envs.objects import ObjectSpec
 from radar_mjx.envs.predicates import Readout
 from radar_mjx.envs.tasks import INITIAL, TASKS, Subtask, TaskSpec, lifo_reverse, subtask_text
@@ -102,19 +102,74 @@ def oracle_truth(checks) -> np.ndarray:
     return t
 
 
+def dest_kind(objects: tuple[ObjectSpec, ...], s: Subtask) -> str:
+    """The motion class a demo must share with subtask `s` (demo ranking's first criterion): the
+    destination's kind, 'initial' for a return to the start pose, '' for lid skills; an imported
+    destination counts as the built-in kind whose demos move the same way (container, target_pad,
+    cube for a flat top)."""
+    if s.dest == INITIAL:
+        return INITIAL
+    d = next((o for o in objects if o.name == s.dest), None)
+    if d is None:
+        return ""
+    if not d.imported:
+        return d.kind
+    return "container" if d.region() is not None else "target_pad" if "target" in d.tags else "cube"
+
+
 def rank_demos(library: DemoCatalog | None, skill: str, obj: ObjectSpec, dest_kind: str) -> tuple[str, ...]:
     """Library demos of `skill`, best first: by the motion (same destination kind, 'initial'
-    for a return to the start pose), then by geometry (same object kind or shape); ties keep
-    library order."""
+    for a return to the start pose), then by the geometry of the object moved (shape descriptor
+    distance, envs.shapes; demos within SAME_SHAPE tie; without descriptors: the same object kind
+    or shape), then library order."""
     if library is None:
         return ()
     demos = library.demos(skill)
+    want = shapes.object_descriptor(obj) if any(d.descriptor for d in demos) else ()
 
     def key(i: int):
         d = demos[i]
-        return (-(d.dest_kind == dest_kind), -(d.obj_kind == obj.kind or obj.shape in d.shapes), i)
+        if want and d.descriptor:
+            dist = shapes.distance(want, d.descriptor)
+            geo = (dist >= shapes.SAME_SHAPE, dist if dist >= shapes.SAME_SHAPE else 0.0)
+        else:
+            geo = (not (d.obj_kind == obj.kind or obj.shape in d.shapes), 0.0)
+        return (-(d.dest_kind == dest_kind),) + geo + (i,)
 
     return tuple(demos[i].id for i in sorted(range(len(demos)), key=key))
+
+
+def feasible(info, task: TaskSpec, ro: Readout, holds) -> np.ndarray:
+    """[G] bool: can `task` start now? Its first goal must not hold yet; a composed task's (envs.compose)
+    every step on an object no earlier step touched must not hold either. `holds(sub)` -> [G] bool."""
+    ok = ~holds(task.forward[0])
+    if task.proposed:
+        touched = {task.forward[0].obj}
+        for s in task.forward[1:]:
+            if s.obj not in touched:
+                ok &= ~holds(s)
+            touched.add(s.obj)
+    return ok
+
+
+def support_skill(o: ObjectSpec) -> str | None:
+    """The skill whose goal says that something rests in / on `o` (grounding's 'on'), or None:
+    pick_place for a container or a fixed flat top, push for a push target, stack for a movable flat
+    top."""
+    if o.region() is not None or (not o.movable and o.top() is not None):
+        return "pick_place"
+    if "target" in o.tags:
+        return "push"
+    if o.movable and o.top() is not None and (o.kind == "cube" or o.imported):
+        return "stack"
+    return None
+
+
+def articulation_kind(o: ObjectSpec) -> str:
+    """Grounding's articulation of an articulated object: hinged_lid, or drawer for a slide joint."""
+    if o.imported and o.entry.articulation.kind == "slide":
+        return "drawer"
+    return "hinged_lid"
 
 
 @register_backend("scene-oracle")
@@ -144,8 +199,7 @@ class SceneOracle:
                 for b, ob in enumerate(objects):
                     if a == b:
                         continue
-                    skill = {"container": "pick_place", "tray": "pick_place", "target_pad": "push",
-                             "cube": "stack"}.get(ob.kind)
+                    skill = support_skill(ob)
                     if skill is None:
                         continue
                     h = _holds(info, Subtask(skill, oa.name, ob.name), ro, ro)
@@ -157,11 +211,11 @@ class SceneOracle:
             for j, i in enumerate(idx):
                 objs = []
                 for k, o in enumerate(objects):
-                    if o.kind == "box":
-                        lid = float(ro.lid[j, k])
-                        state = ("closed" if lid < predicates.LID_CLOSED_MAX
-                                 else "open" if lid > predicates.LID_OPEN_MIN else "ajar")
-                        art = "hinged_lid"
+                    if o.articulated:
+                        lid = ro.lid[j, k]
+                        state = ("closed" if predicates.articulation_holds(o, lid, False)
+                                 else "open" if predicates.articulation_holds(o, lid, True) else "ajar")
+                        art = articulation_kind(o)
                     else:
                         state, art = "n/a", "none"
                     objs.append(GroundedObject(segment_id(k), o.label, o.shape, art, state, str(on[j, k])))
@@ -172,26 +226,34 @@ class SceneOracle:
 
     async def plan(self, reqs: Sequence[PlanRequest]) -> list[Reply]:
         n = len(reqs)
-        feasible: list[dict[str, bool]] = [dict() for _ in range(n)]
-        for objects, idx in _groups([r.world.info.objects for r in reqs]).items():
+        feasibility: list[dict[str, bool]] = [dict() for _ in range(n)]
+        for (objects, _), idx in _groups([(r.world.info.objects, id(r.world.registry)) for r in reqs]).items():
             info = reqs[idx[0]].world.info
+            registry = reqs[idx[0]].world.registry or TASKS
             ro = stack([reqs[i].world.readout for i in idx])
+            cache: dict[Subtask, np.ndarray] = {}
+
+            def holds(sub: Subtask) -> np.ndarray:
+                if sub not in cache:
+                    cache[sub] = _holds(info, sub, ro, ro)
+                return cache[sub]
+
             for tid in sorted({c.task_id for i in idx for c in reqs[i].candidates}):
-                first = TASKS[tid].forward[0]
-                done = _holds(info, first, ro, ro)
+                ok = feasible(info, registry[tid], ro, holds)
                 for j, i in enumerate(idx):
-                    feasible[i][tid] = not bool(done[j])
+                    feasibility[i][tid] = bool(ok[j])
         out = []
         for i, r in enumerate(reqs):
             # Fixed draws per world whatever the rates: one uniform + one index per step (max 2 steps).
             u = self.rng.random(2)
             pick = self.rng.integers(1 << 30, size=2)
-            choice = next((c for c in r.candidates if feasible[i].get(c.task_id)), None)
+            choice = next((c for c in r.candidates if feasibility[i].get(c.task_id)), None)
             if choice is None:
                 plan = Plan(TaskProposal("", "", "every candidate's goal already holds"), (), ())
                 out.append(Reply(schema.to_json(plan)))
                 continue
-            out.append(Reply(schema.to_json(self._decompose(r, TASKS[choice.task_id], u, pick))))
+            task = (r.world.registry or TASKS)[choice.task_id]
+            out.append(Reply(schema.to_json(self._decompose(r, task, u, pick))))
         return out
 
     def _decompose(self, r: PlanRequest, task: TaskSpec, u: np.ndarray, pick: np.ndarray) -> Plan:
@@ -211,8 +273,8 @@ class SceneOracle:
 
         def step(s: Subtask) -> Step:
             rel = (sid[s.obj],) + ((sid[s.dest],) if s.dest and s.dest != INITIAL else ())
-            dest_kind = info.objects[info.object_index(s.dest)].kind if s.dest in sid else INITIAL
-            demos = rank_demos(r.library, s.skill, info.objects[info.object_index(s.obj)], dest_kind)
+            demos = rank_demos(r.library, s.skill, info.objects[info.object_index(s.obj)],
+                               dest_kind(info.objects, s) if s.dest in sid else INITIAL)
             return Step(s.skill, sid[s.obj], sid.get(s.dest, s.dest), demos, rel, subtask_text(spec, s))
 
         reason = "the highest-ranked candidate whose goal does not hold yet"

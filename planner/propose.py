@@ -1,7 +1,9 @@
 """Scene-relevant task proposal, ranked by SOAR's success-rate-targeted UCB.
 
-Candidates are the registry tasks the grounded scene supports: every non-distractor object of
-the task is a grounded object of the scene (same name, kind and colour). They are ranked by
+Candidates are the tasks of a registry the grounded scene supports: every non-distractor object
+of the task is a grounded object of the scene (same name, kind and colour). The registry is the
+ten tasks (envs.tasks.TASKS), a scene file's fixed tasks, or a scene's open proposals (the
+chains envs.compose derives from its objects' affordances). They are ranked by
 
     score_i = 1 - |succ_i - zone_center| + w * sqrt(ln(N + 1) / (n_i + 1))
 

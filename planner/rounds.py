@@ -27,8 +27,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from radar_mjx.envs import compose
 from radar_mjx.envs.scene import SceneInfo
-from radar_mjx.envs.tasks import INITIAL, Subtask
+from radar_mjx.envs.tasks import INITIAL, TASKS, Subtask
 from radar_mjx.planner import schema
 from radar_mjx.planner.backend import Candidate, GroundRequest, PlanRequest, VlmBackend, call_stage, make_backend
 from radar_mjx.planner.propose import ProposalConfig, propose, scene_tasks
@@ -133,8 +134,9 @@ class _Tee:
         self.log.add(r)
 
 
-def resolve(plan: Plan, grounding: Grounding, info: SceneInfo) -> ResolvedPlan:
-    """Segment ids -> scene names and point_object mask ids, plus the planning mode."""
+def resolve(plan: Plan, grounding: Grounding, info: SceneInfo, open_tasks: bool = False) -> ResolvedPlan:
+    """Segment ids -> scene names and point_object mask ids, plus the planning mode. With open_tasks
+    the task id is the forward chain's canonical id (envs.compose.chain_id), whatever the model named."""
     def name(sid: str) -> str:
         return info.objects[segment_index(sid)].name
 
@@ -146,8 +148,8 @@ def resolve(plan: Plan, grounding: Grounding, info: SceneInfo) -> ResolvedPlan:
     fwd = tuple(step(s) for s in plan.forward)
     masked = {r for s in plan.forward for r in s.relevant}
     mode = "long_horizon" if len(fwd) > 1 else ("atomic_clutter" if set(grounding.ids) - masked else "atomic")
-    return ResolvedPlan(plan.task.task_id, plan.task.instruction, mode, fwd, tuple(step(s) for s in plan.reverse),
-                        plan)
+    tid = compose.chain_id(tuple(s.subtask for s in fwd)) if open_tasks else plan.task.task_id
+    return ResolvedPlan(tid, plan.task.instruction, mode, fwd, tuple(step(s) for s in plan.reverse), plan)
 
 
 def _count(d: dict, key: str) -> None:
@@ -285,10 +287,11 @@ class Planner:
                 if cands[i] is None:
                     info = states[i].info
                     present = [info.objects[segment_index(s)] for s in grounding[i].ids]
-                    ids = scene_tasks(present, allowed=states[i].tasks)
-                    cands[i] = propose(ids, self.stats, self.rng, self.config.proposal)
+                    registry = states[i].registry or TASKS
+                    ids = scene_tasks(present, registry=registry, allowed=states[i].tasks)
+                    cands[i] = propose(ids, self.stats, self.rng, self.config.proposal, registry=registry)
                 if not cands[i]:
-                    reasons[i].append("plan: no_candidates: no registry task fits the grounded objects")
+                    reasons[i].append("plan: no_candidates: no task of the scene fits the grounded objects")
                     continue
                 p_idx.append(i)
             reqs = [PlanRequest(states[i], grounding[i], cands[i], self.library, attempt, feedback[i]) for i in p_idx]
@@ -302,7 +305,7 @@ class Planner:
                 p = schema.parse_plan(r.text)
                 if p.ok:
                     p = validate_plan(p.value, grounding[i], states[i].info.objects,
-                                      [c.task_id for c in cands[i]], self.library)
+                                      [c.task_id for c in cands[i]], self.library, open_tasks=states[i].open_tasks)
                 if not p.ok:
                     _count(rej, p.rejection.code)
                     reasons[i].append(f"plan: {p.rejection}")
@@ -310,7 +313,7 @@ class Planner:
                     if p.rejection.code == "no_feasible_task":
                         done.add(i)          # asking again will not make a task feasible
                     continue
-                plans[i] = resolve(p.value, grounding[i], states[i].info)
+                plans[i] = resolve(p.value, grounding[i], states[i].info, open_tasks=states[i].open_tasks)
                 done.add(i)
             if reqs:
                 sink.add(RoundStats("plan", attempt, len(reqs), dt, _errors(replies), rej,

@@ -30,7 +30,7 @@ from radar_mjx.envs.tasks import INITIAL, SKILLS
 
 T = TypeVar("T")
 
-ARTICULATIONS = ("none", "hinged_lid")
+ARTICULATIONS = ("none", "hinged_lid", "drawer")
 STATES = ("open", "ajar", "closed", "n/a")
 VERDICTS = ("true", "false")
 DECISION_RE = re.compile(r"^\s*(true|false)\s*$", re.IGNORECASE)
@@ -197,7 +197,7 @@ def load_json(text: str | None, schema: dict[str, Any]) -> Result[dict]:
 @dataclasses.dataclass(frozen=True)
 class GroundedObject:
     """One object the VLM sees: segment `id`, `name` (colour + noun), `shape`, `articulation`
-    (none | hinged_lid), `state` (open | ajar | closed | n/a) and support `on` (table, gripper,
+    (none | hinged_lid | drawer), `state` (open | ajar | closed | n/a) and support `on` (table, gripper,
     or an id)."""
 
     id: str

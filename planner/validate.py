@@ -9,7 +9,9 @@ bounds the attempts). Codes (counted per round by the planner):
     unknown_task     the plan's task is not one of the candidates offered
     no_feasible_task the model says no candidate is feasible (empty task id, no steps)
     empty_plan       a task but no forward steps
-    bad_argument     an argument of the wrong kind (e.g. pick_place into a cube, push a box)
+    bad_argument     an argument of the wrong kind (e.g. pick_place into a cube, push a box), or a step
+                     on a distractor in an open-proposal scene
+    bad_chain        open proposal: the forward chain's preconditions do not follow (envs.compose)
     bad_mask         the relevant-object mask misses the step's object or destination
     no_demos         the library has no demo for a step's skill, or the step names none
     unknown_demo     a demo id not in the library for that skill
@@ -24,23 +26,34 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Mapping, Sequence
 
+from radar_mjx.envs import compose
 from radar_mjx.envs.objects import ObjectSpec
-from radar_mjx.envs.tasks import INITIAL, SKILLS, Subtask, lifo_reverse
+from radar_mjx.envs.tasks import INITIAL, LID_SKILLS, SKILLS, Subtask, lifo_reverse
 from radar_mjx.planner.schema import Grounding, Plan, Result, Step, segment_index
 
-LID_SKILLS = ("open_lid", "close_lid")
-DEST_KINDS = {  # forward destination kinds per skill (reverse steps go to INITIAL)
-    "pick_place": ("container", "tray"),
+DEST_KINDS = {  # forward destinations per skill, as the messages name them (reverse steps go to INITIAL)
+    "pick_place": ("container", "tray", "fixed flat surface"),
     "push": ("target_pad",),
-    "stack": ("cube",),
+    "stack": ("cube", "movable flat top"),
 }
+
+
+def dest_ok(skill: str, d: ObjectSpec) -> bool:
+    """Can `d` be the forward destination of `skill`? (by affordance: a container region or a
+    fixed flat top for pick_place, a push target for push, a movable flat top for stack)."""
+    if skill == "pick_place":
+        return d.region() is not None or (not d.movable and d.top() is not None)
+    if skill == "push":
+        return "target" in d.tags
+    return d.movable and d.top() is not None
 
 
 @dataclasses.dataclass(frozen=True)
 class DemoRef:
     """One library demo as the planner sees it: id, skill, a one-line note, the shape
     attributes of the objects it was recorded on, the kind of object moved and the kind of
-    destination ('initial' = back to the start pose) -- what demo ranking compares."""
+    destination ('initial' = back to the start pose), and the moved object's geometric shape
+    descriptor (envs.shapes; () if unknown) -- what demo ranking compares."""
 
     id: str
     skill: str
@@ -48,6 +61,7 @@ class DemoRef:
     shapes: tuple[str, ...] = ()
     obj_kind: str = ""
     dest_kind: str = ""
+    descriptor: tuple[float, ...] = ()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -81,10 +95,11 @@ def as_catalog(library) -> DemoCatalog | None:
         return DemoCatalog.from_mapping(library)
     if callable(getattr(library, "list", None)):
         out: dict[str, list[DemoRef]] = {}
+        shape = getattr(library, "shape", lambda _: ())
         for d in library.list():
             out.setdefault(d.skill, []).append(DemoRef(d.id, d.skill, getattr(d, "text", ""),
                                                        (getattr(d, "obj_shape", ""),), getattr(d, "obj_kind", ""),
-                                                       getattr(d, "dest_kind", "")))
+                                                       getattr(d, "dest_kind", ""), shape(d.id)))
         return DemoCatalog({k: tuple(v) for k, v in out.items()})
     raise TypeError(f"library must be a {{skill: demo ids}} mapping or have .list(), got {type(library).__name__}")
 
@@ -106,10 +121,6 @@ def validate_grounding(g: Grounding, n_segments: int) -> Result[Grounding]:
     return Result(g)
 
 
-def _kind(objects: tuple[ObjectSpec, ...], sid: str) -> str:
-    return objects[segment_index(sid)].kind
-
-
 def check_step(step: Step, where: str, grounding: Grounding, objects: tuple[ObjectSpec, ...],
                library: DemoCatalog | None, *, reverse: bool) -> Result[Step]:
     """Ids, skill, argument kinds, mask and demos of one step. `where` names it ('forward[0]')."""
@@ -118,15 +129,21 @@ def check_step(step: Step, where: str, grounding: Grounding, objects: tuple[Obje
         return Result.fail("unknown_skill", f"{where}.skill {step.skill!r}; known: {', '.join(SKILLS)}")
     if step.obj not in ids:
         return Result.fail("unknown_object", f"{where}.obj {step.obj!r} is not in the grounding {sorted(ids)}")
-    kind = _kind(objects, step.obj)
+    o = objects[segment_index(step.obj)]
+    kind = o.type_name
     if step.skill in LID_SKILLS:
-        if kind != "box":
-            return Result.fail("bad_argument", f"{where}: {step.skill} needs a box with a lid, {step.obj} is a {kind}")
+        if not o.articulated:
+            return Result.fail("bad_argument", f"{where}: {step.skill} needs a box with a lid (or another "
+                               f"articulated object), {step.obj} is a {kind}")
         if step.dest:
             return Result.fail("bad_argument", f"{where}.dest must be '' for {step.skill}, got {step.dest!r}")
     else:
-        if kind not in ("cube", "cup", "laptop"):
+        if not o.movable:
             return Result.fail("bad_argument", f"{where}: {step.skill} needs a movable object, {step.obj} is a {kind}")
+        need = "pushable" if step.skill == "push" else "graspable"
+        if o.imported and need not in o.tags:
+            return Result.fail("bad_argument", f"{where}: {step.skill} needs a {need} object, {step.obj} "
+                               f"({kind}) affords {', '.join(o.tags) or 'nothing'}")
         if step.dest == INITIAL:
             if not reverse:
                 return Result.fail("bad_argument", f"{where}.dest '{INITIAL}' only belongs in the reverse plan")
@@ -137,10 +154,10 @@ def check_step(step: Step, where: str, grounding: Grounding, objects: tuple[Obje
         elif step.dest == step.obj:
             return Result.fail("bad_argument", f"{where}: obj and dest are the same object {step.obj}")
         else:
-            dkind = _kind(objects, step.dest)
-            if dkind not in DEST_KINDS[step.skill]:
+            d = objects[segment_index(step.dest)]
+            if not dest_ok(step.skill, d):
                 return Result.fail("bad_argument", f"{where}: {step.skill} destination must be a "
-                                   f"{' or '.join(DEST_KINDS[step.skill])}, {step.dest} is a {dkind}")
+                                   f"{' or '.join(DEST_KINDS[step.skill])}, {step.dest} is a {d.type_name}")
     for r in step.relevant:
         if r not in ids:
             return Result.fail("unknown_object", f"{where}.relevant {r!r} is not in the grounding {sorted(ids)}")
@@ -181,17 +198,31 @@ def check_lifo(forward: Sequence[Step], reverse: Sequence[Step]) -> Result[None]
     return Result(None)
 
 
+def check_chain(plan: Plan, objects: tuple[ObjectSpec, ...]) -> Result[None]:
+    """Open proposal: no step on a distractor, and the forward chain is consistent (envs.compose)."""
+    names = lambda sid: objects[segment_index(sid)].name if sid not in ("", INITIAL) else sid  # noqa: E731
+    for i, s in enumerate(plan.forward):
+        for sid in (s.obj, s.dest):
+            if sid not in ("", INITIAL) and objects[segment_index(sid)].distractor:
+                return Result.fail("bad_argument", f"forward[{i}]: {sid} is a distractor, never part of a task")
+    chain = tuple(Subtask(s.skill, names(s.obj), names(s.dest)) for s in plan.forward)
+    problem = compose.chain_problem(objects, chain)
+    return Result.fail("bad_chain", f"forward: {problem}") if problem else Result(None)
+
+
 def validate_plan(plan: Plan, grounding: Grounding, objects: tuple[ObjectSpec, ...],
-                  candidates: Sequence[str], library: DemoCatalog | None = None) -> Result[Plan]:
+                  candidates: Sequence[str], library: DemoCatalog | None = None,
+                  open_tasks: bool = False) -> Result[Plan]:
     """All semantic checks of a plan for one world.
 
     grounding: the validated grounding the plan was made from. objects: the scene's objects
     (segment k+1 = objects[k]) for argument kinds. candidates: task ids offered to the model.
-    library: demo ids per skill, or None to skip demo checks.
+    library: demo ids per skill, or None to skip demo checks. open_tasks: the scene proposes its own
+    tasks, so the plan may be any consistent chain (check_chain), not only one of the candidates.
     """
     if not plan.task.task_id and not plan.forward:
         return Result.fail("no_feasible_task", plan.task.reason or "the model found no feasible candidate")
-    if plan.task.task_id not in candidates:
+    if plan.task.task_id not in candidates and not open_tasks:
         return Result.fail("unknown_task",
                            f"task {plan.task.task_id!r} is not a candidate; offered: {list(candidates)}")
     if not plan.forward:
@@ -202,4 +233,6 @@ def validate_plan(plan: Plan, grounding: Grounding, objects: tuple[ObjectSpec, .
             if not r.ok:
                 return r
     r = check_lifo(plan.forward, plan.reverse)
+    if r.ok and open_tasks:
+        r = check_chain(plan, objects)
     return r if not r.ok else Result(plan)

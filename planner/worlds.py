@@ -10,14 +10,14 @@ them with `radar_mjx.envs.render.WorldRenderer` for exactly the worlds in the ro
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import jax
 import numpy as np
 
 from radar_mjx.envs.predicates import Readout
 from radar_mjx.envs.scene import SceneInfo
-from radar_mjx.envs.tasks import Subtask
+from radar_mjx.envs.tasks import Subtask, TaskSpec
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -30,6 +30,9 @@ class WorldState:
     image: RGB [H, W, 3] uint8 from the fixed `scene` camera, or None.
     marks: pixel (x, y) [K, 2] of each object's centre in `image`, or None.
     tasks: task ids this world may be given (None = every registry task the scene supports).
+    registry: the tasks those ids name ({id: TaskSpec}; None = the ten registry tasks, envs.tasks.TASKS).
+    open_tasks: the scene proposes its own tasks (a scene file in propose mode): the plan may be any
+    consistent chain of afforded subtasks over the scene's objects (envs.compose), not only a candidate.
     """
 
     world: int
@@ -38,6 +41,8 @@ class WorldState:
     image: np.ndarray | None = None
     marks: np.ndarray | None = None
     tasks: tuple[str, ...] | None = None
+    registry: Mapping[str, TaskSpec] | None = None
+    open_tasks: bool = False
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -80,7 +85,8 @@ def stack(ros: Sequence[Readout]) -> Readout:
 
 def world_states(info: SceneInfo, ro: Readout, worlds: Sequence[int], *, rows: Sequence[int] | None = None,
                  images: np.ndarray | None = None, marks: np.ndarray | None = None,
-                 tasks: tuple[str, ...] | None = None) -> list[WorldState]:
+                 tasks: tuple[str, ...] | None = None, registry: Mapping[str, TaskSpec] | None = None,
+                 open_tasks: bool = False) -> list[WorldState]:
     """WorldStates for `worlds` of one scene from a batched Readout [B, ...].
 
     rows: row of each world in `ro` (default: the world index itself). images [len(worlds),
@@ -89,7 +95,7 @@ def world_states(info: SceneInfo, ro: Readout, worlds: Sequence[int], *, rows: S
     ro = to_numpy(ro)
     rows = worlds if rows is None else rows
     return [WorldState(int(w), info, take(ro, int(r)), None if images is None else images[i],
-                       None if marks is None else marks[i], tasks)
+                       None if marks is None else marks[i], tasks, registry, open_tasks)
             for i, (w, r) in enumerate(zip(worlds, rows))]
 
 

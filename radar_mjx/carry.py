@@ -100,6 +100,7 @@ class Pending:
     loop: int = 0
     spans: list = dataclasses.field(default_factory=list)          # per subtask: goal + step range (replay)
     plan_ref: list = dataclasses.field(default_factory=list)       # [K][3] object positions at plan start
+    task_id: str = ""              # the plan's task (a composed chain's id in an open-proposal scene)
 
 
 NO_CHUNK = np.iinfo(np.int64).max   # "no chunk" in GroupState's [W] chunk-index arrays

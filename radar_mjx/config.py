@@ -31,6 +31,9 @@ class FactoryConfig:
     """Worlds stepped in lockstep (split evenly over the tasks)."""
     task: str = "all"
     """Task id, a comma-separated list, or `all` (a scene group per task)."""
+    scene: str = ""
+    """A scene file (TOML, see README "Make a scene"): run its fixed tasks (a group each) or, in propose
+    mode, the tasks composed from its objects (one group). Excludes --task."""
     episodes: int = 64
     """Stop after this many stored episodes (0: no limit)."""
     duration_s: Annotated[float, tyro.conf.arg(aliases=("--duration",))] = 420.0
@@ -92,7 +95,9 @@ class FactoryConfig:
         if self.episodes == 0 and self.duration_s == 0 and self.max_control_steps == 0:
             raise UsageError("give a bound: --episodes N, --duration-s SECONDS or --max-control-steps N "
                              "(all 0 would run forever)")
-        for t in self.task_ids():
+        if self.scene and self.task != "all":
+            raise UsageError("--scene and --task exclude each other (a scene file names its own tasks)")
+        for t in self.task_ids() if not self.scene else ():
             if t not in tasks_lib.TASKS:
                 raise UsageError(f"--task: unknown task {t!r}; known tasks: {', '.join(tasks_lib.TASK_IDS)}, all")
         if len(self.task_ids()) > self.worlds:
@@ -180,11 +185,24 @@ class FactoryConfig:
         return out
 
     def task_ids(self) -> tuple[str, ...]:
+        """Ids of the task groups: --task's, or the scene file's (its fixed tasks, or its id in propose mode)."""
+        if self.scene:
+            s = self.load_scene()
+            return (s.id,) if s.propose_steps else tuple(t.id for t in s.tasks)
         return tasks_lib.TASK_IDS if self.task == "all" else tuple(t.strip() for t in self.task.split(",") if t.strip())
+
+    def load_scene(self):
+        """The parsed --scene file (envs.scene_file.Scene); UsageError names the file, line and field."""
+        from radar_mjx.envs import scene_file
+
+        try:
+            return scene_file.load(self.scene)
+        except scene_file.SceneError as e:
+            raise UsageError(f"--scene: {e}") from None
 
 
 # Settings that decide what a run generates: a resumed run must keep the ones in its config.json.
-CONTENT_FIELDS = ("worlds", "task", "engine", "vlm", "vqa_false_positive", "vqa_false_negative", "gate",
+CONTENT_FIELDS = ("worlds", "task", "scene", "engine", "vlm", "vqa_false_positive", "vqa_false_negative", "gate",
                   "executor", "gnn_weights", "seed", "devices")   # devices: the per-task world split depends on the count
 
 

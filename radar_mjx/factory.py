@@ -65,8 +65,14 @@ class Factory:
         self.mesh = sharding.world_mesh(n_dev) if n_dev > 1 else None
         self.executor_name = cfg.executor_name()
         self.gnn = gnn_exec.GNNExecutor.from_weights(cfg.gnn_weights_path()) if self.executor_name == "gnn" else None
-        self.groups = [TaskGroup(tasks_lib.get_task(t), s, self.engine, cfg.seed, self.mesh, self.gnn)
-                       for t, s in zip(ids, cfg.world_split())]
+        if cfg.scene:   # a scene file: its fixed tasks (a group each), or one open-proposal group
+            scene = cfg.load_scene()
+            specs = (scene.base,) if scene.propose_steps else scene.tasks
+            self.groups = [TaskGroup(t, s, self.engine, cfg.seed, self.mesh, self.gnn, proposals=scene.proposals,
+                                     scene_text=scene.text) for t, s in zip(specs, cfg.world_split())]
+        else:
+            self.groups = [TaskGroup(tasks_lib.get_task(t), s, self.engine, cfg.seed, self.mesh, self.gnn)
+                           for t, s in zip(ids, cfg.world_split())]
         self._gnn_ctx_cache: dict[tuple, dict] = {}
         kw = {}
         if cfg.vlm == "scene-oracle":
@@ -225,8 +231,9 @@ class Factory:
             if len(need_p):
                 fr = g.render(s.sim, need_p) if self.planner.needs_images else None
                 plan_states += world_states(g.info, ro, g.world_ids[need_p].tolist(), rows=need_p.tolist(),
-                                            tasks=(g.task.id,), images=None if fr is None else fr.rgb,
-                                            marks=None if fr is None else fr.marks)
+                                            tasks=tuple(g.registry), images=None if fr is None else fr.rgb,
+                                            marks=None if fr is None else fr.marks, registry=g.registry,
+                                            open_tasks=g.open_tasks)
                 owners_p += [(gi, int(w)) for w in need_p]
         t1 = time.perf_counter()
         vqa = self.planner.vqa_round(checks).outcomes if checks else ()
@@ -284,8 +291,9 @@ class Factory:
         xml, nstate_spec = g.xml, engines_lib.FULLPHYSICS
         mpos, mquat = (np.asarray(a)[wi] for a in g.engine.mocap(s.sim))
         fsm_path = list(p.fsm_path)
+        task_id = p.task_id or task.id
         meta_common = {
-            "kind": p.kind, "task": task.id, "skills": p.skills, "text": "; ".join(p.texts), "world": world,
+            "kind": p.kind, "task": task_id, "skills": p.skills, "text": "; ".join(p.texts), "world": world,
             "seed": cfg.seed, "loop_index": p.loop,
             "fsm_path": fsm_path, "engine": g.engine_name,
             "versions": versions(),
@@ -300,6 +308,8 @@ class Factory:
             "predicate_record": {"spans": [sp for sp in p.spans if "num_steps" in sp], "plan_start_obj_pos": p.plan_ref,
                                  "hold_steps": predicates.HOLD_STEPS, "dtype": str(s.c.sd.dtype)},
         }
+        if g.scene_text:   # a scene-file run: the file rebuilds the objects and goals (replay)
+            meta_common["scene"] = g.scene_text
 
         def build(idx):   # runs in a writer thread
             n = len(sd)
@@ -314,7 +324,7 @@ class Factory:
                                   time_s=np.arange(n) * scene_lib.CTRL_DT_S, grip_cmd=grip.astype(np.float64),
                                   action_ee=tgt, action_grip=grip.astype(np.float64), points=pts, point_ids=ids,
                                   points_step=np.arange(len(pts), dtype=np.int64) * H, replay=replay, scene_xml=xml)
-            row = {"task": task.id, "world": world, "seed": cfg.seed, "kind": p.kind, "loop_index": meta["loop_index"],
+            row = {"task": task_id, "world": world, "seed": cfg.seed, "kind": p.kind, "loop_index": meta["loop_index"],
                    "fsm_path": fsm_path, "verdict": verdict, "ground_truth": truth, "skills": p.skills,
                    "vqa_received": all(v["received"] for v in p.verdicts)}
             return ep, row

@@ -31,9 +31,10 @@ import numpy as np
 
 from radar_mjx import fsm as fsm_lib
 from radar_mjx.carry import NO_CHUNK, PD, GroupState, Pending, scatter_fields, set_rows, where_worlds
-from radar_mjx.envs import predicates, scene as scene_lib
+from radar_mjx.envs import predicates, scene as scene_lib, shapes
 from radar_mjx.envs.tasks import INITIAL
 from radar_mjx.policy import context as gnn_context
+from radar_mjx.planner.oracle import dest_kind
 from radar_mjx.policy.retarget import DemoContext
 from radar_mjx.task_group import (H, HOME_LIFT_M, HOME_STEPS, HOME_TOL_RAD, SUBTASK_SLACK_S, TaskGroup,
                                   ee_pose)
@@ -115,12 +116,13 @@ def _outcomes(fac, g, s, done, ok, got, phase_before, sub_before, nf, nr) -> Non
     fwd_end, rev_end = fsm_lib.chain_ends(done, ok, phase_before, sub_before, nf, nr)
     success = ok & got
     for wi in np.nonzero(fwd_end | rev_end)[0]:
+        tid = s.plans[wi].task_id if s.plans[wi] is not None else g.task.id   # composed tasks have their own id
         if fwd_end[wi]:
             s.fwd_ok.append(bool(success[wi]))
-            fac.planner.record_forward(g.task.id, bool(success[wi]))
+            fac.planner.record_forward(tid, bool(success[wi]))
         else:
             s.rev_ok.append(bool(success[wi]))
-            fac.planner.record_reverse(g.task.id, bool(success[wi]))
+            fac.planner.record_reverse(tid, bool(success[wi]))
     s.fail_streak = fsm_lib.fail_streak_after(s.fail_streak, fwd_end, ok, got)
 
 
@@ -197,9 +199,8 @@ def _begin_subtasks(fac, g, s, starts, done, phase, phase_before) -> list:
         obj_id[j] = names.index(st.obj) + 1
         dest_id[j] = 0 if st.dest in (INITIAL, "") else names.index(st.dest) + 1
         goal[j] = list(g.plan_steps).index(st) if st in g.plan_steps else 0
-        ranked = list(step.demo_ids) or [d.id for d in fac.library.retrieve(
-            st.skill, g.task.object(st.obj).kind, "initial" if dest_id[j] == 0 else g.task.object(st.dest).kind,
-            k=8)]
+        ranked = list(step.demo_ids) or [d.id for d in fac.library.nearest(
+            st.skill, dest_kind(g.task.objects, st), shapes.object_descriptor(g.task.object(st.obj)), k=8)]
         arr = fac.demo_arrays(ranked[0])
         demo_rows[wi] = arr
         if fac.gnn is not None:
@@ -221,7 +222,7 @@ def _begin_subtasks(fac, g, s, starts, done, phase, phase_before) -> list:
             ref = ro_obj if kind == "forward" else init_obj   # 'back to initial' goals refer to the plan start
             s.set_pending(wi, Pending(kind=kind, start_chunk=s.chunk,
                                       fsm_path=fsm_lib.path_begin(kind, from_plan=phase_before[wi] == fsm_lib.A_PLAN),
-                                      loop=int(loop[wi]), plan_ref=ref[wi].tolist()))
+                                      loop=int(loop[wi]), plan_ref=ref[wi].tolist(), task_id=plan.task_id))
         p = s.pending[wi]
         gs = g.plan_steps[int(goal[j])]
         p.spans.append({"goal_index": int(goal[j]), "skill": gs.skill, "obj": gs.obj, "dest": gs.dest,

@@ -23,7 +23,7 @@ import numpy as np
 from radar_mjx import sharding
 from radar_mjx.carry import L, PD, Carry
 from radar_mjx.envs import engines as engines_lib
-from radar_mjx.envs import ik, kinematics, observation, predicates, scene as scene_lib, spawn, tasks as tasks_lib
+from radar_mjx.envs import compose, ik, kinematics, observation, predicates, scene as scene_lib, spawn, tasks as tasks_lib
 from radar_mjx.envs.math import make_pose, min_jerk, quat_to_mat
 from radar_mjx.policy import context as gnn_context, executor as gnn_exec
 from radar_mjx.policy.retarget import DemoContext, RetargetExecutor, _world_begin, batched_act, batched_begin
@@ -49,7 +49,11 @@ class TaskGroup:
     """All worlds of one task: its scene, engine and jit-compiled device functions."""
 
     def __init__(self, task: tasks_lib.TaskSpec, world_ids: np.ndarray, engine: str, seed: int, mesh=None,
-                 gnn=None):
+                 gnn=None, proposals: tuple[tasks_lib.TaskSpec, ...] = (), scene_text: str = ""):
+        """task: the group's task, or (with `proposals`) a scene's base spec (objects and spawn rules):
+        then the worlds run the composed tasks the planner proposes, and the hold counter evaluates
+        every goal they can have (envs.compose.goal_table). scene_text: the scene file the group comes
+        from ('' for a registry task), carried in the episodes' metadata."""
         self.mesh = mesh          # jax.sharding.Mesh over the world axis, or None (one device)
         self.gnn = gnn            # policy.executor.GNNExecutor (its params and config), or None: retargeting
         if gnn is not None and gnn.cfg.horizon != H:
@@ -58,13 +62,16 @@ class TaskGroup:
         self.world_ids = np.asarray(world_ids)
         self.w = len(world_ids)
         self.m, self.info, self.xml = scene_lib.build_scene(task.objects)
+        self.open_tasks = bool(proposals)
+        self.registry = {t.id: t for t in proposals} if proposals else {task.id: task}
+        self.scene_text = scene_text
         self.engine = engines_lib.make_engine(engine, self.m, self.w)
         self.engine_name = engine
         self.chain = kinematics.ArmChain.from_model(self.m)
-        self.spec = observation.CloudSpec.from_model(self.m, self.info.object_bodies(), samples_per_object=1024,
-                                                     seed=0)
+        self.spec = scene_lib.cloud_spec(self.m, self.info, samples_per_object=1024, seed=0)
         self.k = len(task.objects)
-        self.plan_steps = task.forward + task.reverse     # goal index g: forward 0..nf-1, reverse nf..
+        # goal index g: forward 0..nf-1, reverse nf.. (open proposal: every goal a composed task can have)
+        self.plan_steps = compose.goal_table(task.objects) if proposals else task.forward + task.reverse
         self.nf = len(task.forward)
         self.seed = seed
         self.resets = np.zeros(self.w, np.int64)

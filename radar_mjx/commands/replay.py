@@ -102,6 +102,15 @@ def resimulate(ep):
         eng.close()
 
 
+def episode_objects(ep):
+    """The scene objects of an episode (its task's, or its scene file's when it came from `--scene`)."""
+    from radar_mjx.envs import scene_file, tasks
+
+    if ep.meta.get("scene"):
+        return scene_file.parse(ep.meta["scene"], "<episode scene>").base.objects
+    return tasks.get_task(ep.meta["task"]).objects
+
+
 def held_outcomes(ep, sds, m) -> list[bool] | None:
     """Per subtask: did the goal hold for `hold_steps` in a row at the end of its span? None if unrecorded."""
     import jax
@@ -113,9 +122,9 @@ def held_outcomes(ep, sds, m) -> list[bool] | None:
     rec = ep.meta.get("predicate_record")
     if not rec or not rec.get("spans"):
         return None
-    task = tasks.get_task(ep.meta["task"])
-    info = scene.scene_info(m, task.objects)
-    goals = task.forward + task.reverse
+    objects = episode_objects(ep)
+    task = tasks.TaskSpec(id=ep.meta["task"], title="", instruction="", objects=objects, placements=(), forward=())
+    info = scene.scene_info(m, objects)
     dtype = jnp.dtype(rec.get("dtype", "float32"))
     with jax.enable_x64(dtype == jnp.float64):
         sd = jnp.asarray(sds, dtype)
@@ -125,7 +134,8 @@ def held_outcomes(ep, sds, m) -> list[bool] | None:
         settled = np.asarray(predicates.settled(info, ro))
         out = []
         for sp in rec["spans"]:
-            ok = np.asarray(predicates.subtask_holds(task, info, goals[sp["goal_index"]], ro, init)) & settled
+            goal = tasks.Subtask(sp["skill"], sp["obj"], sp["dest"])   # = the group's goal table[goal_index]
+            ok = np.asarray(predicates.subtask_holds(task, info, goal, ro, init)) & settled
             a, n = sp["start_step"], sp["num_steps"]
             run = 0
             for v in ok[a:a + n]:
@@ -145,9 +155,7 @@ def replay_episode(path: str, tolerance_m: float = 1e-6) -> dict:
     if ep.replay is None or not ep.scene_xml:
         raise ValueError(f"{path}: no replay record or scene.xml attachment (nothing to re-simulate)")
     sds, states, m = resimulate(ep)
-    from radar_mjx.envs import tasks
-
-    info = scene.scene_info(m, tasks.get_task(ep.meta["task"]).objects)
+    info = scene.scene_info(m, episode_objects(ep))
     pos, quat = info.body_poses(sds, ep.body_names)
     pos_dev = float(np.max(np.linalg.norm(pos - ep.body_pos, axis=-1))) if pos.size else 0.0
     rot_dev = float(np.max(_quat_angle(quat, ep.body_quat))) if quat.size else 0.0

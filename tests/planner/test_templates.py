@@ -6,7 +6,7 @@ from radar_mjx.planner.templates import PROMPTS, Prompt, load_prompt
 
 FIELDS = {
     "grounding": dict(width="320", height="240", segments="- o1", feedback=""),
-    "propose": dict(candidates="1. push_block: push the red block onto the green target [0/0]"),
+    "propose": dict(candidates="1. push_block: push the red block onto the green target [0/0]", open=""),
     "plan": dict(grounding="{}", proposal="...", demos="- push: push-0", feedback=""),
     "question": dict(command="close the box"),
     "answer": dict(context="The picture shows the scene after the robot acted.", question="Is it?"),

@@ -42,6 +42,7 @@ PUSH_Z = 0.02              # TCP height while pushing (pads 1 cm above the table
 PAD_HALF_X = 0.0095        # pad half-thickness along the push direction (hand x)
 ARC_STEPS = 14
 SETTLE_S = 0.9             # time after a program for the scene to settle and the hold window
+PINCH_S = 1.2              # imported handles: time to close on the handle before pulling (the fingers close slowly)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -269,7 +270,7 @@ def articulation(info: SceneInfo, sub: Subtask, ro: Readout, init: Readout, star
     first = at(q0)
     pre = first.at[:, 2].add(APPROACH_DZ)
     wps = [(start_pos, start_yaw, OPEN, 0.0), (pre, yaw, OPEN, _travel(start_pos, pre)),
-           (first, yaw, OPEN, 0.8), (first, yaw, CLOSED, 0.5)]
+           (first, yaw, OPEN, 0.8), (first, yaw, CLOSED, PINCH_S)]
     for i in range(1, ARC_STEPS + 1):
         wps.append((at(q0 + (q1 - q0) * i / ARC_STEPS), yaw, CLOSED, 0.25))
     last = wps[-1][0]

@@ -22,6 +22,18 @@ whose object is already near its destination keeps its previous rotation (the di
 between two nearby centroids is noise). After a grasp the object's offset in the hand is measured from the cloud and
 corrected, so the object (not the hand) lands where the demo put it.
 
+Cross-shape imitation (`Adapt`, optional): when the retrieved demo moved an object of another
+shape (a demo of the nearest shape, envs.shapes), cloud registration between two different
+shapes says nothing reliable about yaw or height, so the transforms come from the geometry:
+  obj  - the demo object's centroid onto the current one; the fingers turned to close across the
+         current cloud's narrowest horizontal width (the turn nearest the demo's, for round shapes);
+         the TCP at the current object's grasp height (`obj_dz` = its grasp height - the demo's);
+  dest - the registration's xy and yaw, but the height from the supports: the current support
+         (container floor, flat top) minus the demo's (`dest_dz`), plus `obj_dz`; a return to the
+         start pose (an anchor of another shape) is a pure translation;
+  pair - a push starts farther back by the difference of the objects' half-widths (`push_dhalf`).
+Without an Adapt, or with both flags off, every transform is the plain registration above.
+
 Everything is batched over worlds with fixed shapes and jit-compiled; frames are world,
 metres, quaternions (w,x,y,z). Executor contract: `begin(...) -> state`,
 `act(state, obs, key) -> (state, targets [W,H,4,4], grip [W,H], done [W])`.
@@ -87,7 +99,32 @@ class RetargetState:
     flip: jax.Array
 
 
-for _cls in (DemoContext, RetargetState):
+@dataclasses.dataclass(frozen=True)
+class Adapt:
+    """Per-world cross-shape settings (see the module docstring), arrays [W] (one world: []):
+    cross_obj / cross_dest: the demo's object / destination has another shape than the current one;
+    obj_dz: current grasp height - demo grasp height (m); dest_dz: current support height - demo
+    support height (m); demo_axis: the demo hand's closing axis (hand y) at its grasp, world yaw (rad);
+    anchor: the destination is the object's start pose; push_dhalf: current - demo half-width along
+    a push (m)."""
+
+    cross_obj: jax.Array
+    cross_dest: jax.Array
+    obj_dz: jax.Array
+    dest_dz: jax.Array
+    demo_axis: jax.Array
+    anchor: jax.Array
+    push_dhalf: jax.Array
+
+    @staticmethod
+    def none(w: int) -> "Adapt":
+        """No adaptation for w worlds."""
+        z = jnp.zeros(w)
+        return Adapt(cross_obj=jnp.zeros(w, bool), cross_dest=jnp.zeros(w, bool), obj_dz=z, dest_dz=z, demo_axis=z,
+                     anchor=jnp.zeros(w, bool), push_dhalf=z)
+
+
+for _cls in (DemoContext, RetargetState, Adapt):
     jax.tree_util.register_dataclass(_cls, data_fields=[f.name for f in dataclasses.fields(_cls)], meta_fields=[])
 
 
@@ -189,21 +226,73 @@ def _select_cloud(points, ids, valid, obj_id, n):
     return points[take], m[take]
 
 
-def _estimate(demo: DemoContext, k, ref_next, cur_obj, cur_obj_ok, cur_dest, cur_dest_ok, T_prev=None):
+def _zmin(p, ok):
+    return jnp.min(jnp.where(ok, p[:, 2], BIG))
+
+
+AXIS_STEPS = 36            # candidate closing axes over [0, pi)
+AXIS_PRIOR = 0.003         # m of width per rad of turn away from the demo's axis: ties go to the smaller turn
+
+
+def narrow_axis(p, ok, prior):
+    """Closing-axis yaw (rad, mod pi) across the narrowest horizontal width of cloud p [N,3] (valid ok
+    [N]); near-ties (round or square footprints) go to the axis nearest `prior`."""
+    a = jnp.linspace(0.0, jnp.pi, AXIS_STEPS, endpoint=False)
+    proj = p[:, :2] @ jnp.stack([jnp.cos(a), jnp.sin(a)], 0)                  # [N, A]
+    width = jnp.max(jnp.where(ok[:, None], proj, -BIG), 0) - jnp.min(jnp.where(ok[:, None], proj, BIG), 0)
+    dev = jnp.abs(_wrap_half(a - prior))
+    return a[jnp.argmin(width + AXIS_PRIOR * dev)]
+
+
+def _wrap_half(x):
+    """x wrapped to [-pi/2, pi/2) (an axis is the same line after a half turn)."""
+    return jnp.mod(x + jnp.pi / 2, jnp.pi) - jnp.pi / 2
+
+
+def _cross_obj(src, src_ok, dst, dst_ok, ad: Adapt):
+    """Geometric grasp transform [4,4] for a demo object of another shape (module docstring)."""
+    cs, cd = _centroid(src, src_ok), _centroid(dst, dst_ok)
+    th = _wrap_half(narrow_axis(dst, dst_ok, ad.demo_axis) - ad.demo_axis)
+    R = _rotz(th)
+    t = (cd - R @ cs).at[2].set(_zmin(dst, dst_ok) - _zmin(src, src_ok) + ad.obj_dz)
+    return jnp.eye(4).at[:3, :3].set(R).at[:3, 3].set(t)
+
+
+def _cross_dest(T_reg, src, src_ok, dst, dst_ok, ad: Adapt):
+    """Destination transform [4,4] for a demo of another shape: registration xy/yaw (a translation for
+    an anchor), height from the supports and the grasp (module docstring)."""
+    cs, cd = _centroid(src, src_ok), _centroid(dst, dst_ok)
+    T = jnp.where(ad.anchor, jnp.eye(4).at[:3, 3].set(cd - cs), T_reg)
+    return T.at[2, 3].set(_zmin(dst, dst_ok) - _zmin(src, src_ok) + ad.dest_dz + ad.obj_dz)
+
+
+def _estimate(demo: DemoContext, k, ref_next, cur_obj, cur_obj_ok, cur_dest, cur_dest_ok, T_prev=None,
+              adapt: Adapt | None = None):
     """Transforms [3,4,4] (obj, dest, pair) from demo waypoint k to the current clouds.
 
     Only the reference used next (`ref_next`) is registered (one cloud registration per
     world); the other rows are identity and are not used by the caller. T_prev [3,4,4]: the
     transforms in use (the pair keeps its rotation where the push direction is degenerate).
+    adapt: cross-shape settings of this world (None: plain registration).
     """
     to_dest = ref_next == REF_DEST
     eye = jnp.eye(4)
     pick = lambda a, b: jnp.where(to_dest, a, b)  # noqa: E731
-    T_reg = register(pick(demo.dest_pts[k], demo.obj_pts[k]), pick(demo.dest_ok[k], demo.obj_ok[k]),
-                     pick(cur_dest, cur_obj), pick(cur_dest_ok, cur_obj_ok))
+    src, src_ok = pick(demo.dest_pts[k], demo.obj_pts[k]), pick(demo.dest_ok[k], demo.obj_ok[k])
+    dst, dst_ok = pick(cur_dest, cur_obj), pick(cur_dest_ok, cur_obj_ok)
+    T_reg = register(src, src_ok, dst, dst_ok)
+    if adapt is not None:
+        T_dest = jnp.where(adapt.cross_obj | adapt.cross_dest, _cross_dest(T_reg, src, src_ok, dst, dst_ok, adapt),
+                           T_reg)
+        T_obj = jnp.where(adapt.cross_obj, _cross_obj(src, src_ok, dst, dst_ok, adapt), T_reg)
+        T_reg = jnp.where(to_dest, T_dest, T_obj)
     T_pair = pair_transform(demo.obj_pts[k], demo.obj_ok[k], demo.dest_pts[k], demo.dest_ok[k],
                             cur_obj, cur_obj_ok, cur_dest, cur_dest_ok, T_obj=jnp.where(to_dest, eye, T_reg),
                             R_prev=None if T_prev is None else T_prev[REF_PAIR, :3, :3])
+    if adapt is not None:   # a wider object: the pusher starts farther back along the push
+        d = (_centroid(cur_dest, cur_dest_ok) - _centroid(cur_obj, cur_obj_ok)).at[2].set(0.0)
+        n = d / jnp.maximum(jnp.linalg.norm(d), 1e-6)
+        T_pair = T_pair.at[:3, 3].add(jnp.where(adapt.cross_obj, -adapt.push_dhalf, 0.0) * n)
     return jnp.stack([jnp.where(to_dest, eye, T_reg), jnp.where(to_dest, T_reg, eye), T_pair])
 
 
@@ -240,8 +329,8 @@ def _rot_angle(Ra, Rb):
     return jnp.arccos(jnp.clip(c, -1.0, 1.0))
 
 
-def _world_begin(demo: DemoContext, ee, cur_obj, cur_obj_ok, cur_dest, cur_dest_ok):
-    T_ref = _estimate(demo, 0, demo.ref[0], cur_obj, cur_obj_ok, cur_dest, cur_dest_ok)
+def _world_begin(demo: DemoContext, ee, cur_obj, cur_obj_ok, cur_dest, cur_dest_ok, adapt: Adapt | None = None):
+    T_ref = _estimate(demo, 0, demo.ref[0], cur_obj, cur_obj_ok, cur_dest, cur_dest_ok, adapt=adapt)
     # Gripper symmetry: of the demo's hand orientation and its 180 deg turn about the TCP z
     # axis (the same grasp for a parallel gripper), take the one whose first mapped waypoint
     # is closer to the current hand (a 150-180 deg wrist turn leaves the IK stuck at a limit).
@@ -263,7 +352,7 @@ def _world_need(st: RetargetState, dt: float):
 
 
 def _world_act(st: RetargetState, ee, cur_obj, cur_obj_ok, cur_dest, cur_dest_ok, horizon: int, dt: float,
-               T_new=None):
+               T_new=None, adapt: Adapt | None = None):
     """One act() of one world. T_new [3,4,4]: transforms estimated at this call's waypoint (as
     `_estimate` gives them); computed here if None (the batched callers compute it only when
     some world needs it)."""
@@ -272,7 +361,7 @@ def _world_act(st: RetargetState, ee, cur_obj, cur_obj_ok, cur_dest, cur_dest_ok
     need, k_start = _world_need(st, dt)
     ref_next = demo.ref[jnp.minimum(k_start + 1, L - 1)]
     if T_new is None:
-        T_new = _estimate(demo, k_start, ref_next, cur_obj, cur_obj_ok, cur_dest, cur_dest_ok, st.T_ref)
+        T_new = _estimate(demo, k_start, ref_next, cur_obj, cur_obj_ok, cur_dest, cur_dest_ok, st.T_ref, adapt)
     # Only the reference used next is refreshed (the others keep their last estimate).
     use = jax.nn.one_hot(ref_next, 3, dtype=bool)
     T_ref = jnp.where((need & use)[:, None, None], T_new, st.T_ref)
@@ -313,24 +402,31 @@ def _world_act(st: RetargetState, ee, cur_obj, cur_obj_ok, cur_dest, cur_dest_ok
     return st, Ts, g, done
 
 
-def batched_begin(mask, state, demo, ee, co, co_ok, cd, cd_ok):
-    """Begin the worlds in `mask` [W] (others keep `state`); registers clouds only if any begins."""
+def batched_begin(mask, state, demo, ee, co, co_ok, cd, cd_ok, adapt: Adapt | None = None):
+    """Begin the worlds in `mask` [W] (others keep `state`); registers clouds only if any begins.
+    adapt: per-world cross-shape settings (None: none; the compiled graph is then the plain one)."""
     def go(_):
-        new = jax.vmap(_world_begin)(demo, ee, co, co_ok, cd, cd_ok)
+        if adapt is None:
+            new = jax.vmap(_world_begin)(demo, ee, co, co_ok, cd, cd_ok)
+        else:
+            new = jax.vmap(_world_begin)(demo, ee, co, co_ok, cd, cd_ok, adapt)
         return jax.tree.map(lambda a, b: jnp.where(mask.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), new, state)
     return jax.lax.cond(jnp.any(mask), go, lambda _: state, None)
 
 
-def batched_act(state, ee, co, co_ok, cd, cd_ok, horizon: int, dt: float):
-    """act() for all worlds; the cloud registrations run only if some world re-estimates now."""
+def batched_act(state, ee, co, co_ok, cd, cd_ok, horizon: int, dt: float, adapt: Adapt | None = None):
+    """act() for all worlds; the cloud registrations run only if some world re-estimates now.
+    adapt: per-world cross-shape settings (None: none; the compiled graph is then the plain one)."""
     need, k = jax.vmap(lambda s: _world_need(s, dt))(state)
     L = state.demo.t.shape[1]
     ref_next = jnp.take_along_axis(state.demo.ref, jnp.minimum(k + 1, L - 1)[:, None], 1)[:, 0]
     w = need.shape[0]
-    T_new = jax.lax.cond(
-        jnp.any(need),
-        lambda _: jax.vmap(_estimate)(state.demo, k, ref_next, co, co_ok, cd, cd_ok, state.T_ref),
-        lambda _: jnp.tile(jnp.eye(4), (w, 3, 1, 1)), None)
+    if adapt is None:
+        est = lambda _: jax.vmap(_estimate)(state.demo, k, ref_next, co, co_ok, cd, cd_ok, state.T_ref)  # noqa: E731
+    else:
+        est = lambda _: jax.vmap(_estimate)(state.demo, k, ref_next, co, co_ok, cd, cd_ok, state.T_ref,  # noqa: E731
+                                            adapt)
+    T_new = jax.lax.cond(jnp.any(need), est, lambda _: jnp.tile(jnp.eye(4), (w, 3, 1, 1)), None)
     return jax.vmap(lambda s, e, a, b, c, d, t: _world_act(s, e, a, b, c, d, horizon, dt, t))(
         state, ee, co, co_ok, cd, cd_ok, T_new)
 

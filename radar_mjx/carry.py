@@ -18,7 +18,7 @@ import numpy as np
 
 from radar_mjx.envs.predicates import Readout
 from radar_mjx.fsm import FsmState
-from radar_mjx.policy.retarget import DemoContext, RetargetState
+from radar_mjx.policy.retarget import Adapt, DemoContext, RetargetState
 
 L = 16                     # demo waypoints
 PD = 128                   # demo/anchor points per object
@@ -47,6 +47,8 @@ class Carry:
     Graph-diffusion executor only (None with retargeting):
       gctx: context arrays {points [W, N, Lg, P, 3], valid, poses [W, N, Lg, 4, 4], grips, mask [W, N]};
       gcache: its per-world encodings; ggrip [W]: the gripper as the policy last commanded it (+1/-1).
+    Scene-file groups only (None otherwise): adapt: retarget.Adapt [W] cross-shape settings of the
+      subtask's demo (a demo recorded on an object of another shape).
     """
 
     sd: jax.Array
@@ -75,6 +77,7 @@ class Carry:
     gctx: dict | None = None
     gcache: Any = None
     ggrip: jax.Array | None = None
+    adapt: Adapt | None = None
 
     def replace(self, **changes) -> "Carry":
         return dataclasses.replace(self, **changes)

@@ -29,7 +29,7 @@ import jax
 import numpy as np
 
 from radar_mjx import fsm as fsm_lib
-from radar_mjx import routing, sharding
+from radar_mjx import cross_shape, routing, sharding
 from radar_mjx.carry import L, PD, GroupState
 from radar_mjx.config import FactoryConfig
 from radar_mjx.datasets import ledger as ledger_lib
@@ -92,6 +92,7 @@ class Factory:
         self.writer.ledger.session(pid=os.getpid(), resumed=recovery is not None, seed=cfg.seed,
                                    recovery=recovery.report() if recovery else None)
         self._demo_cache: dict[str, dict] = {}
+        self._geo_cache: dict[str, object] = {}
         self.stop = False
         self.stop_reason = ""   # why the loop ended: episodes | duration | max_control_steps | interrupted | vlm_unreachable
         # setup: spawn, warm-up steps and their compile; drain: writing what is queued after the loop stops.
@@ -115,6 +116,13 @@ class Factory:
                 "ref": ref, "reest": reest, "obj_pts": wp["obj_pts"], "obj_ok": wp["obj_ok"],
                 "dest_pts": wp["dest_pts"], "dest_ok": wp["dest_ok"]}
         return self._demo_cache[demo_id]
+
+    def demo_geometry(self, demo_id: str):
+        """What a demo's motion assumed about its objects (cross_shape.DemoGeometry), cached."""
+        if demo_id not in self._geo_cache:
+            self._geo_cache[demo_id] = cross_shape.demo_geometry(self.library.episode(demo_id),
+                                                                 self.library.path(demo_id))
+        return self._geo_cache[demo_id]
 
     def gnn_ctx(self, demo_ids: tuple[str, ...]) -> dict:
         """The GNN's context arrays for a subtask (its cfg.n_demos best-ranked demos), cached by ids."""

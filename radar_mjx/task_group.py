@@ -26,7 +26,7 @@ from radar_mjx.envs import engines as engines_lib
 from radar_mjx.envs import compose, ik, kinematics, observation, predicates, scene as scene_lib, spawn, tasks as tasks_lib
 from radar_mjx.envs.math import make_pose, min_jerk, quat_to_mat
 from radar_mjx.policy import context as gnn_context, executor as gnn_exec
-from radar_mjx.policy.retarget import DemoContext, RetargetExecutor, _world_begin, batched_act, batched_begin
+from radar_mjx.policy.retarget import Adapt, DemoContext, RetargetExecutor, _world_begin, batched_act, batched_begin
 
 H = 8                      # executor chunk: control steps per act() call and per factory tick
 NUM_POINTS = 512           # observed cloud size
@@ -65,6 +65,9 @@ class TaskGroup:
         self.open_tasks = bool(proposals)
         self.registry = {t.id: t for t in proposals} if proposals else {task.id: task}
         self.scene_text = scene_text
+        # Scene-file groups may meet objects of shapes no demo was recorded on: their executor adapts
+        # (retarget.Adapt). The registry tasks keep the plain executor graph (their demos match).
+        self.adapt = bool(scene_text) and gnn is None
         self.engine = engines_lib.make_engine(engine, self.m, self.w)
         self.engine_name = engine
         self.chain = kinematics.ArmChain.from_model(self.m)
@@ -177,8 +180,9 @@ class TaskGroup:
             co, co_ok, cd, cd_ok = self.executor._clouds((pts, oid, ok), c.obj_id, c.dest_id,
                                                          (c.anchor_pts, c.anchor_ok))
             ready = c.homing == 0       # a homing world begins its subtask when homing is over
-            ex = batched_begin(c.begin & ready, c.ex, c.demo, ee, co, co_ok, cd, cd_ok)
-            ex2, tg, gr, done = batched_act(ex, ee, co, co_ok, cd, cd_ok, horizon=H, dt=scene_lib.CTRL_DT_S)
+            ex = batched_begin(c.begin & ready, c.ex, c.demo, ee, co, co_ok, cd, cd_ok, c.adapt)
+            ex2, tg, gr, done = batched_act(ex, ee, co, co_ok, cd, cd_ok, horizon=H, dt=scene_lib.CTRL_DT_S,
+                                            adapt=c.adapt)
             run = c.active & ~c.exec_done & ready
             ex = jax.tree.map(lambda a, b: jnp.where(run.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), ex2, ex)
             c = c.replace(ex=ex, begin=c.begin & ~ready,
@@ -261,7 +265,7 @@ class TaskGroup:
                      home_lift=jnp.tile(jnp.eye(4), (w, 1, 1)),
                      obj_id=z, dest_id=z, relevant=jnp.zeros((w, self.k), jnp.int32),
                      anchor_pts=jnp.zeros((w, PD, 3)), anchor_ok=jnp.zeros((w, PD), bool), init_ro=ro,
-                     **self._gnn_carry())
+                     adapt=Adapt.none(w) if self.adapt else None, **self._gnn_carry())
 
     def _gnn_carry(self) -> dict:
         """The GNN's per-world context (world-frame demo waypoints), its encodings and current grip."""

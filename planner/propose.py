@@ -71,13 +71,18 @@ def ucb_score(success_rate: float, n_i: int, n_total: int, cfg: ProposalConfig) 
 
 
 def propose(task_ids: Sequence[str], stats: SuccessStats, rng: np.random.Generator,
-            cfg: ProposalConfig = ProposalConfig(), registry: Mapping[str, TaskSpec] = TASKS) -> tuple[Candidate, ...]:
-    """Rank candidate tasks, best first (ties keep registry order).
+            cfg: ProposalConfig = ProposalConfig(), registry: Mapping[str, TaskSpec] = TASKS,
+            shuffle_ties: bool = False) -> tuple[Candidate, ...]:
+    """Rank candidate tasks, best first (ties keep registry order, or with `shuffle_ties` a random
+    order: a scene's open proposals start untried and equal, and the worlds planning together should
+    not all take the first one).
 
-    Draws one uniform (and one index when it fires) from `rng` per call, so the same seed
-    and call order give the same rankings.
+    Draws one uniform (and one index when it fires) from `rng` per call, plus one permutation with
+    shuffle_ties, so the same seed and call order give the same rankings.
     """
     n_total = stats.total_attempts()
+    if shuffle_ties and len(task_ids) > 1:
+        task_ids = [task_ids[i] for i in rng.permutation(len(task_ids))]
     cands = []
     for tid in task_ids:
         n = stats.attempts(tid)

@@ -289,7 +289,8 @@ class Planner:
                     present = [info.objects[segment_index(s)] for s in grounding[i].ids]
                     registry = states[i].registry or TASKS
                     ids = scene_tasks(present, registry=registry, allowed=states[i].tasks)
-                    cands[i] = propose(ids, self.stats, self.rng, self.config.proposal, registry=registry)
+                    cands[i] = propose(ids, self.stats, self.rng, self.config.proposal, registry=registry,
+                                       shuffle_ties=states[i].open_tasks)
                 if not cands[i]:
                     reasons[i].append("plan: no_candidates: no task of the scene fits the grounded objects")
                     continue

@@ -67,6 +67,34 @@ def brick_entry(root) -> str:
                       tags=("graspable", "surface"))
 
 
+def bin_entry(root) -> str:
+    """A fixed 16 x 16 x 5 cm bin: a floor and four walls, each a convex box part; "in" inside its walls."""
+    folder = os.path.join(os.fspath(root), "bin")
+    os.makedirs(folder, exist_ok=True)
+    h, t, w = 0.07, 0.01, 0.05
+    parts = [((2 * (h + t), 2 * (h + t), t), (0, 0, t / 2))]
+    parts += [((t, 2 * (h + t), w), (sx * (h + t / 2), 0, w / 2)) for sx in (-1, 1)]
+    parts += [((2 * h, t, w), (0, sy * (h + t / 2), w / 2)) for sy in (-1, 1)]
+    meshes = []
+    for i, (ext, pos) in enumerate(parts):
+        m = trimesh.creation.box(extents=ext)
+        m.apply_translation(pos)
+        m.export(os.path.join(folder, f"collision_{i}.obj"))
+        meshes.append(m)
+    visual = trimesh.util.concatenate(meshes)
+    visual.export(os.path.join(folder, "visual.obj"))
+    pts, face = trimesh.sample.sample_surface(visual, 2048, seed=0)
+    np.save(os.path.join(folder, "samples.npy"), np.concatenate([pts, visual.face_normals[face]], 1).astype(np.float32))
+    entry = catalog.CatalogObject(
+        name="bin", label="bin", shape="bin", role="fixture", tags=("container",), size_m=(0.16, 0.16, w),
+        mass_kg=1.0, com_m=(0.0, 0.0, 0.02), inertia_kgm2=(0.004, 0.004, 0.004),
+        collision_meshes=tuple(f"collision_{i}.obj" for i in range(len(parts))),
+        container=catalog.Container(inner_half_m=(h, h), floor_z_m=t, rim_z_m=w),
+        source={"file": "tests/catalog_entries.py", "unit": "m", "scale": 1.0})
+    catalog.save(entry, folder)
+    return folder
+
+
 DRAWER_MJCF = """<mujoco>
   <worldbody>
     <body name="cabinet">

@@ -193,12 +193,23 @@ class FactoryConfig:
 
     def load_scene(self):
         """The parsed --scene file (envs.scene_file.Scene); UsageError names the file, line and field."""
-        from radar_mjx.envs import scene_file
+        return load_scene_file(self.scene)
 
-        try:
-            return scene_file.load(self.scene)
-        except scene_file.SceneError as e:
-            raise UsageError(f"--scene: {e}") from None
+
+def load_scene_file(path: str):
+    """A --scene file parsed (envs.scene_file.Scene), or UsageError (exit 2) naming the file, line and field."""
+    from radar_mjx.envs import scene_file
+
+    try:
+        return scene_file.load(path)
+    except scene_file.SceneError as e:
+        raise UsageError(f"--scene: {e}") from None
+
+
+def scene_tasks(path: str):
+    """The runnable TaskSpecs of a --scene file: its fixed tasks, or its composed proposals."""
+    s = load_scene_file(path)
+    return s.proposals if s.propose_steps else s.tasks
 
 
 # Settings that decide what a run generates: a resumed run must keep the ones in its config.json.

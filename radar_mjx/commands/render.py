@@ -18,8 +18,10 @@ from radar_mjx.errors import UsageError
 
 @dataclasses.dataclass(frozen=True)
 class RenderConfig:
-    task: Annotated[str, tyro.conf.Positional]
+    task: Annotated[str, tyro.conf.Positional] = ""
     """Task id (see `radar-mjx tasks`)."""
+    scene: str = ""
+    """A scene file to render instead of a task (its objects at a seeded layout)."""
     out: str = "scene.png"
     """Output PNG path; written atomically (temp file, then rename)."""
     seed: int = 0
@@ -32,7 +34,13 @@ class RenderConfig:
     def validate(self) -> None:
         from radar_mjx.envs import tasks
 
-        if self.task not in tasks.TASKS:
+        if bool(self.task) == bool(self.scene):
+            raise UsageError("give a TASK id or --scene FILE (one of them)")
+        if self.scene:
+            from radar_mjx.config import load_scene_file
+
+            load_scene_file(self.scene)
+        elif self.task not in tasks.TASKS:
             raise UsageError(f"--task: unknown task {self.task!r}; known tasks: {', '.join(tasks.TASK_IDS)}")
         if self.width <= 0 or self.height <= 0:
             raise UsageError(f"--width/--height must be positive, got {self.width}x{self.height}")
@@ -49,7 +57,12 @@ def run(cfg: RenderConfig) -> dict:
 
     from radar_mjx.envs import scene, spawn, tasks
 
-    t = tasks.get_task(cfg.task)
+    if cfg.scene:
+        from radar_mjx.config import load_scene_file
+
+        t = load_scene_file(cfg.scene).base
+    else:
+        t = tasks.get_task(cfg.task)
     m, info, _ = scene.build_scene(t.objects)
     m.vis.global_.offwidth = max(m.vis.global_.offwidth, cfg.width)
     m.vis.global_.offheight = max(m.vis.global_.offheight, cfg.height)
@@ -68,4 +81,4 @@ def run(cfg: RenderConfig) -> dict:
     tmp = out + ".tmp.png"
     Image.fromarray(rgb).save(tmp)
     os.replace(tmp, out)
-    return {"task": cfg.task, "seed": cfg.seed, "out": out, "width": cfg.width, "height": cfg.height}
+    return {"task": cfg.task or t.id, "seed": cfg.seed, "out": out, "width": cfg.width, "height": cfg.height}

@@ -209,6 +209,9 @@ class _Parser:
         title = self._str(sc, "scene", None, "title", sid)
         gap = self._num(sc, "scene", None, "spawn_gap_m", 0.03, 0.0, 0.2)
         items = raw.get("object")
+        if isinstance(items, dict):
+            raise SceneError(self.path, "object", "expected [[object]] tables (double brackets)",
+                             self.where.line("object", None, None))
         if not isinstance(items, list) or not items:
             raise SceneError(self.path, "object", "the scene needs at least one [[object]] table",
                              self.where.line("scene", None, None))
@@ -233,11 +236,11 @@ class _Parser:
                                                   for c in clear):
             self.fail("scene", None, "clear_paths", f"expected [[a, b], ...] pairs of object names from {names}")
         lid_init, joint_init = self.lids(objects, states)
+        if "task" in raw and not isinstance(raw["task"], list):
+            raise SceneError(self.path, "task", "expected [[task]] tables (double brackets)", self.where.line("task", None, None))
         base = compose.scene_base(sid, objects, tuple(places[n] for n in order), lid_init=lid_init, spawn_gap=gap,
                                   clear_paths=tuple(tuple(c) for c in clear), joint_init=joint_init)
         tasks = tuple(self.task(i, d, base, sid, len(raw.get("task", []))) for i, d in enumerate(raw.get("task", [])))
-        if "task" in raw and not isinstance(raw["task"], list):
-            raise SceneError(self.path, "task", "expected [[task]] tables")
         ids = [t.id for t in tasks]
         if len(set(ids)) != len(ids):
             self.fail("task", ids.index(next(x for x in ids if ids.count(x) > 1), 1), "id", "task ids must be unique")
@@ -330,7 +333,9 @@ class _Parser:
         if len(boxes) > 1:
             self.fail("object", [o.kind for o in objects].index("box"), "state", "boxes of one scene share a lid state")
         lid_init = boxes.pop() if boxes else 0.0
-        joint_init = tuple((n, v) for n, v in states.items() if not any(o.name == n and o.kind == "box" for o in objects))
+        # Imported articulations start where the file says, else closed (never at the box's lid angle).
+        joint_init = tuple((o.name, states.get(o.name, _joint_value(o, False)))
+                           for o in objects if o.articulated and o.kind != "box")
         return lid_init, joint_init
 
     def task(self, i: int, d: dict, base: TaskSpec, sid: str, n_tasks: int) -> TaskSpec:

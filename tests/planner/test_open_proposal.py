@@ -163,3 +163,21 @@ def test_demos_are_retrieved_by_shape_not_name():
         out[name] = rank_demos(lib, "pick_place", o, "container")[0]
     assert out == {"jar": "pick_place-container_cup-forward0-s100w0",
                    "book": "pick_place-container_laptop-forward0-s100w0"}
+
+
+def test_shape_ranking_keeps_the_ten_tasks_first_demos():
+    """For every step of the ten tasks, ranking by shape descriptor picks the same two best demos as
+    ranking by object kind did (the retargeting executor imitates the first, the policy the first two)."""
+    from radar_mjx.envs import tasks
+    from radar_mjx.planner.oracle import dest_kind
+    from radar_mjx.planner.validate import DemoCatalog
+
+    lib = as_catalog(Library.load())
+    assert all(d.descriptor for ds in lib.by_skill.values() for d in ds)
+    by_kind = DemoCatalog({k: tuple(d.__class__(d.id, d.skill, d.text, d.shapes, d.obj_kind, d.dest_kind) for d in v)
+                           for k, v in lib.by_skill.items()})
+    for t in tasks.TASKS.values():
+        for s in t.forward + t.reverse:
+            dk = dest_kind(t.objects, s)
+            o = t.object(s.obj)
+            assert rank_demos(lib, s.skill, o, dk)[:2] == rank_demos(by_kind, s.skill, o, dk)[:2], (t.id, s)

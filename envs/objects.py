@@ -1,7 +1,10 @@
 """Object catalog: the movable objects and fixtures that task scenes are built from.
 
 Every object is described by an `ObjectSpec` (static, hashable) and turned into MJCF by
-`body_xml`. Sizes are this project's design (see `CATALOG_SIZES` and envs/README.md); they
+`body_xml` (built-in kinds) or envs/imported.py (kind `catalog`: an imported catalog entry, whose
+geometry, affordance tags and shape class come from its envs.catalog.CatalogObject). Everything
+keyed on the object type (footprint, height, grasp height/axis/width, container region, flat top,
+tags, labels) is an ObjectSpec property, so scenes, predicates, spawn and experts treat both alike. Sizes are this project's design (see `CATALOG_SIZES` and envs/README.md); they
 are chosen for the Panda's 8 cm gripper and for MJX's collision table:
 
 * only boxes, spheres and one small convex mesh (the cup, 24 vertices) collide; no cylinders;

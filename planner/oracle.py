@@ -2,9 +2,10 @@
 as JSON text that goes through the same parsing and validation as a model's replies.
 
     ground       objects of the scene with their shape, lid state and support (on what each rests)
-    plan         the first feasible candidate (its first goal does not hold yet), decomposed by
-                 the task grammar: task.forward, its LIFO reverse, mask = object + destination
-                 (distractors excluded), demos ranked by motion then object geometry
+    plan         the first feasible candidate (its first goal does not hold yet; for a task composed
+                 from a scene's affordances, no step on an untouched object holds yet), decomposed
+                 by the task grammar: task.forward, its LIFO reverse, mask = object + destination
+                 (distractors excluded), demos ranked by motion then object shape (descriptor)
     vqa_question the phrase table of vqa.question_for
     vqa_answer   natural-language text from the ground-truth predicates (predicates.plan_holds)
     decode       a leading yes/no of the answer read back as 'true'/'false'

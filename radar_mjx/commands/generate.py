@@ -2,6 +2,7 @@
 
     radar-mjx generate --worlds 64
     radar-mjx generate --worlds 1024 --task container_cup --engine mjx --episodes 5000 --out runs/cup
+    radar-mjx generate --worlds 64 --scene examples/scenes/tray_and_blocks.toml   # a scene file (README "Make a scene")
     radar-mjx generate --worlds 64 --vlm openai --vlm-url http://127.0.0.1:8000/v1 --vlm-model Qwen/Qwen2.5-VL-7B-Instruct
     radar-mjx generate --resume runs/cup                 # after a crash or kill: recover, re-derive, go on
     radar-mjx generate --resume runs/cup --episodes 10000  # or extend a finished run

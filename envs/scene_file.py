@@ -225,7 +225,8 @@ class _Parser:
         objects = tuple(objects)
         names = [o.name for o in objects]
         order = sc.get("spawn_order", names)
-        if (not isinstance(order, list) or sorted(order) != sorted(names)) and "spawn_order" in sc:
+        if "spawn_order" in sc and (not isinstance(order, list) or not all(isinstance(n, str) for n in order)
+                                    or sorted(order) != sorted(names)):
             self.fail("scene", None, "spawn_order", f"must list every object once: {names}")
         for i, n in enumerate(order):
             rel = places[n].relative_to

@@ -1,7 +1,6 @@
 """`radar-mjx generate --scene`: a scene file with an imported catalog entry end to end on the cpu
 engine (demo of the nearest shape, cross-shape retargeting, replay), and bad scene files refused."""
 
-import json
 import os
 
 import pytest

@@ -22,7 +22,12 @@ import mujoco
 import numpy as np
 import trimesh
 
-SAME_SHAPE = 0.05      # descriptors closer than this count as the same shape (ties keep library order)
+# Descriptors closer than this count as the same shape (ties keep library order; no cross-shape
+# imitation). Tuned to the fallback below: the library's cup (recorded before the cup got its foot)
+# is 0.018 from today's, cube-cup 0.74. With envs/shape_descriptor.py the same pair is 0.14 apart
+# and cube-cup 1.04, so raise this to about 0.25 at the switch (tests/policy/test_cross_shape.py and
+# tests/planner/test_open_proposal.py check both sides of it).
+SAME_SHAPE = 0.05
 SAMPLES = 1024
 
 

@@ -72,3 +72,18 @@ def test_adapt_rows_flag_only_other_shapes():
     cup = s.tasks[0]
     row = cross_shape.adapt_row(cup, cup.forward[0], geo)          # a cup imitating the cube's demo
     assert row["cross_obj"] and row["obj_dz"] == pytest.approx(0.05 - geo.grasp_h)
+
+
+def test_the_ten_tasks_never_need_cross_shape_imitation():
+    """Every step of the ten tasks, with its best demo, is same-shape (SAME_SHAPE absorbs the
+    sampling noise between a demo's scene.xml and today's scene: the recorded cup has no foot)."""
+    from radar_mjx.planner.oracle import dest_kind, rank_demos
+    from radar_mjx.planner.validate import as_catalog
+
+    lib = Library.load()
+    cat = as_catalog(lib)
+    for t in tasks.TASKS.values():
+        for s in t.forward + t.reverse:
+            best = rank_demos(cat, s.skill, t.object(s.obj), dest_kind(t.objects, s))[0]
+            row = cross_shape.adapt_row(t, s, cross_shape.demo_geometry(lib.episode(best), lib.path(best)))
+            assert not row["cross_obj"] and not row["cross_dest"], (t.id, s, best)

@@ -81,3 +81,16 @@ def test_fixed_task_gets_a_derived_instruction_and_the_scene_id():
     (t,) = s.tasks
     assert t.id == "demo" and t.instruction == "put the red cup into the large container"
     assert t.reverse == (tasks.Subtask("pick_place", "red_cup", tasks.INITIAL),)
+
+
+def test_readme_example_is_the_shipped_example_scene():
+    """README "Make a scene" annotates examples/scenes/tray_and_blocks.toml field for field."""
+    import os
+    import re
+
+    root = os.path.join(os.path.dirname(__file__), "..", "..")
+    text = open(os.path.join(root, "README.md")).read().split("## Make a scene")[1]
+    readme = scene_file.parse(re.search(r"```toml\n(.*?)```", text, re.S).group(1), "README.md")
+    example = scene_file.load(os.path.join(root, "examples", "scenes", "tray_and_blocks.toml"))
+    assert readme.base == example.base and readme.propose_steps == example.propose_steps == 2
+    assert [t.id for t in readme.proposals] == [t.id for t in example.proposals]

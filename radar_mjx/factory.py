@@ -29,7 +29,7 @@ import jax
 import numpy as np
 
 from radar_mjx import fsm as fsm_lib
-from radar_mjx import routing, sharding
+from radar_mjx import cross_shape, routing, sharding
 from radar_mjx.carry import L, PD, GroupState
 from radar_mjx.config import FactoryConfig
 from radar_mjx.datasets import ledger as ledger_lib
@@ -67,8 +67,14 @@ class Factory:
         self.executor_choice = cfg.executor_choice(self.engine)
         self.executor_name = self.executor_choice.executor
         self.gnn = gnn_exec.GNNExecutor.from_weights(cfg.gnn_weights_path()) if self.executor_name == "gnn" else None
-        self.groups = [TaskGroup(tasks_lib.get_task(t), s, self.engine, cfg.seed, self.mesh, self.gnn)
-                       for t, s in zip(ids, cfg.world_split())]
+        if cfg.scene:   # a scene file: its fixed tasks (a group each), or one open-proposal group
+            scene = cfg.load_scene()
+            specs = (scene.base,) if scene.propose_steps else scene.tasks
+            self.groups = [TaskGroup(t, s, self.engine, cfg.seed, self.mesh, self.gnn, proposals=scene.proposals,
+                                     scene_text=scene.text) for t, s in zip(specs, cfg.world_split())]
+        else:
+            self.groups = [TaskGroup(tasks_lib.get_task(t), s, self.engine, cfg.seed, self.mesh, self.gnn)
+                           for t, s in zip(ids, cfg.world_split())]
         self._gnn_ctx_cache: dict[tuple, dict] = {}
         kw = {}
         if cfg.vlm == "scene-oracle":
@@ -89,6 +95,7 @@ class Factory:
         self.writer.ledger.session(pid=os.getpid(), resumed=recovery is not None, seed=cfg.seed,
                                    recovery=recovery.report() if recovery else None)
         self._demo_cache: dict[str, dict] = {}
+        self._geo_cache: dict[str, object] = {}
         self.stop = False
         self.stop_reason = ""   # why the loop ended: episodes | duration | max_control_steps | interrupted | vlm_unreachable
         # setup: spawn, warm-up steps and their compile; drain: writing what is queued after the loop stops.
@@ -112,6 +119,13 @@ class Factory:
                 "ref": ref, "reest": reest, "obj_pts": wp["obj_pts"], "obj_ok": wp["obj_ok"],
                 "dest_pts": wp["dest_pts"], "dest_ok": wp["dest_ok"]}
         return self._demo_cache[demo_id]
+
+    def demo_geometry(self, demo_id: str):
+        """What a demo's motion assumed about its objects (cross_shape.DemoGeometry), cached."""
+        if demo_id not in self._geo_cache:
+            self._geo_cache[demo_id] = cross_shape.demo_geometry(self.library.episode(demo_id),
+                                                                 self.library.path(demo_id))
+        return self._geo_cache[demo_id]
 
     def gnn_ctx(self, demo_ids: tuple[str, ...]) -> dict:
         """The GNN's context arrays for a subtask (its cfg.n_demos best-ranked demos), cached by ids."""
@@ -231,8 +245,9 @@ class Factory:
             if len(need_p):
                 fr = g.render(s.sim, need_p) if self.planner.needs_images else None
                 plan_states += world_states(g.info, ro, g.world_ids[need_p].tolist(), rows=need_p.tolist(),
-                                            tasks=(g.task.id,), images=None if fr is None else fr.rgb,
-                                            marks=None if fr is None else fr.marks)
+                                            tasks=tuple(g.registry), images=None if fr is None else fr.rgb,
+                                            marks=None if fr is None else fr.marks, registry=g.registry,
+                                            open_tasks=g.open_tasks)
                 owners_p += [(gi, int(w)) for w in need_p]
         t1 = time.perf_counter()
         vqa = self.planner.vqa_round(checks).outcomes if checks else ()
@@ -290,8 +305,9 @@ class Factory:
         xml, nstate_spec = g.xml, engines_lib.FULLPHYSICS
         mpos, mquat = (np.asarray(a)[wi] for a in g.engine.mocap(s.sim))
         fsm_path = list(p.fsm_path)
+        task_id = p.task_id or task.id
         meta_common = {
-            "kind": p.kind, "task": task.id, "skills": p.skills, "text": "; ".join(p.texts), "world": world,
+            "kind": p.kind, "task": task_id, "skills": p.skills, "text": "; ".join(p.texts), "world": world,
             "seed": cfg.seed, "loop_index": p.loop,
             "fsm_path": fsm_path, "engine": g.engine_name,
             "versions": versions(),
@@ -306,6 +322,8 @@ class Factory:
             "predicate_record": {"spans": [sp for sp in p.spans if "num_steps" in sp], "plan_start_obj_pos": p.plan_ref,
                                  "hold_steps": predicates.HOLD_STEPS, "dtype": str(s.c.sd.dtype)},
         }
+        if g.scene_text:   # a scene-file run: the file rebuilds the objects and goals (replay)
+            meta_common["scene"] = g.scene_text
 
         def build(idx):   # runs in a writer thread
             n = len(sd)
@@ -320,7 +338,7 @@ class Factory:
                                   time_s=np.arange(n) * scene_lib.CTRL_DT_S, grip_cmd=grip.astype(np.float64),
                                   action_ee=tgt, action_grip=grip.astype(np.float64), points=pts, point_ids=ids,
                                   points_step=np.arange(len(pts), dtype=np.int64) * H, replay=replay, scene_xml=xml)
-            row = {"task": task.id, "world": world, "seed": cfg.seed, "kind": p.kind, "loop_index": meta["loop_index"],
+            row = {"task": task_id, "world": world, "seed": cfg.seed, "kind": p.kind, "loop_index": meta["loop_index"],
                    "fsm_path": fsm_path, "verdict": verdict, "ground_truth": truth, "skills": p.skills,
                    "vqa_received": all(v["received"] for v in p.verdicts)}
             return ep, row

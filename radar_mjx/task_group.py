@@ -23,10 +23,10 @@ import numpy as np
 from radar_mjx import sharding
 from radar_mjx.carry import L, PD, Carry
 from radar_mjx.envs import engines as engines_lib
-from radar_mjx.envs import ik, kinematics, observation, predicates, scene as scene_lib, spawn, tasks as tasks_lib
+from radar_mjx.envs import compose, ik, kinematics, observation, predicates, scene as scene_lib, spawn, tasks as tasks_lib
 from radar_mjx.envs.math import make_pose, min_jerk, quat_to_mat
 from radar_mjx.policy import context as gnn_context, executor as gnn_exec
-from radar_mjx.policy.retarget import DemoContext, RetargetExecutor, _world_begin, batched_act, batched_begin
+from radar_mjx.policy.retarget import Adapt, DemoContext, RetargetExecutor, _world_begin, batched_act, batched_begin
 
 H = 8                      # executor chunk: control steps per act() call and per factory tick
 NUM_POINTS = 512           # observed cloud size
@@ -49,7 +49,11 @@ class TaskGroup:
     """All worlds of one task: its scene, engine and jit-compiled device functions."""
 
     def __init__(self, task: tasks_lib.TaskSpec, world_ids: np.ndarray, engine: str, seed: int, mesh=None,
-                 gnn=None):
+                 gnn=None, proposals: tuple[tasks_lib.TaskSpec, ...] = (), scene_text: str = ""):
+        """task: the group's task, or (with `proposals`) a scene's base spec (objects and spawn rules):
+        then the worlds run the composed tasks the planner proposes, and the hold counter evaluates
+        every goal they can have (envs.compose.goal_table). scene_text: the scene file the group comes
+        from ('' for a registry task), carried in the episodes' metadata."""
         self.mesh = mesh          # jax.sharding.Mesh over the world axis, or None (one device)
         self.gnn = gnn            # policy.executor.GNNExecutor (its params and config), or None: retargeting
         if gnn is not None and gnn.cfg.horizon != H:
@@ -58,13 +62,19 @@ class TaskGroup:
         self.world_ids = np.asarray(world_ids)
         self.w = len(world_ids)
         self.m, self.info, self.xml = scene_lib.build_scene(task.objects)
+        self.open_tasks = bool(proposals)
+        self.registry = {t.id: t for t in proposals} if proposals else {task.id: task}
+        self.scene_text = scene_text
+        # Scene-file groups may meet objects of shapes no demo was recorded on: their executor adapts
+        # (retarget.Adapt). The registry tasks keep the plain executor graph (their demos match).
+        self.adapt = bool(scene_text) and gnn is None
         self.engine = engines_lib.make_engine(engine, self.m, self.w)
         self.engine_name = engine
         self.chain = kinematics.ArmChain.from_model(self.m)
-        self.spec = observation.CloudSpec.from_model(self.m, self.info.object_bodies(), samples_per_object=1024,
-                                                     seed=0)
+        self.spec = scene_lib.cloud_spec(self.m, self.info, samples_per_object=1024, seed=0)
         self.k = len(task.objects)
-        self.plan_steps = task.forward + task.reverse     # goal index g: forward 0..nf-1, reverse nf..
+        # goal index g: forward 0..nf-1, reverse nf.. (open proposal: every goal a composed task can have)
+        self.plan_steps = compose.goal_table(task.objects) if proposals else task.forward + task.reverse
         self.nf = len(task.forward)
         self.seed = seed
         self.resets = np.zeros(self.w, np.int64)
@@ -170,8 +180,9 @@ class TaskGroup:
             co, co_ok, cd, cd_ok = self.executor._clouds((pts, oid, ok), c.obj_id, c.dest_id,
                                                          (c.anchor_pts, c.anchor_ok))
             ready = c.homing == 0       # a homing world begins its subtask when homing is over
-            ex = batched_begin(c.begin & ready, c.ex, c.demo, ee, co, co_ok, cd, cd_ok)
-            ex2, tg, gr, done = batched_act(ex, ee, co, co_ok, cd, cd_ok, horizon=H, dt=scene_lib.CTRL_DT_S)
+            ex = batched_begin(c.begin & ready, c.ex, c.demo, ee, co, co_ok, cd, cd_ok, c.adapt)
+            ex2, tg, gr, done = batched_act(ex, ee, co, co_ok, cd, cd_ok, horizon=H, dt=scene_lib.CTRL_DT_S,
+                                            adapt=c.adapt)
             run = c.active & ~c.exec_done & ready
             ex = jax.tree.map(lambda a, b: jnp.where(run.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), ex2, ex)
             c = c.replace(ex=ex, begin=c.begin & ~ready,
@@ -254,7 +265,7 @@ class TaskGroup:
                      home_lift=jnp.tile(jnp.eye(4), (w, 1, 1)),
                      obj_id=z, dest_id=z, relevant=jnp.zeros((w, self.k), jnp.int32),
                      anchor_pts=jnp.zeros((w, PD, 3)), anchor_ok=jnp.zeros((w, PD), bool), init_ro=ro,
-                     **self._gnn_carry())
+                     adapt=Adapt.none(w) if self.adapt else None, **self._gnn_carry())
 
     def _gnn_carry(self) -> dict:
         """The GNN's per-world context (world-frame demo waypoints), its encodings and current grip."""

@@ -9,9 +9,7 @@ model, e.g. the demo object in a library demo's scene.xml. Both sample the same 
 so an object and a demo recorded on the same object give the same descriptor up to sampling noise
 (`SAME_SHAPE` absorbs it).
 
-The descriptor itself belongs to envs/shape_descriptor.py (written in parallel, same signatures).
-Until that module is on main, `descriptor` and `distance` below are a PRIVATE FALLBACK, marked as
-such: switch the two names to envs.shape_descriptor at merge and keep the rest.
+The descriptor and its distance are envs/shape_descriptor.py's (re-exported here).
 """
 
 from __future__ import annotations
@@ -20,36 +18,17 @@ import functools
 
 import mujoco
 import numpy as np
-import trimesh
+
+from radar_mjx.envs.shape_descriptor import descriptor, distance  # re-exported
 
 # Descriptors closer than this count as the same shape (ties keep library order; no cross-shape
-# imitation). Tuned to the fallback below: the library's cup (recorded before the cup got its foot)
-# is 0.018 from today's, cube-cup 0.74. With envs/shape_descriptor.py the same pair is 0.14 apart
-# and cube-cup 1.04, so raise this to about 0.25 at the switch (tests/policy/test_cross_shape.py and
+# imitation). With envs/shape_descriptor.py the library's cup (recorded before the cup got its foot)
+# is 0.14 from today's and cube-cup 1.04 apart (tests/policy/test_cross_shape.py and
 # tests/planner/test_open_proposal.py check both sides of it).
-SAME_SHAPE = 0.05
+SAME_SHAPE = 0.25
 SAMPLES = 1024
 
 
-# --- PRIVATE FALLBACK: replace with envs.shape_descriptor.descriptor / .distance at merge -----------
-def descriptor(points: np.ndarray, normals: np.ndarray | None = None) -> np.ndarray:
-    """Fallback shape descriptor [4] of a surface sample (points [N, 3], body frame, m): the log of the
-    horizontal extents (long, short) and of the height of the bounding box, and the convex hull's
-    volume over the box's (1 for a box, pi/4 for a cylinder). Normals are not used."""
-    p = np.asarray(points, np.float64)
-    ext = np.maximum(p.max(0) - p.min(0), 1e-4)
-    try:
-        hull = trimesh.convex.convex_hull(p).volume
-    except Exception:   # noqa: BLE001 -- a flat or degenerate sample has no 3D hull
-        hull = 0.0
-    ratio = float(np.clip(hull / np.prod(ext), 0.0, 1.0))
-    return np.array([np.log(max(ext[0], ext[1])), np.log(min(ext[0], ext[1])), np.log(ext[2]), ratio])
-
-
-def distance(a, b) -> float:
-    """Fallback distance of two descriptors: Euclidean (log sizes, so 0.1 is about a 10 % size change)."""
-    return float(np.linalg.norm(np.asarray(a, np.float64) - np.asarray(b, np.float64)))
-# --- end of the PRIVATE FALLBACK --------------------------------------------------------------------
 
 
 def _subtree(m: mujoco.MjModel, body: int) -> list[str]:

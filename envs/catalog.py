@@ -176,6 +176,8 @@ def load(folder: str | os.PathLike) -> CatalogObject:
 
 
 def _toml_value(v) -> str:
+    if hasattr(v, "item") and not isinstance(v, (list, tuple, str)):   # numpy scalars -> Python numbers
+        v = v.item()
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, (int, float)):

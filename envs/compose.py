@@ -19,6 +19,8 @@ from its relation (tasks.relation: in, on, at, open, closed) and the reverse is 
 
 from __future__ import annotations
 
+import numpy as np
+
 import dataclasses
 import itertools
 
@@ -67,6 +69,11 @@ def step_problem(objects: tuple[ObjectSpec, ...], s: Subtask, *, reverse: bool =
         return f"stack needs a movable object with a flat top as destination; {d.name} is a {d.type_name}"
     if s.skill == "pick_place" and d.region() is None and not (not d.movable and d.top() is not None):
         return f"pick_place needs a container or a fixed flat surface as destination; {d.name} is a {d.type_name}"
+    if s.skill == "pick_place" and d.region() is not None:
+        inner, need = np.sort(d.region()[0]), np.sort(o.footprint_half)
+        if np.any(need > inner):
+            return (f"{o.name} ({2 * need[1] * 100:.1f} x {2 * need[0] * 100:.1f} cm) does not fit into {d.name} "
+                    f"(inside {2 * inner[1] * 100:.1f} x {2 * inner[0] * 100:.1f} cm)")
     return None
 
 

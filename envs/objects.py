@@ -235,6 +235,14 @@ class ObjectSpec:
             return 0.5 * float(min(self.entry.size_m[:2]))
         return CUBE_HALF
 
+    @property
+    def footprint_half(self) -> np.ndarray:
+        """Half-extents [2] (m) of the object's footprint in its body frame (a round one: its radius twice)."""
+        if self.imported:
+            return np.array(self.entry.size_m[:2], np.float64) / 2
+        return np.array({"cube": (CUBE_HALF, CUBE_HALF), "cup": (CUP_R_TOP, CUP_R_TOP),
+                         "laptop": LAPTOP_HALF[:2]}.get(self.kind, (self.footprint_radius,) * 2), np.float64)
+
     def region(self) -> tuple[np.ndarray, float] | None:
         """Where "in" holds, body frame: (inner half-extents [2] m, floor z m), or None."""
         if self.kind == "container":

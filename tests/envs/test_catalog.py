@@ -24,7 +24,8 @@ def _write_files(folder, entry):
 
 
 def test_round_trip_through_toml(tmp_path):
-    e = _entry(tags=("container",), container=catalog.Container((0.03, 0.03), 0.005, 0.09))
+    e = _entry(tags=("container",), container=catalog.Container((0.03, 0.03), 0.005, 0.09),
+               mass_kg=np.float64(0.2), grasp_width_m=np.float32(0.07).item())
     _write_files(tmp_path, e)
     catalog.save(e, tmp_path)
     back = catalog.load(tmp_path)

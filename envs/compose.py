@@ -70,10 +70,13 @@ def step_problem(objects: tuple[ObjectSpec, ...], s: Subtask, *, reverse: bool =
     if s.skill == "pick_place" and d.region() is None and not (not d.movable and d.top() is not None):
         return f"pick_place needs a container or a fixed flat surface as destination; {d.name} is a {d.type_name}"
     if s.skill == "pick_place" and d.region() is not None:
-        inner, need = np.sort(d.region()[0]), np.sort(o.footprint_half)
-        if np.any(need > inner):
+        # The region is where the object's centre must end up, not the clear opening: the narrow side
+        # must fit within it, the long side within the container's outline (a mug in a flared bowl).
+        inner, outer, need = np.sort(d.region()[0]), np.sort(d.footprint_half), np.sort(o.footprint_half)
+        if need[0] > inner[0] or need[1] > outer[1]:
             return (f"{o.name} ({2 * need[1] * 100:.1f} x {2 * need[0] * 100:.1f} cm) does not fit into {d.name} "
-                    f"(inside {2 * inner[1] * 100:.1f} x {2 * inner[0] * 100:.1f} cm)")
+                    f"(region {2 * inner[1] * 100:.1f} x {2 * inner[0] * 100:.1f} cm inside "
+                    f"{2 * outer[1] * 100:.1f} x {2 * outer[0] * 100:.1f} cm)")
     return None
 
 

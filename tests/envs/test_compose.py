@@ -67,13 +67,14 @@ def test_relation_names_the_goal_of_every_skill():
 
 def test_an_object_that_does_not_fit_a_container_is_not_proposed():
     """examples/scenes/mug_bowl_block.toml: the mug is a container (3 cm inside), the 5 cm block is not
-    proposed into it, but into the 14 cm bowl; the refusal names both sizes."""
+    proposed into it, but into the 14 cm bowl, and so is the mug (9 x 7 cm; its narrow side fits the bowl's
+    8 cm centre region, its long side the bowl); the refusal names both sizes."""
     from radar_mjx.envs import scene_file
 
     sc = scene_file.load("examples/scenes/mug_bowl_block.toml")
     objs = sc.base.objects
     got = set(compose.afforded(objs))
-    assert Subtask("pick_place", "red_cube", "bowl") in got
+    assert Subtask("pick_place", "red_cube", "bowl") in got and Subtask("pick_place", "mug", "bowl") in got
     assert Subtask("pick_place", "red_cube", "mug") not in got
     why = compose.step_problem(objs, Subtask("pick_place", "red_cube", "mug"))
     assert "does not fit into mug" in why and "5.0 x 5.0 cm" in why

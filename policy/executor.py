@@ -38,6 +38,7 @@ import numpy as np
 
 from radar_mjx.policy import checkpoint, geometry as geo, model
 from radar_mjx.policy.config import IPConfig
+from radar_mjx.policy.rows import update_rows
 
 DEFAULT_WEIGHTS = Path(__file__).parent / "assets" / "ip_s.npz"
 
@@ -111,27 +112,10 @@ def recache_rows(params: dict, ctx: dict, begin: jax.Array, cache: dict, cfg: IP
     ctx: world-frame contexts with a world axis (points [W, N, L, P, 3], valid, poses, grips,
     mask); begin [W] bool; cache: the current caches (`context_cache` vmapped, [W, ...]).
     Returns caches where rows with begin are `context_cache(params, ctx[w])` and the others are
-    `cache[w]` bit for bit. Work is proportional to the number of beginning worlds: a
-    `lax.while_loop` encodes them `rows` at a time (gathered by index, scattered back), so a tick
-    where 3 of 4096 worlds begin encodes 8 contexts, not 4096, and a tick where none does
+    `cache[w]` bit for bit; `rows` contexts are encoded at a time (policy.rows.update_rows), so a
+    tick where 3 of 4096 worlds begin encodes 8 contexts, not 4096, and a tick where none does
     encodes nothing. Pure and jittable (inside the factory tick)."""
-    W = begin.shape[0]
-    order = jnp.argsort(~begin, stable=True)          # beginning worlds first, in world order
-    n = jnp.sum(begin)
-
-    def body(carry):
-        i, cache = carry
-        slot = i * rows + jnp.arange(rows)
-        live = slot < n
-        idx = order[jnp.clip(slot, 0, W - 1)]
-        sub = jax.tree.map(lambda x: x[idx], ctx)
-        new = jax.vmap(lambda c: context_cache(params, c, cfg))(sub)
-        # Slots past n are dropped (index W is out of range), so no world is written twice.
-        dst = jnp.where(live, idx, W)
-        return i + 1, jax.tree.map(lambda a, b: a.at[dst].set(b.astype(a.dtype), mode="drop"), cache, new)
-
-    _, out = jax.lax.while_loop(lambda c: c[0] * rows < n, body, (jnp.asarray(0), cache))
-    return out
+    return update_rows(lambda c: context_cache(params, c, cfg), begin, (ctx,), cache, rows=rows)
 
 
 def cast_params(params: dict, compute_dtype: str) -> dict:

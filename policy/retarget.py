@@ -49,6 +49,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from radar_mjx.envs.math import min_jerk, so3_exp, so3_log
+from radar_mjx.policy.rows import update_rows
 
 REF_OBJ, REF_DEST, REF_PAIR = 0, 1, 2
 YAW_COARSE = 36          # 10 deg grid, on COARSE_POINTS of each cloud
@@ -402,31 +403,27 @@ def _world_act(st: RetargetState, ee, cur_obj, cur_obj_ok, cur_dest, cur_dest_ok
     return st, Ts, g, done
 
 
-def batched_begin(mask, state, demo, ee, co, co_ok, cd, cd_ok, adapt: Adapt | None = None):
-    """Begin the worlds in `mask` [W] (others keep `state`); registers clouds only if any begins.
+def batched_begin(mask, state, demo, ee, co, co_ok, cd, cd_ok, adapt: Adapt | None = None, rows: int | None = None):
+    """Begin the worlds in `mask` [W] (others keep `state` bit for bit): the cloud registration runs
+    for those worlds only, `rows` at a time (policy.rows.update_rows; none when no world begins).
     adapt: per-world cross-shape settings (None: none; the compiled graph is then the plain one)."""
-    def go(_):
-        if adapt is None:
-            new = jax.vmap(_world_begin)(demo, ee, co, co_ok, cd, cd_ok)
-        else:
-            new = jax.vmap(_world_begin)(demo, ee, co, co_ok, cd, cd_ok, adapt)
-        return jax.tree.map(lambda a, b: jnp.where(mask.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), new, state)
-    return jax.lax.cond(jnp.any(mask), go, lambda _: state, None)
+    if adapt is None:
+        return update_rows(_world_begin, mask, (demo, ee, co, co_ok, cd, cd_ok), state, rows=rows)
+    return update_rows(_world_begin, mask, (demo, ee, co, co_ok, cd, cd_ok, adapt), state, rows=rows)
 
 
-def batched_act(state, ee, co, co_ok, cd, cd_ok, horizon: int, dt: float, adapt: Adapt | None = None):
-    """act() for all worlds; the cloud registrations run only if some world re-estimates now.
-    adapt: per-world cross-shape settings (None: none; the compiled graph is then the plain one)."""
+def batched_act(state, ee, co, co_ok, cd, cd_ok, horizon: int, dt: float, adapt: Adapt | None = None,
+                rows: int | None = None):
+    """act() for all worlds; the cloud registrations run only for the worlds that re-estimate now,
+    `rows` at a time (policy.rows.update_rows). adapt: per-world cross-shape settings (None: none;
+    the compiled graph is then the plain one)."""
     need, k = jax.vmap(lambda s: _world_need(s, dt))(state)
     L = state.demo.t.shape[1]
     ref_next = jnp.take_along_axis(state.demo.ref, jnp.minimum(k + 1, L - 1)[:, None], 1)[:, 0]
     w = need.shape[0]
-    if adapt is None:
-        est = lambda _: jax.vmap(_estimate)(state.demo, k, ref_next, co, co_ok, cd, cd_ok, state.T_ref)  # noqa: E731
-    else:
-        est = lambda _: jax.vmap(_estimate)(state.demo, k, ref_next, co, co_ok, cd, cd_ok, state.T_ref,  # noqa: E731
-                                            adapt)
-    T_new = jax.lax.cond(jnp.any(need), est, lambda _: jnp.tile(jnp.eye(4), (w, 3, 1, 1)), None)
+    args = (state.demo, k, ref_next, co, co_ok, cd, cd_ok, state.T_ref) + (() if adapt is None else (adapt,))
+    # Rows that do not re-estimate keep the identity: _world_act reads T_new only where `need`.
+    T_new = update_rows(_estimate, need, args, jnp.tile(jnp.eye(4), (w, 3, 1, 1)), rows=rows)
     return jax.vmap(lambda s, e, a, b, c, d, t: _world_act(s, e, a, b, c, d, horizon, dt, t))(
         state, ee, co, co_ok, cd, cd_ok, T_new)
 

@@ -291,6 +291,7 @@ class TaskGroup:
                    "points": full.points.astype(jnp.float16), "ids": full.object_id.astype(jnp.int16)}
             return c, sim, jax.tree.map(np.asarray, rec)
         c, tg, gr, run, full = self._chunk_begin(c, key, params)
+        tg, gr = np.asarray(tg), np.asarray(gr)    # sliced per step on the host: a device slice is a dispatch
         sds, ctrls = [], []
         for j in range(H):
             c, ctrl = self._control(c, tg[:, j], gr[:, j], run)
@@ -300,7 +301,7 @@ class TaskGroup:
             c = self._post(c, jnp.asarray(sd))
             sds.append(sd.copy())
             ctrls.append(ctrl_np)
-        rec = {"sd": np.stack(sds), "ctrl": np.stack(ctrls), "target": np.moveaxis(np.asarray(tg), 1, 0),
-               "grip": np.moveaxis(np.asarray(gr), 1, 0), "points": np.asarray(full.points, np.float16),
+        rec = {"sd": np.stack(sds), "ctrl": np.stack(ctrls), "target": np.moveaxis(tg, 1, 0),
+               "grip": np.moveaxis(gr, 1, 0), "points": np.asarray(full.points, np.float16),
                "ids": np.asarray(full.object_id, np.int16)}
         return c, sim, rec

@@ -30,6 +30,34 @@ from .episode.model import DEFAULT_ENCODING, MCAP_ENCODINGS
 # build(index) -> (episode, manifest row without the file fields); run in an encoder thread.
 Build = Callable[[int], tuple[Episode, dict]]
 
+IN_FLIGHT_BYTES = 1 << 30   # episodes queued between add and commit hold at most this much (and at least one)
+
+
+class _ByteBudget:
+    """A counting semaphore over bytes: acquire(n) waits while others hold more than limit - n."""
+
+    def __init__(self, limit: int):
+        self.limit = int(limit)
+        self.used = 0
+        self.count = 0
+        self.cond = threading.Condition()
+
+    def acquire(self, n: int) -> float:
+        """Take n bytes (always granted when nothing is held); returns the seconds waited."""
+        t0 = time.perf_counter()
+        with self.cond:
+            while self.count and self.used + n > self.limit:
+                self.cond.wait()
+            self.used += n
+            self.count += 1
+        return time.perf_counter() - t0
+
+    def release(self, n: int) -> None:
+        with self.cond:
+            self.used -= n
+            self.count -= 1
+            self.cond.notify_all()
+
 
 class RunWriter:
     """Writes a run's episodes in the background; manifest order is episode-index order.
@@ -51,7 +79,8 @@ class RunWriter:
     """
 
     def __init__(self, run_dir: str, start_index: int = 0, committed: dict[int, dict] | None = None,
-                 dropped: set[int] | None = None, processes: int = 0, encoding: str = DEFAULT_ENCODING):
+                 dropped: set[int] | None = None, processes: int = 0, encoding: str = DEFAULT_ENCODING,
+                 in_flight_bytes: int = IN_FLIGHT_BYTES):
         if encoding not in MCAP_ENCODINGS:
             raise ValueError(f"unknown MCAP encoding {encoding!r}; known: {', '.join(MCAP_ENCODINGS)}")
         self.run_dir = run_dir
@@ -69,13 +98,15 @@ class RunWriter:
             self.procs = concurrent.futures.ProcessPoolExecutor(
                 max_workers=processes, mp_context=multiprocessing.get_context("spawn"), initializer=encoder.init_worker)
         self.lock = threading.Lock()
-        # Backpressure: at most this many episodes between add and commit (each holds its arrays).
-        self.in_flight = threading.BoundedSemaphore(4 * max(1, processes) + 16)
+        # Backpressure by bytes, not count: lockstep worlds finish in bursts (64 worlds, 128 episodes
+        # in one tick), and a count bound made the loop wait out each burst while the encoders then idled.
+        self.in_flight = _ByteBudget(in_flight_bytes)
         self.next_index = start_index
         self.futures: list[concurrent.futures.Future] = []
         self.bytes = 0
         self.write_s = 0.0
         self.encode_s = 0.0
+        self.wait_s = 0.0
         self.ledger = ledger_lib.Ledger(run_dir)
         self.committed = dict(committed or {})
         self.dropped = set(dropped or ())
@@ -86,20 +117,25 @@ class RunWriter:
 
     @classmethod
     def open(cls, run_dir: str, *, committed: dict[int, dict] | None = None, dropped: set[int] | None = None,
-             processes: int = 0, encoding: str = DEFAULT_ENCODING) -> "RunWriter":
+             processes: int = 0, encoding: str = DEFAULT_ENCODING,
+             in_flight_bytes: int = IN_FLIGHT_BYTES) -> "RunWriter":
         """A writer for `run_dir` (made if absent); `committed`/`dropped` come from `ledger.recover` on resume;
-        `encoding`: the episodes' MCAP message encoding ("protobuf" or "json")."""
-        return cls(run_dir, 0, committed=committed, dropped=dropped, processes=processes, encoding=encoding)
+        `encoding`: the episodes' MCAP message encoding ("protobuf" or "json"); `in_flight_bytes`: how
+        much the episodes queued between add and commit may hold before `add` blocks."""
+        return cls(run_dir, 0, committed=committed, dropped=dropped, processes=processes, encoding=encoding,
+                   in_flight_bytes=in_flight_bytes)
 
-    def add(self, build: Build) -> int:
-        """Queue one episode; blocks the caller while writing lags behind. Returns its episode index."""
+    def add(self, build: Build, nbytes: int = 1 << 20) -> int:
+        """Queue one episode whose arrays hold about `nbytes`; blocks the caller while the queued
+        episodes hold more than the writer's `in_flight_bytes` (the time blocked adds up in
+        `wait_s`). Returns its episode index."""
         self._require_open("add")
-        self.in_flight.acquire()
+        self.wait_s += self.in_flight.acquire(nbytes)
         with self.lock:
             idx = self.next_index
             self.next_index += 1
         enc = None if idx in self.dropped else self.encoders.submit(self._encode, build, idx)
-        self.futures.append(self.pool.submit(self._write, idx, enc))
+        self.futures.append(self.pool.submit(self._write, idx, enc, nbytes))
         return idx
 
     def discard(self, reason: str) -> None:
@@ -123,11 +159,11 @@ class RunWriter:
             self.encode_s += time.perf_counter() - t0
         return ep.num_steps, row, encoded
 
-    def _write(self, idx: int, enc):
+    def _write(self, idx: int, enc, nbytes: int):
         try:
             return self._commit(idx, enc)
         finally:
-            self.in_flight.release()
+            self.in_flight.release(nbytes)
 
     def _commit(self, idx: int, enc):
         t0 = time.perf_counter()

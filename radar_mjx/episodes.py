@@ -10,14 +10,13 @@ from __future__ import annotations
 import dataclasses
 
 import jax
-import jax.numpy as jnp
 import mujoco
 import numpy as np
 
 from radar_mjx import __version__
 from radar_mjx.datasets.episode import Episode, Replay
+from radar_mjx.datasets.rotations import quat_to_mat
 from radar_mjx.envs import scene as scene_lib, tasks as tasks_lib
-from radar_mjx.envs.math import quat_to_mat
 
 JOINT_NAMES = scene_lib.ARM_JOINTS + scene_lib.FINGER_JOINTS
 
@@ -48,7 +47,7 @@ class RobotState:
 def robot_state(info: scene_lib.SceneInfo, sd: np.ndarray, bodies: tuple[str, ...]) -> RobotState:
     """The RobotState of sensordata rows sd [T, ns] for the tracked bodies `bodies`."""
     ee = np.tile(np.eye(4), (len(sd), 1, 1))
-    ee[:, :3, :3] = np.asarray(quat_to_mat(jnp.asarray(info.sensor(sd, "tcp_quat"))))
+    ee[:, :3, :3] = quat_to_mat(np.asarray(info.sensor(sd, "tcp_quat"), np.float64))   # NumPy: no JAX dispatch in writer threads
     ee[:, :3, 3] = info.sensor(sd, "tcp_pos")
     q = np.concatenate([info.sensor(sd, f"q_{j}") for j in JOINT_NAMES], -1)
     bp, bq = info.body_poses(sd, bodies)

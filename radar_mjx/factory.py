@@ -343,7 +343,8 @@ class Factory:
                    "vqa_received": all(v["received"] for v in p.verdicts)}
             return ep, row
 
-        self.writer.add(build)
+        held = sum(a.nbytes for a in (sd, ctrl, tgt, grip, pts, ids)) + sum(x.nbytes for x in states)
+        self.writer.add(build, nbytes=held)
 
     def _summary(self, state: list[GroupState], wall: float, interrupted: bool) -> dict:
         fsms = [s.fsm for s in state]
@@ -368,7 +369,8 @@ class Factory:
             "episodes_per_s": round(self.counts["stored"] / wall, 4),
             "transitions_per_s": round(steps / wall, 1),
             "time_by_phase_s": {k: round(v, 2) for k, v in self.timing.items()} | {"writing": round(self.writer.write_s, 2),
-                                                                               "encoding": round(self.writer.encode_s, 2)},
+                                                                               "encoding": round(self.writer.encode_s, 2),
+                                                                               "writer_wait": round(self.writer.wait_s, 2)},
             "planner": self.planner.summary() if hasattr(self.planner, "summary") else {},
             "vqa_checks": self.counts["vqa_checks"], "plan_requests": self.counts["plan_requests"],
             "verdict_confusion": self.confusion,

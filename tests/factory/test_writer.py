@@ -43,3 +43,32 @@ def test_writer_processes_flag_is_checked():
     with pytest.raises(UsageError, match="--writer-processes"):
         FactoryConfig(writer_processes=-2).validate()
     assert FactoryConfig(writer_processes=3).writer_process_count == 3
+
+
+def test_add_blocks_only_while_the_queued_bytes_exceed_the_budget(run_a, tmp_path):
+    """Two episodes of 10 bytes fit a 20-byte budget; the third add waits until one is committed,
+    then every episode is written in index order."""
+    import threading
+
+    src = manifest(run_a)[:3]
+    eps = [read_episode(os.path.join(run_a, r["file"])) for r in src]
+    rows = [{k: v for k, v in r.items() if k not in FILE_FIELDS} | {"source_row": i} for i, r in enumerate(src)]
+    gate = threading.Event()
+
+    def build(idx, ep, row):
+        gate.wait(timeout=60)
+        return ep, row
+
+    w = RunWriter.open(str(tmp_path / "budget"), in_flight_bytes=20)
+    for i in range(2):
+        w.add(lambda idx, i=i: build(idx, eps[i], rows[i]), nbytes=10)
+    third = threading.Thread(target=lambda: w.add(lambda idx: build(idx, eps[2], rows[2]), nbytes=10))
+    third.start()
+    third.join(timeout=0.5)
+    assert third.is_alive(), "the third add returned while the budget was full"
+    gate.set()
+    third.join(timeout=60)
+    assert not third.is_alive()
+    w.finalize()
+    assert [r["source_row"] for r in manifest(str(tmp_path / "budget"))] == [0, 1, 2]
+    assert w.wait_s > 0 and w.in_flight.used == 0

@@ -104,14 +104,14 @@ def main(argv=None) -> int:
         unknown = [t for t in ids if t not in tasks_lib.TASKS]
         if unknown:
             ap.error(f"--tasks: unknown {unknown}")
-        gnn = executor.GNNExecutor(params=params, cfg=cfg, num_steps=args.num_steps)
+        gnn = executor.GNNPolicy(params=params, cfg=cfg, num_steps=args.num_steps)
         rows = result.setdefault("closed_loop", [])
         rev = not args.no_reverse
         fmt = lambda x: "" if x is None else f"{x:.2f}"  # noqa: E731
         print(f"{'task':<18} {'gnn fwd':>8} {'gnn rev':>8} {'ret fwd':>8} {'ret rev':>8} {'wall s':>8}", flush=True)
         for tid in ids:
             t = tasks_lib.get_task(tid)
-            r = evaluate.run_executor(t, worlds=args.rollouts, seed=args.seed, library=lib, gnn=gnn, reverse=rev)
+            r = evaluate.run_executor(t, worlds=args.rollouts, seed=args.seed, library=lib, policy=gnn, reverse=rev)
             row = {"task": tid, "gnn": r.summary()}
             if args.compare_retarget:
                 row["retarget"] = evaluate.run_executor(t, worlds=args.rollouts, seed=args.seed, library=lib,

@@ -3,7 +3,7 @@
     python benchmarks/policy_throughput.py                        # W = 1, 64, 1024, 4096 (GPU)
     python benchmarks/policy_throughput.py --worlds 1 8 --iters 3 # a CPU smoke run
 
-One "world-call" is one `GNNExecutor.act` for one world: encoder + sigma/phi on the current block,
+One "world-call" is one `GNNExecutor.act` (policy/protocol.py) for one world: encoder + sigma/phi on the current block,
 then K denoising steps (sigma on the 8 action blocks + psi), Kabsch, and 8 EE targets. The demo
 context is cached once per W by `begin` (its time is reported separately). Weights: the shipped
 file if present (or --weights), else a random init of the same size (throughput does not depend
@@ -29,23 +29,25 @@ import numpy as np
 
 from radar_mjx.policy import checkpoint, executor, model
 from radar_mjx.policy.config import IPConfig
+from radar_mjx.policy.protocol import ExecObs
 
 
 def _inputs(cfg: IPConfig, W: int, seed: int = 0):
+    """One world's context row (shared by all W worlds) and an observation of W worlds."""
     rng = np.random.default_rng(seed)
     N, L, P = cfg.n_demos, cfg.n_waypoints, cfg.n_points
     poses = np.tile(np.eye(4, dtype=np.float32), (N, L, 1, 1))
     poses[..., :3, 3] = rng.uniform([0.3, -0.2, 0.05], [0.7, 0.2, 0.35], (N, L, 3))
-    ctx = executor.DemoContext(
-        points=jnp.asarray(rng.uniform([0.4, -0.1, 0.0], [0.6, 0.1, 0.1], (N, L, P, 3)), jnp.float32),
-        object_id=jnp.ones((N, L, P), jnp.int32), poses=jnp.asarray(poses),
-        grips=jnp.asarray(np.where(rng.uniform(size=(N, L)) < 0.5, 1.0, -1.0), jnp.float32))
+    row = {"points": rng.uniform([0.4, -0.1, 0.0], [0.6, 0.1, 0.1], (N, L, P, 3)).astype(np.float32),
+           "valid": np.ones((N, L, P), bool), "poses": poses,
+           "grips": np.where(rng.uniform(size=(N, L)) < 0.5, 1.0, -1.0).astype(np.float32), "mask": np.ones(N, bool)}
     ee = np.tile(np.eye(4, dtype=np.float32), (W, 1, 1))
     ee[:, :3, 3] = rng.uniform([0.3, -0.2, 0.1], [0.7, 0.2, 0.35], (W, 3))
-    obs = executor.Observation(
-        points=jnp.asarray(rng.uniform([0.4, -0.1, 0.0], [0.6, 0.1, 0.1], (W, P, 3)), jnp.float32),
-        valid=jnp.ones((W, P), bool), ee_pose=jnp.asarray(ee), grip=jnp.ones((W,), jnp.float32))
-    return ctx, obs
+    obs = ExecObs(points=jnp.asarray(rng.uniform([0.4, -0.1, 0.0], [0.6, 0.1, 0.1], (W, P, 3)), jnp.float32),
+                  object_id=jnp.ones((W, P), jnp.int32), valid=jnp.ones((W, P), bool), ee=jnp.asarray(ee),
+                  grip=jnp.ones((W,), jnp.float32), obj_id=jnp.ones(W, jnp.int32), dest_id=jnp.full(W, 2, jnp.int32),
+                  anchor_pts=jnp.zeros((W, 128, 3)), anchor_ok=jnp.zeros((W, 128), bool))
+    return row, obs
 
 
 def _params(weights: str | None):
@@ -59,29 +61,31 @@ def _params(weights: str | None):
 
 def bench(params, cfg: IPConfig, W: int, dtype: str, iters: int, num_steps: int) -> dict:
     cfg = dataclasses.replace(cfg, compute_dtype=dtype)
-    ex = executor.GNNExecutor(params=params, cfg=cfg, num_steps=num_steps)
-    ctx, obs = _inputs(cfg, W)
+    policy = executor.GNNPolicy(params=params, cfg=cfg, num_steps=num_steps)
+    ex = executor.GNNExecutor(policy, rows=W)          # begin encodes all W contexts in one batch
+    row, obs = _inputs(cfg, W)
+    state = ex.set_context(ex.init(W), {w: row for w in range(W)})
+    begin, act = jax.jit(ex.begin), jax.jit(ex.act)
+    everyone = jnp.ones(W, bool)
     t = time.perf_counter()
-    ex.begin(ctx, W)
-    jax.block_until_ready(ex.cache)
+    jax.block_until_ready(begin(ex.params, state, everyone, obs))
     begin_first = time.perf_counter() - t
     t = time.perf_counter()
-    ex.begin(ctx, W)
-    jax.block_until_ready(ex.cache)
+    state = jax.block_until_ready(begin(ex.params, state, everyone, obs))
     begin_s = time.perf_counter() - t
     key = jax.random.PRNGKey(0)
     t = time.perf_counter()
-    jax.block_until_ready(ex.act(obs, key))
+    jax.block_until_ready(act(ex.params, state, obs, everyone, key))
     act_first = time.perf_counter() - t
     times = []
     for i in range(iters):
         k = jax.random.fold_in(key, i + 1)
         t = time.perf_counter()
-        out = ex.act(obs, k)
+        out = act(ex.params, state, obs, everyone, k)
         jax.block_until_ready(out)
         times.append(time.perf_counter() - t)
     med = statistics.median(times)
-    finite = bool(np.all(np.isfinite(np.asarray(out[0]))))
+    finite = bool(np.all(np.isfinite(np.asarray(out[1]))))
     return {"worlds": W, "dtype": dtype, "num_steps": num_steps, "act_ms": round(1e3 * med, 3),
             "world_calls_per_s": round(W / med, 1), "actions_per_s": round(W * cfg.horizon / med, 1),
             "act_compile_s": round(act_first - med, 2), "begin_ms": round(1e3 * begin_s, 3),

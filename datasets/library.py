@@ -106,6 +106,7 @@ class Library:
         self._demos = {d.id: d for d in demos}
         self.errors = errors
         self._shapes: dict[str, tuple[float, ...]] = {}
+        self._durations: dict[str, np.float32] = {}
 
     # -- loading ---------------------------------------------------------------------------
     @classmethod
@@ -163,6 +164,13 @@ class Library:
 
     def episode(self, demo_id: str) -> Episode:
         return read_episode(self.path(demo_id))
+
+    def duration_s(self, demo_id: str) -> np.float32:
+        """How long a demo takes to imitate (s): the time of its last executor waypoint
+        (`demo_waypoints`, 16 waypoints), float32 as the executors' clocks; cached."""
+        if demo_id not in self._durations:
+            self._durations[demo_id] = np.float32(demo_waypoints(self.episode(demo_id), L=16)["t"][-1])
+        return self._durations[demo_id]
 
     def retrieve(self, skill: str, obj_kind: str, dest_kind: str, k: int = 1) -> list[DemoInfo]:
         """Rank demos for a subtask: same skill first, then same object kind, then same destination kind."""

@@ -1,6 +1,6 @@
 """GNN demo context from recorded episodes (the affordance library or a run folder).
 
-Builds `executor.DemoContext` for the IP-S policy exactly as training builds it from
+Builds `executor.DemoSet` for the IP-S policy exactly as training builds it from
 pseudo-demos: L = cfg.n_waypoints waypoints picked by `waypoints.select` on the demo's EE
 trajectory (start, end, grip toggles, path-length spread), each with the segmented cloud of the
 subtask's relevant objects *at that step*: the stored cloud nearest the step (clouds are kept
@@ -231,7 +231,7 @@ def demo_arrays(ep, cfg: IPConfig, *, ids: tuple[int, ...] | None = None, seed: 
     return {"points": pts, "valid": ok, "poses": poses[idx], "grips": grips[idx]}
 
 
-def demo_context(episodes, cfg: IPConfig, *, ids: tuple[int, ...] | None = None) -> executor.DemoContext:
+def demo_context(episodes, cfg: IPConfig, *, ids: tuple[int, ...] | None = None) -> executor.DemoSet:
     """N = cfg.n_demos episodes of one skill -> a shared DemoContext (fewer demos are repeated,
     as the context mask would otherwise leave the policy's demo slots empty)."""
     if not episodes:
@@ -239,6 +239,6 @@ def demo_context(episodes, cfg: IPConfig, *, ids: tuple[int, ...] | None = None)
     eps = [episodes[i % len(episodes)] for i in range(cfg.n_demos)]
     arrs = [demo_arrays(ep, cfg, ids=ids, seed=k) for k, ep in enumerate(eps)]
     stack = {k: np.stack([a[k] for a in arrs]) for k in arrs[0]}
-    return executor.DemoContext(points=jnp.asarray(stack["points"]), object_id=None,
+    return executor.DemoSet(points=jnp.asarray(stack["points"]), object_id=None,
                                 poses=jnp.asarray(stack["poses"]), grips=jnp.asarray(stack["grips"]),
                                 mask=jnp.ones(cfg.n_demos, bool), valid=jnp.asarray(stack["valid"]))

@@ -1,36 +1,35 @@
-"""The GNN executor: the Executor contract on top of the IP-S policy, vmapped and jitted over worlds.
+"""The graph-diffusion executor: the IP-S policy behind the Executor protocol (policy/protocol.py).
 
-    ex = GNNExecutor.from_weights()                 # shipped weights (policy/assets/ip_s.npz)
-    ex.begin(demo_context, worlds=W)                # per episode: caches the demo encodings
-    targets, grip, done = ex.act(obs, key)          # every H control steps
+    policy = GNNPolicy.from_weights()                # shipped weights (policy/assets/ip_s.npz) + sampler settings
+    ex = GNNExecutor(policy)                         # or protocol.make("gnn", policy=policy)
+    state = ex.init(W)
+    state = ex.set_context(state, {w: ex.context(library, demo_ids, task, subtask), ...})
+    state = ex.begin(ex.params, state, mask, obs)    # re-encodes the contexts of the worlds in mask only
+    state, targets, grip, done = ex.act(ex.params, state, obs, running, key)
 
-Inputs (world frame, metres; grips +1 = open, -1 = closed):
-  DemoContext: points [N, L, P, 3] (or [W, N, L, P, 3] per world), object_id [.., N, L, P] int
-               (0 = masked out / padding; pass `valid` instead if you have it), poses [.., N, L, 4, 4]
-               world EE (tcp) poses, grips [.., N, L], mask [.., N] bool (optional, default all).
-               L waypoints per demo, chosen with `waypoints.select` as in training.
-  Observation: points [W, P, 3] masked to the relevant objects, valid [W, P] bool, ee_pose
-               [W, 4, 4], grip [W].
+A subtask's context is cfg.n_demos library demos of its skill (policy/context.py, exactly as
+training builds them): points [N, L, P, 3] world frame, valid [N, L, P], poses [N, L, 4, 4] world
+EE (tcp) poses, grips [N, L] (+1 open, -1 closed, continuous), mask [N]. The observation's cloud
+(masked to the relevant objects, the object's start cloud added where the destination is its
+initial place) goes to the EE frame (`geometry.to_frame`, the same call as the pseudo-demo
+generator); the frozen encoder and sigma/phi run once on the current block, and the K denoising
+steps (a `lax.scan`) rerun only sigma on the T action blocks and psi.
+
 Outputs: EE targets [W, H, 4, 4] (world; T_WE @ T_EA[j], each <= 1 cm / 3 deg from the previous),
-  gripper [W, H] in [-1, +1] (continuous: -0.6 is the hook grip; `context.grip_cmd` -> command), done [W] bool: the policy predicts staying still (every target
-  within `done_trans_m` / `done_rot_deg` of the current pose, grip unchanged), which is what the
-  final-pose padding of the training targets teaches at the end of a demo.
+gripper commands [W, H] in [0, 1] (`context.grip_cmd` of the policy's continuous grip), done [W]:
+the policy predicts staying still (every target within `done_trans_m` / `done_rot_deg` of the
+current pose, grip unchanged), which is what the final-pose padding of the training targets
+teaches at the end of a demo.
 
-Per call, for each world: the current cloud goes to the EE frame (`geometry.to_frame`, the same
-call as the pseudo-demo generator), the frozen encoder and sigma/phi run once on the current block,
-and the K denoising steps (a `lax.scan`) rerun only sigma on the T action blocks and psi.
-
-For use inside a jitted control loop, the pure functions `context_cache(params, ctx, cfg)` and
-`act_world(params, cache, obs, key, cfg, ...)` are one-world versions; vmap them over worlds.
-`recache_rows(params, ctx, begin, cache, cfg)` re-encodes only the worlds that begin (the
-factory tick's context cache).
+The pure one-world functions `context_cache(params, ctx, cfg)` and `act_world(params, cache, obs,
+key, cfg, ...)` are what the executor vmaps; `recache_rows` re-encodes only the worlds that begin.
 """
 
 from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -38,13 +37,14 @@ import numpy as np
 
 from radar_mjx.policy import checkpoint, geometry as geo, model
 from radar_mjx.policy.config import IPConfig
-from radar_mjx.policy.rows import update_rows
+from radar_mjx.policy.rows import set_rows, update_rows
 
 DEFAULT_WEIGHTS = Path(__file__).parent / "assets" / "ip_s.npz"
 
 
-class DemoContext(NamedTuple):
-    """Demo waypoints of one subtask (see the module docstring for shapes)."""
+class DemoSet(NamedTuple):
+    """The N demos of one subtask (see the module docstring for shapes; object_id [.., N, L, P] int,
+    0 = masked out, may stand in for valid)."""
 
     points: jax.Array
     object_id: jax.Array | None
@@ -54,31 +54,15 @@ class DemoContext(NamedTuple):
     valid: jax.Array | None = None
 
 
-class Observation(NamedTuple):
-    """Current observation of W worlds: points [W, P, 3], valid [W, P], ee_pose [W, 4, 4], grip [W]."""
-
-    points: jax.Array
-    valid: jax.Array
-    ee_pose: jax.Array
-    grip: jax.Array
-
-
 def _ctx_dict(ctx) -> dict:
     if isinstance(ctx, dict):
-        ctx = DemoContext(points=ctx["points"], object_id=ctx.get("object_id"), poses=ctx["poses"],
-                          grips=ctx["grips"], mask=ctx.get("mask"), valid=ctx.get("valid"))
+        ctx = DemoSet(points=ctx["points"], object_id=ctx.get("object_id"), poses=ctx["poses"],
+                      grips=ctx["grips"], mask=ctx.get("mask"), valid=ctx.get("valid"))
     valid = ctx.valid if ctx.valid is not None else (jnp.asarray(ctx.object_id) > 0)
     mask = ctx.mask if ctx.mask is not None else jnp.ones(jnp.shape(ctx.grips)[:-1], bool)
     return {"points": jnp.asarray(ctx.points, jnp.float32), "valid": jnp.asarray(valid, bool),
             "poses": jnp.asarray(ctx.poses, jnp.float32), "grips": jnp.asarray(ctx.grips, jnp.float32),
             "mask": jnp.asarray(mask, bool)}
-
-
-def _obs_dict(obs) -> dict:
-    if isinstance(obs, dict):
-        obs = Observation(obs["points"], obs["valid"], obs["ee_pose"], obs["grip"])
-    return {"points": jnp.asarray(obs.points, jnp.float32), "valid": jnp.asarray(obs.valid, bool),
-            "ee_pose": jnp.asarray(obs.ee_pose, jnp.float32), "grip": jnp.asarray(obs.grip, jnp.float32)}
 
 
 def context_cache(params: dict, ctx: dict, cfg: IPConfig) -> dict:
@@ -126,8 +110,8 @@ def cast_params(params: dict, compute_dtype: str) -> dict:
 
 
 @dataclasses.dataclass
-class GNNExecutor:
-    """Graph-diffusion executor for W worlds (Executor contract: `begin`, `act`)."""
+class GNNPolicy:
+    """The IP-S policy for inference: weights (cast to cfg.compute_dtype), config and sampler settings."""
 
     params: dict
     cfg: IPConfig
@@ -140,18 +124,9 @@ class GNNExecutor:
 
     def __post_init__(self):
         self.params = cast_params(self.params, self.cfg.compute_dtype)
-        cfg = self.cfg
-        kw = dict(num_steps=self.num_steps, mode=self.mode, spacing=self.spacing, horizon=self.horizon,
-                  done_trans_m=self.done_trans_m, done_rot_deg=self.done_rot_deg)
-        self._begin = jax.jit(jax.vmap(lambda p, c: context_cache(p, c, cfg), in_axes=(None, 0)))
-        self._act = jax.jit(jax.vmap(lambda p, c, o, k: act_world(p, c, o, k, cfg, **kw), in_axes=(None, 0, 0, 0)))
-        self._merge = jax.jit(lambda m, new, old: jax.tree.map(
-            lambda a, b: jnp.where(m.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), new, old))
-        self.cache = None
-        self.worlds = 0
 
     @classmethod
-    def from_weights(cls, path: str | Path | None = None, *, compute_dtype: str = "float32", **kw) -> "GNNExecutor":
+    def from_weights(cls, path: str | Path | None = None, *, compute_dtype: str = "float32", **kw) -> "GNNPolicy":
         """Load shipped weights (default policy/assets/ip_s.npz)."""
         path = Path(path) if path else DEFAULT_WEIGHTS
         if not path.exists():
@@ -161,39 +136,86 @@ class GNNExecutor:
         cfg = checkpoint.config_from_dict(IPConfig, {**cfg_d, "compute_dtype": compute_dtype})
         return cls(params=params, cfg=cfg, **kw)
 
-    def begin(self, demo_context, worlds) -> None:
-        """Cache the demo encodings. worlds: int W (every world gets this context), or a bool mask [W]
-        or an array of world indices (only those worlds' caches are replaced; needs a previous
-        `begin`). The context may carry a leading world axis [W, ...] or be shared by all worlds."""
-        ctx = _ctx_dict(demo_context)
-        if isinstance(worlds, (int, np.integer)):
-            W, mask = int(worlds), None
-        else:
-            if self.cache is None:
-                raise ValueError("begin(ctx, mask) replaces some worlds' caches; call begin(ctx, W) first")
-            sel = np.asarray(worlds)
-            if sel.dtype != bool:  # world indices
-                m = np.zeros(self.worlds, bool)
-                m[sel.astype(np.int64)] = True
-                sel = m
-            mask = jnp.asarray(sel, bool)
-            W = int(mask.shape[0])
-            if self.worlds != W:
-                raise ValueError(f"mask has {W} worlds, the cached context {self.worlds}")
-        if ctx["points"].ndim == 4:  # shared context: add the world axis
-            ctx = jax.tree.map(lambda x: jnp.broadcast_to(x, (W,) + x.shape), ctx)
-        elif ctx["points"].shape[0] != W:
-            raise ValueError(f"context has {ctx['points'].shape[0]} worlds, expected {W}")
-        cache = self._begin(self.params, ctx)
-        self.cache = cache if mask is None else self._merge(mask, cache, self.cache)
-        self.worlds = W
+    def act_world(self, params: dict, cache: dict, obs: dict, key: jax.Array):
+        """`act_world` with this policy's config and sampler settings."""
+        return act_world(params, cache, obs, key, self.cfg, num_steps=self.num_steps, mode=self.mode,
+                         spacing=self.spacing, horizon=self.horizon, done_trans_m=self.done_trans_m,
+                         done_rot_deg=self.done_rot_deg)
 
-    def act(self, obs, key: jax.Array):
-        """(EE targets [W, H, 4, 4], gripper [W, H], done [W]) for W worlds; one key for the call."""
-        if self.cache is None:
-            raise RuntimeError("act() before begin(): no demo context cached")
-        o = _obs_dict(obs)
-        W = o["points"].shape[0]
-        if W != self.worlds:
-            raise ValueError(f"observation has {W} worlds, the cached context {self.worlds}")
-        return self._act(self.params, self.cache, o, jax.random.split(key, W))
+
+@dataclasses.dataclass(frozen=True)
+class GnnRun:
+    """Per-world state of the graph-diffusion executor, W worlds: ctx {points [W, N, L, P, 3], valid
+    [W, N, L, P], poses [W, N, L, 4, 4], grips [W, N, L], mask [W, N]} (the contexts set last, world
+    frame), cache (their encodings, `context_cache` per world), grip [W] (the gripper as the policy
+    last commanded it: +1 open, -1 closed, continuous)."""
+
+    ctx: dict
+    cache: Any
+    grip: jax.Array
+
+
+jax.tree_util.register_dataclass(GnnRun, data_fields=["ctx", "cache", "grip"], meta_fields=[])
+
+
+class GNNExecutor:
+    """Graph-diffusion executor for W worlds (Executor protocol; see the module docstring)."""
+
+    name = "gnn"
+
+    def __init__(self, policy: GNNPolicy, *, rows: int = 16):
+        self.policy = policy
+        self.cfg = policy.cfg
+        self.params = policy.params
+        self.horizon = policy.horizon or policy.cfg.horizon
+        self.rows = rows
+        self._rows: dict[tuple, dict] = {}
+        self._encode = jax.jit(lambda p, cx: jax.vmap(lambda x: context_cache(p, x, policy.cfg))(cx))
+
+    def init(self, num_worlds: int) -> GnnRun:
+        g, w = self.cfg, num_worlds
+        N, L, P = g.n_demos, g.n_waypoints, g.n_points
+        ctx = {"points": jnp.zeros((w, N, L, P, 3)), "valid": jnp.zeros((w, N, L, P), bool),
+               "poses": jnp.tile(jnp.eye(4), (w, N, L, 1, 1)), "grips": jnp.ones((w, N, L)),
+               "mask": jnp.ones((w, N), bool)}
+        return GnnRun(ctx=ctx, cache=self._encode(self.params, ctx), grip=jnp.ones(w))
+
+    def context(self, library, demo_ids, task, subtask, *, mask: bool = True) -> dict:
+        """One world's context: the first cfg.n_demos of `demo_ids` (numpy, cached per ids).
+        mask=False (the masking ablation): the demos' clouds keep every object."""
+        from radar_mjx.policy import context as gnn_context   # context.py builds DemoSets from this module
+
+        ids = tuple(dict.fromkeys(demo_ids[:self.cfg.n_demos]))
+        key = (ids, mask, len(task.objects))
+        if key not in self._rows:
+            ctx = gnn_context.demo_context([library.episode(i) for i in ids], self.cfg,
+                                           ids=None if mask else tuple(range(1, len(task.objects) + 1)))
+            d = _ctx_dict(ctx)
+            self._rows[key] = {k: np.asarray(v) for k, v in d.items()}
+        return self._rows[key]
+
+    def duration_s(self, row: dict) -> float | None:
+        """The context's demo duration is not kept (waypoints only): None."""
+        return None
+
+    def set_context(self, state: GnnRun, rows: dict[int, dict]) -> GnnRun:
+        return dataclasses.replace(state, ctx=set_rows(state.ctx, rows))
+
+    def begin(self, params, state: GnnRun, mask: jax.Array, obs) -> GnnRun:
+        from radar_mjx.policy import context as gnn_context
+
+        cache = recache_rows(params, state.ctx, mask, state.cache, self.cfg, rows=self.rows)
+        grip = jnp.where(mask, gnn_context.grip_pm(jnp.asarray(obs.grip)), state.grip)   # hook grip kept
+        return dataclasses.replace(state, cache=cache, grip=grip)
+
+    def act(self, params, state: GnnRun, obs, running: jax.Array, key: jax.Array):
+        from radar_mjx.policy import context as gnn_context
+
+        W = obs.points.shape[0]
+        pts, ok = gnn_context.fit_points(obs.points, obs.valid & (obs.object_id != 0), self.cfg.n_points)
+        pts, ok = gnn_context.add_anchor(pts, ok, obs.anchor_pts, obs.anchor_ok, obs.dest_id == 0)
+        o = {"points": pts, "valid": ok, "ee_pose": obs.ee, "grip": state.grip}
+        targets, g, done = jax.vmap(lambda c, ob, k: self.policy.act_world(params, c, ob, k))(
+            state.cache, o, jax.random.split(key, W))
+        grip = jnp.where(running, g[:, -1], state.grip)
+        return dataclasses.replace(state, grip=grip), targets, gnn_context.grip_cmd(g), done

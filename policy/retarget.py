@@ -35,14 +35,13 @@ shapes says nothing reliable about yaw or height, so the transforms come from th
 Without an Adapt, or with both flags off, every transform is the plain registration above.
 
 Everything is batched over worlds with fixed shapes and jit-compiled; frames are world,
-metres, quaternions (w,x,y,z). Executor contract: `begin(...) -> state`,
-`act(state, obs, key) -> (state, targets [W,H,4,4], grip [W,H], done [W])`.
+metres, quaternions (w,x,y,z). `batched_begin` / `batched_act` are the batched entry points; the
+Executor protocol (policy/protocol.py) around them is policy/retarget_executor.py.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import functools
 
 import jax
 import jax.numpy as jnp
@@ -426,44 +425,6 @@ def batched_act(state, ee, co, co_ok, cd, cd_ok, horizon: int, dt: float, adapt:
     T_new = update_rows(_estimate, need, args, jnp.tile(jnp.eye(4), (w, 3, 1, 1)), rows=rows)
     return jax.vmap(lambda s, e, a, b, c, d, t: _world_act(s, e, a, b, c, d, horizon, dt, t))(
         state, ee, co, co_ok, cd, cd_ok, T_new)
-
-
-class RetargetExecutor:
-    """Batched, jit-compiled demo retargeting (see module docstring).
-
-    begin(demo, ee [W,4,4], cloud, obj_id [W], dest_id [W], anchor=None) -> state
-    act(state, ee, cloud, obj_id, dest_id, anchor=None) -> (state, targets [W,H,4,4], grip [W,H], done [W])
-
-    `cloud` = (points [W,P,3], ids [W,P], valid [W,P]) masked to the plan's relevant objects.
-    `anchor` = (points [W,Pa,3], ok [W,Pa]) replaces the destination cloud where `dest_id`
-    is 0 (back-to-initial steps: the object's cloud at the start of the forward plan).
-    """
-
-    def __init__(self, horizon: int = 8, ctrl_dt: float = 0.02, points_per_object: int = 128):
-        self.horizon = horizon
-        self.dt = ctrl_dt
-        self.n = points_per_object
-        self._begin = jax.jit(jax.vmap(_world_begin))
-        self._act = jax.jit(functools.partial(batched_act, horizon=horizon, dt=ctrl_dt))
-
-    def _clouds(self, cloud, obj_id, dest_id, anchor):
-        pts, ids, valid = cloud
-        sel = jax.vmap(lambda p, i, v, o: _select_cloud(p, i, v, o, self.n))
-        co, co_ok = sel(pts, ids, valid, obj_id)
-        cd, cd_ok = sel(pts, ids, valid, dest_id)
-        if anchor is not None:
-            ap, aok = anchor
-            ap, aok = ap[:, :self.n], aok[:, :self.n]
-            use = (dest_id == 0)[:, None]
-            cd = jnp.where(use[..., None], ap, cd)
-            cd_ok = jnp.where(use, aok, cd_ok)
-        return co, co_ok, cd, cd_ok
-
-    def begin(self, demo: DemoContext, ee, cloud, obj_id, dest_id, anchor=None) -> RetargetState:
-        return self._begin(demo, jnp.asarray(ee), *self._clouds(cloud, obj_id, dest_id, anchor))
-
-    def act(self, state: RetargetState, ee, cloud, obj_id, dest_id, anchor=None):
-        return self._act(state, jnp.asarray(ee), *self._clouds(cloud, obj_id, dest_id, anchor))
 
 
 def demo_refs(skill: str, grip: np.ndarray, tcp: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -14,6 +14,7 @@ from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 
 def default_rows(num_worlds: int) -> int:
@@ -46,3 +47,21 @@ def update_rows(fn: Callable[..., Any], mask: jax.Array, inputs: tuple, current:
 
     _, out = jax.lax.while_loop(lambda c: c[0] * rows < n, body, (jnp.asarray(0), current))
     return out
+
+
+def set_rows(tree: Any, rows: dict[int, Any]) -> Any:
+    """tree (a pytree of [W, ...] leaves) with row w replaced by rows[w] (one world's pytree of the
+    same structure, numpy or JAX leaves) for every w in rows, updated on the device.
+
+    Only the new rows travel: the per-world demo context is ~50 KB a world (200 MB at 4,096
+    worlds), too much to copy to the host and back whenever a few worlds begin a subtask. The
+    row count is padded to a power of two (repeating the first row) so that a run compiles at most
+    log2(W) scatter shapes."""
+    idx = np.fromiter(rows, dtype=np.int32, count=len(rows))
+    n = 1 << (len(idx) - 1).bit_length()
+    pad = np.concatenate([idx, np.full(n - len(idx), idx[0], np.int32)])
+    leaves, treedef = jax.tree.flatten(tree)
+    per_row = [jax.tree.leaves(rows[int(w)]) for w in pad]
+    out = [a.at[jnp.asarray(pad)].set(jnp.asarray(np.stack([np.asarray(r[i]) for r in per_row]).astype(a.dtype)))
+           for i, a in enumerate(leaves)]
+    return jax.tree.unflatten(treedef, out)

@@ -3,7 +3,7 @@
 `Carry` is the pytree the jitted tick takes and returns (a registered dataclass: array fields
 are children, so it jits, vmaps and shards like a dict did); `GroupState` is the host's view of
 one group between ticks (the carry, the physics, the FSM, the chunk records and the recordings
-in progress). `set_rows` and `scatter_fields` update a few worlds' rows of a carry leaf on the
+in progress). `scatter_fields` updates a few worlds' rows of carry leaves on the
 device, so host routing never copies a whole carry leaf to the host and back.
 """
 
@@ -18,20 +18,17 @@ import numpy as np
 
 from radar_mjx.envs.predicates import Readout
 from radar_mjx.fsm import FsmState
-from radar_mjx.policy.retarget import Adapt, DemoContext, RetargetState
-
-L = 16                     # demo waypoints
-PD = 128                   # demo/anchor points per object
+from radar_mjx.policy.retarget_executor import PD  # noqa: F401  (demo/anchor points per object)
 
 
 @dataclasses.dataclass(frozen=True)
 class Carry:
-    """Per-world device state of one task group, W worlds (K objects, ns sensors, L = 16, PD = 128).
+    """Per-world device state of one task group, W worlds (K objects, ns sensors, PD = 128).
 
     Physics read-out and executor:
-      sd [W, ns] sensordata after the last control step; ex: RetargetState (the retargeting
-      executor's per-world state); demo: DemoContext [W, L, ...] (the retrieved demo's waypoints
-      and object clouds); q_cmd [W, 7] rad, grip [W] (1 = open): the commands now.
+      sd [W, ns] sensordata after the last control step; ex: the executor's per-world state
+      (policy/protocol.py: retarget_executor.RetargetRun or executor.GnnRun, [W, ...] leaves);
+      q_cmd [W, 7] rad, grip [W] (1 = open): the commands now.
     Subtask progress ([W] unless noted):
       active (bool): the executor runs a subtask; begin (bool): it begins at the next chunk;
       exec_done (bool): the executor said done; ended (bool): the subtask ended (settled or
@@ -44,16 +41,10 @@ class Carry:
       obj_id, dest_id [W] int32 (1-based object ids, dest 0 = back to initial); relevant [W, K]
       int32 ids of the cloud mask (0 = unused); anchor_pts [W, PD, 3] m, anchor_ok [W, PD] bool:
       the object's cloud at plan start (back-to-initial goals); init_ro: Readout [W, ...] at plan start.
-    Graph-diffusion executor only (None with retargeting):
-      gctx: context arrays {points [W, N, Lg, P, 3], valid, poses [W, N, Lg, 4, 4], grips, mask [W, N]};
-      gcache: its per-world encodings; ggrip [W]: the gripper as the policy last commanded it (+1/-1).
-    Scene-file groups only (None otherwise): adapt: retarget.Adapt [W] cross-shape settings of the
-      subtask's demo (a demo recorded on an object of another shape).
     """
 
     sd: jax.Array
-    ex: RetargetState
-    demo: DemoContext
+    ex: Any
     q_cmd: jax.Array
     grip: jax.Array
     active: jax.Array
@@ -74,10 +65,6 @@ class Carry:
     anchor_pts: jax.Array
     anchor_ok: jax.Array
     init_ro: Readout
-    gctx: dict | None = None
-    gcache: Any = None
-    ggrip: jax.Array | None = None
-    adapt: Adapt | None = None
 
     def replace(self, **changes) -> "Carry":
         return dataclasses.replace(self, **changes)
@@ -190,20 +177,6 @@ def where_worlds(mask: jax.Array, new, old):
     return jax.tree.map(lambda a, b: jnp.where(mask.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), new, old)
 
 
-def set_rows(a: jax.Array, rows: dict, key: str) -> jax.Array:
-    """a [W, ...] with row w replaced by rows[w][key] for every w in rows, updated on the device.
-
-    Only the new rows travel: the per-world demo context is ~50 KB a world (200 MB at 4,096
-    worlds), too much to copy to the host and back whenever a few worlds begin a subtask. The
-    row count is padded to a power of two (repeating the first row) so that a run compiles at most
-    log2(W) scatter shapes."""
-    idx = np.fromiter(rows, dtype=np.int32, count=len(rows))
-    n = 1 << (len(idx) - 1).bit_length()
-    pad = np.concatenate([idx, np.full(n - len(idx), idx[0], np.int32)])
-    vals = np.stack([np.asarray(rows[int(w)][key]) for w in pad]).astype(a.dtype)
-    return a.at[jnp.asarray(pad)].set(jnp.asarray(vals))
-
-
 def _pad_rows(idx: np.ndarray) -> np.ndarray:
     """idx [n] padded to a power of two with repeats of its first entry (duplicates write the same row)."""
     n = 1 << (len(idx) - 1).bit_length()
@@ -222,7 +195,7 @@ def _scatter_fields(leaves: dict, idx: jax.Array, vals: dict) -> dict:
 def scatter_leaves(leaves: dict, idx: np.ndarray, vals: dict) -> dict:
     """{name: leaf [W, ...]} with rows idx [n] of each leaf set to vals[name] [n, ...] (cast to the
     leaf's dtype), in one jitted scatter. n is padded to a power of two with repeats of the first
-    row (as set_rows does), so a run compiles at most log2(W) shapes, not one per field and count."""
+    row (as policy.rows.set_rows does), so a run compiles at most log2(W) shapes, not one per field and count."""
     pad = _pad_rows(idx)
     padded = {k: jnp.asarray(_pad_vals(np.asarray(v, leaves[k].dtype), len(pad))) for k, v in vals.items()}
     return _scatter_fields({k: leaves[k] for k in vals}, jnp.asarray(pad), padded)

@@ -17,14 +17,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from radar_mjx.datasets.library import Library, demo_waypoints
+from radar_mjx.datasets.library import Library
 from radar_mjx.envs import engines as engines_lib
 from radar_mjx.envs import experts, ik, kinematics, observation, predicates, scene as scene_lib, spawn
 from radar_mjx.envs.math import quat_to_mat
 from radar_mjx.envs.tasks import INITIAL, Subtask, TaskSpec
-from radar_mjx.policy import context as gnn_context
-from radar_mjx.policy.executor import GNNExecutor, Observation
-from radar_mjx.policy.retarget import DemoContext, RetargetExecutor, demo_refs
+from radar_mjx.policy import protocol
+from radar_mjx.policy.executor import GNNPolicy
+from radar_mjx.policy.protocol import ExecObs
 
 NUM_POINTS = 512
 SETTLE_STEPS = int(experts.SETTLE_S / scene_lib.CTRL_DT_S)
@@ -59,25 +59,6 @@ class EvalResult:
         return out
 
 
-def demo_context(lib: Library, demo_id: str, worlds: int, L: int = 16, mask: bool = True) -> DemoContext:
-    """A library demo as a DemoContext tiled over `worlds` (mask=False: whole-scene clouds)."""
-    ep = lib.episode(demo_id)
-    wp = demo_waypoints(ep, L=L, points_per_object=128)
-    if not mask:  # whole scene as the reference cloud, for both object and destination
-        near = np.abs(ep.points_step[None, :] - wp["step"][:, None]).argmin(1)
-        pts = ep.points[near].astype(np.float32)
-        ok = ep.point_ids[near] > 0
-        sel = np.linspace(0, pts.shape[1] - 1, 128).astype(int)
-        wp["obj_pts"], wp["obj_ok"] = pts[:, sel], ok[:, sel]
-        wp["dest_pts"], wp["dest_ok"] = pts[:, sel], ok[:, sel]
-    ref, reest = demo_refs(ep.meta["subtask"]["skill"], wp["grip"], wp["T"][:, :3, 3])
-    tile = lambda a: jnp.asarray(np.broadcast_to(a, (worlds,) + a.shape))  # noqa: E731
-    return DemoContext(T=tile(wp["T"].astype(np.float32)), grip=tile(wp["grip"].astype(np.float32)),
-                       t=tile(wp["t"].astype(np.float32)), ref=tile(ref), reest=tile(reest),
-                       obj_pts=tile(wp["obj_pts"]), obj_ok=tile(wp["obj_ok"]),
-                       dest_pts=tile(wp["dest_pts"]), dest_ok=tile(wp["dest_ok"]))
-
-
 def pick_demo(lib: Library, task: TaskSpec, sub: Subtask, which: int = 0) -> str:
     o = task.object(sub.obj)
     dest_kind = "initial" if sub.dest in (INITIAL, "") and sub.skill in ("pick_place", "push") else (
@@ -96,13 +77,14 @@ def _ee(ro) -> jax.Array:
 
 def run_executor(task: TaskSpec, *, worlds: int, seed: int = 0, mask: bool = True, library: Library | None = None,
                  engine: str = "cpu", horizon: int = 8, demo_index: int = 0, reverse: bool = False,
-                 record: bool = False, gnn: GNNExecutor | None = None,
+                 record: bool = False, policy: GNNPolicy | None = None,
                  max_calls: int | None = None) -> EvalResult:
     """Run an executor on `worlds` seeded worlds of `task`: the forward plan, then (reverse=True)
     its LIFO reverse from wherever the forward left each world, back to the plan-start poses. The
-    executor is the retargeting one, or the graph-diffusion policy when `gnn` is given (its context:
-    cfg.n_demos library demos of the subtask's skill; its horizon replaces `horizon`). max_calls
-    caps the executor calls per subtask (default: the demo's duration plus slack)."""
+    executor (policy/protocol.py) is the retargeting one, or the graph-diffusion policy when
+    `policy` is given (its context: cfg.n_demos library demos of the subtask's skill; its horizon
+    replaces `horizon`). max_calls caps the executor calls per subtask (default: the retrieved
+    demo's duration plus slack)."""
     lib = library or Library.load()
     m, info, _ = scene_lib.build_scene(task.objects)
     eng = engines_lib.make_engine(engine, m, worlds)
@@ -110,9 +92,12 @@ def run_executor(task: TaskSpec, *, worlds: int, seed: int = 0, mask: bool = Tru
     spec = observation.CloudSpec.from_model(m, info.object_bodies(), samples_per_object=1024, seed=0)
     all_ids = jnp.arange(1, len(task.objects) + 1, dtype=jnp.int32)
     names = [o.name for o in task.objects]
-    ex = RetargetExecutor(horizon=horizon)
-    if gnn is not None:
-        horizon = gnn.cfg.horizon
+    if policy is not None:
+        horizon = policy.cfg.horizon
+    ex = protocol.make("gnn" if policy is not None else "retarget", horizon=horizon, policy=policy)
+    begin = jax.jit(ex.begin)
+    act = jax.jit(ex.act)
+    everyone = jnp.ones(worlds, bool)
 
     init = spawn.seeded_init(task, info, spawn.world_keys(seed, worlds))
     t0 = time.perf_counter()
@@ -137,6 +122,8 @@ def run_executor(task: TaskSpec, *, worlds: int, seed: int = 0, mask: bool = Tru
     # The objects' start clouds: anchors for back-to-initial subtasks.
     start_cloud = observe(sd, jax.random.fold_in(key, 7), all_ids)
     q_cmd = jnp.tile(jnp.asarray(scene_lib.Q_HOME), (worlds, 1))
+    grip_cmd = jnp.ones(worlds)
+    state = ex.init(worlds)
     steps_plan = task.forward + (task.reverse if reverse else ())
     n_fwd = len(task.forward)
     ok = np.zeros((worlds, len(steps_plan)), bool)
@@ -146,56 +133,43 @@ def run_executor(task: TaskSpec, *, worlds: int, seed: int = 0, mask: bool = Tru
     for si, sub in enumerate(steps_plan):
         if si == n_fwd:   # the forward is over: judge it before the reverse moves anything
             fwd = _plan_ok(task, info, task.forward, ok[:, :n_fwd], sd, init_ro, eng, sim)
-        demo_id = pick_demo(lib, task, sub, demo_index)
-        demos.append(demo_id)
-        ctx = demo_context(lib, demo_id, worlds, mask=mask)
-        if gnn is not None:   # N demos of the skill, clouds masked like the observation
-            ids = [pick_demo(lib, task, sub, demo_index + i) for i in range(gnn.cfg.n_demos)]
-            eps = [lib.episode(i) for i in dict.fromkeys(ids)]
-            gctx = gnn_context.demo_context(eps, gnn.cfg, ids=None if mask else tuple(range(1, len(names) + 1)))
-            gnn.begin(gctx, worlds)
-            grip_now = jnp.ones(worlds)
+        n_ctx = policy.cfg.n_demos if policy is not None else 1
+        ids = tuple(pick_demo(lib, task, sub, demo_index + i) for i in range(n_ctx))
+        demos.append(ids[0])
+        row = ex.context(lib, ids, task, sub, mask=mask)
+        state = ex.set_context(state, {w: row for w in range(worlds)})
         obj_id = names.index(sub.obj) + 1
         dest_id = 0 if sub.dest in (INITIAL, "") else names.index(sub.dest) + 1
         rel = jnp.array([obj_id, dest_id] + [0] * (len(names) - 2), jnp.int32)[:max(2, len(names))]
         relevant = rel if mask else all_ids
         oid = jnp.full(worlds, obj_id if mask else -1, jnp.int32)
         did = jnp.full(worlds, dest_id if mask else -1, jnp.int32)
-        anchor = None
-        if dest_id == 0:
-            sel = jax.vmap(lambda p, i, v: jax.lax.top_k((v & (i == obj_id)).astype(jnp.float32), 128)[1])(
-                start_cloud.points, start_cloud.object_id, start_cloud.valid)
-            ap = jnp.take_along_axis(start_cloud.points, sel[..., None], 1)
-            aok = jnp.take_along_axis(start_cloud.valid & (start_cloud.object_id == obj_id), sel, 1)
-            anchor = (ap, aok)
-        cloud = observe(sd, jax.random.fold_in(key, 100 + si), relevant)
-        if not mask:  # whole scene: every valid point counts as the reference
-            cloud = cloud._replace(object_id=jnp.where(cloud.valid, -1, 0))
-        ro = predicates.readout(info, sd)
-        if gnn is None:
-            state = ex.begin(ctx, _ee(ro), (cloud.points, cloud.object_id, cloud.valid), oid, did, anchor)
-        t_end = float(np.max(np.asarray(ctx.t[:, -1])))
+        # The object's start cloud: the destination of a back-to-initial subtask (used where dest_id is 0).
+        sel = jax.vmap(lambda p, i, v: jax.lax.top_k((v & (i == obj_id)).astype(jnp.float32), 128)[1])(
+            start_cloud.points, start_cloud.object_id, start_cloud.valid)
+        anchor_pts = jnp.take_along_axis(start_cloud.points, sel[..., None], 1)
+        anchor_ok = jnp.take_along_axis(start_cloud.valid & (start_cloud.object_id == obj_id), sel, 1)
+
+        def obs_of(sd, key):
+            cloud = observe(sd, key, relevant)
+            if not mask:  # whole scene: every valid point counts as the reference
+                cloud = cloud._replace(object_id=jnp.where(cloud.valid, -1, 0))
+            return ExecObs(points=cloud.points, object_id=cloud.object_id, valid=cloud.valid,
+                           ee=_ee(predicates.readout(info, sd)), grip=grip_cmd, obj_id=oid, dest_id=did,
+                           anchor_pts=anchor_pts, anchor_ok=anchor_ok)
+
+        state = begin(ex.params, state, everyone, obs_of(sd, jax.random.fold_in(key, 100 + si)))
+        t_end = float(lib.duration_s(ids[0]))
         n_calls = int(np.ceil((t_end + 2.0) / (horizon * scene_lib.CTRL_DT_S))) + 8
         if max_calls is not None:
             n_calls = min(n_calls, max_calls)
         holds = jax.jit(lambda ro, init: predicates.subtask_holds(task, info, sub, ro, init) & predicates.settled(info, ro))
         done = np.zeros(worlds, bool)
         for call in range(n_calls):
-            cloud = observe(sd, jax.random.fold_in(key, 1000 * si + call), relevant)
-            if not mask:
-                cloud = cloud._replace(object_id=jnp.where(cloud.valid, -1, 0))
-            ro = predicates.readout(info, sd)
-            if gnn is not None:
-                pts, ok_pts = gnn_context.fit_points(cloud.points, cloud.valid & (cloud.object_id != 0), gnn.cfg.n_points)
-                if anchor is not None:   # back to the initial place: the goal is the object's start cloud
-                    pts, ok_pts = gnn_context.add_anchor(pts, ok_pts, anchor[0], anchor[1], jnp.ones(worlds, bool))
-                targets, g_pm, dn = gnn.act(Observation(pts, ok_pts, _ee(ro), grip_now),
+            obs = obs_of(sd, jax.random.fold_in(key, 1000 * si + call))
+            state, targets, grips, dn = act(ex.params, state, obs, everyone,
                                             jax.random.fold_in(key, 10 ** 6 + 1000 * si + call))
-                grip_now = g_pm[:, -1]
-                grips = jnp.asarray(gnn_context.grip_cmd(g_pm))
-            else:
-                state, targets, grips, dn = ex.act(state, _ee(ro), (cloud.points, cloud.object_id, cloud.valid),
-                                                   oid, did, anchor)
+            grip_cmd = grips[:, -1]
             for j in range(horizon):
                 q_cmd, ctrl = track(q_cmd, targets[:, j], grips[:, j])
                 sim = eng.step(sim, np.asarray(ctrl), scene_lib.N_SUBSTEPS)
@@ -219,7 +193,7 @@ def run_executor(task: TaskSpec, *, worlds: int, seed: int = 0, mask: bool = Tru
         rev = _plan_ok(task, info, task.reverse, ok[:, n_fwd:], sd, init_ro, eng, sim)
     else:
         fwd, rev = _plan_ok(task, info, task.forward, ok, sd, init_ro, eng, sim), None
-    return EvalResult(task=task.id, executor="gnn" if gnn is not None else "retarget", mask=mask, seed=seed,
+    return EvalResult(task=task.id, executor=ex.name, mask=mask, seed=seed,
                       forward=fwd, subtasks=ok[:, :n_fwd], demos=demos, wall_s=time.perf_counter() - t0, trace=trace,
                       reverse=rev, reverse_subtasks=ok[:, n_fwd:] if reverse else None)
 

@@ -29,13 +29,13 @@ import jax
 import numpy as np
 
 from radar_mjx import fsm as fsm_lib
-from radar_mjx import cross_shape, routing, sharding
-from radar_mjx.carry import L, PD, GroupState
+from radar_mjx import routing, sharding
+from radar_mjx.carry import GroupState
 from radar_mjx.config import FactoryConfig
 from radar_mjx.datasets import ledger as ledger_lib
 from radar_mjx.datasets.episode import Replay
 from radar_mjx.datasets.files import write_json_atomic
-from radar_mjx.datasets.library import Library, demo_waypoints
+from radar_mjx.datasets.library import Library
 from radar_mjx.datasets.run_folder import RunWriter
 from radar_mjx.envs import engines as engines_lib
 from radar_mjx.envs import predicates, scene as scene_lib, tasks as tasks_lib
@@ -43,8 +43,7 @@ from radar_mjx.episodes import assemble_episode, objects_meta, robot_state, vers
 from radar_mjx.planner.rounds import Planner, PlannerConfig
 from radar_mjx.planner.stats import SuccessStats
 from radar_mjx.planner.worlds import vqa_checks, world_states
-from radar_mjx.policy import context as gnn_context, executor as gnn_exec
-from radar_mjx.policy.retarget import demo_refs
+from radar_mjx.policy import executor as gnn_exec
 from radar_mjx.progress import ProgressLog
 from radar_mjx.task_group import H, TaskGroup
 
@@ -66,16 +65,15 @@ class Factory:
         self.mesh = sharding.world_mesh(n_dev) if n_dev > 1 else None
         self.executor_choice = cfg.executor_choice(self.engine)
         self.executor_name = self.executor_choice.executor
-        self.gnn = gnn_exec.GNNExecutor.from_weights(cfg.gnn_weights_path()) if self.executor_name == "gnn" else None
+        self.policy = gnn_exec.GNNPolicy.from_weights(cfg.gnn_weights_path()) if self.executor_name == "gnn" else None
         if cfg.scene:   # a scene file: its fixed tasks (a group each), or one open-proposal group
             scene = cfg.load_scene()
             specs = (scene.base,) if scene.propose_steps else scene.tasks
-            self.groups = [TaskGroup(t, s, self.engine, cfg.seed, self.mesh, self.gnn, proposals=scene.proposals,
+            self.groups = [TaskGroup(t, s, self.engine, cfg.seed, self.mesh, self.policy, proposals=scene.proposals,
                                      scene_text=scene.text) for t, s in zip(specs, cfg.world_split())]
         else:
-            self.groups = [TaskGroup(tasks_lib.get_task(t), s, self.engine, cfg.seed, self.mesh, self.gnn)
+            self.groups = [TaskGroup(tasks_lib.get_task(t), s, self.engine, cfg.seed, self.mesh, self.policy)
                            for t, s in zip(ids, cfg.world_split())]
-        self._gnn_ctx_cache: dict[tuple, dict] = {}
         kw = {}
         if cfg.vlm == "scene-oracle":
             kw = dict(seed=cfg.seed, false_positive=cfg.vqa_false_positive, false_negative=cfg.vqa_false_negative)
@@ -94,8 +92,6 @@ class Factory:
                                      encoding=cfg.mcap_encoding)
         self.writer.ledger.session(pid=os.getpid(), resumed=recovery is not None, seed=cfg.seed,
                                    recovery=recovery.report() if recovery else None)
-        self._demo_cache: dict[str, dict] = {}
-        self._geo_cache: dict[str, object] = {}
         self.stop = False
         self.stop_reason = ""   # why the loop ended: episodes | duration | max_control_steps | interrupted | vlm_unreachable
         # setup: spawn, warm-up steps and their compile; drain: writing what is queued after the loop stops.
@@ -106,35 +102,6 @@ class Factory:
                        "respawn_causes": {k: 0 for k in fsm_lib.RESPAWN_CAUSES}}
         self.control_steps = 0
         self.confusion: dict[str, dict[str, dict[str, int]]] = {}   # task -> forward/reverse -> tp/fp/fn/tn
-
-    # demo contexts ---------------------------------------------------------------------------
-    def demo_arrays(self, demo_id: str) -> dict:
-        """The retargeting executor's DemoContext row of a library demo (L waypoints, PD points), cached."""
-        if demo_id not in self._demo_cache:
-            ep = self.library.episode(demo_id)
-            wp = demo_waypoints(ep, L=L, points_per_object=PD)
-            ref, reest = demo_refs(ep.meta["subtask"]["skill"], wp["grip"], wp["T"][:, :3, 3])
-            self._demo_cache[demo_id] = {
-                "T": wp["T"].astype(np.float32), "grip": wp["grip"].astype(np.float32), "t": wp["t"].astype(np.float32),
-                "ref": ref, "reest": reest, "obj_pts": wp["obj_pts"], "obj_ok": wp["obj_ok"],
-                "dest_pts": wp["dest_pts"], "dest_ok": wp["dest_ok"]}
-        return self._demo_cache[demo_id]
-
-    def demo_geometry(self, demo_id: str):
-        """What a demo's motion assumed about its objects (cross_shape.DemoGeometry), cached."""
-        if demo_id not in self._geo_cache:
-            self._geo_cache[demo_id] = cross_shape.demo_geometry(self.library.episode(demo_id),
-                                                                 self.library.path(demo_id))
-        return self._geo_cache[demo_id]
-
-    def gnn_ctx(self, demo_ids: tuple[str, ...]) -> dict:
-        """The GNN's context arrays for a subtask (its cfg.n_demos best-ranked demos), cached by ids."""
-        if demo_ids not in self._gnn_ctx_cache:
-            ctx = gnn_context.demo_context([self.library.episode(i) for i in demo_ids], self.gnn.cfg)
-            self._gnn_ctx_cache[demo_ids] = {"points": np.asarray(ctx.points), "valid": np.asarray(ctx.valid),
-                                             "poses": np.asarray(ctx.poses), "grips": np.asarray(ctx.grips),
-                                             "mask": np.asarray(ctx.mask)}
-        return self._gnn_ctx_cache[demo_ids]
 
     # run ---------------------------------------------------------------------------------------
     def run(self) -> dict:

@@ -22,20 +22,17 @@ host and back for the others.
 
 from __future__ import annotations
 
-import dataclasses
 from typing import TYPE_CHECKING
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from radar_mjx import cross_shape, fsm as fsm_lib
-from radar_mjx.carry import NO_CHUNK, PD, GroupState, Pending, scatter_fields, set_rows, where_worlds
+from radar_mjx import fsm as fsm_lib
+from radar_mjx.carry import NO_CHUNK, PD, GroupState, Pending, scatter_fields, where_worlds
 from radar_mjx.envs import predicates, scene as scene_lib, shapes
 from radar_mjx.envs.tasks import INITIAL
-from radar_mjx.policy import context as gnn_context
 from radar_mjx.planner.oracle import dest_kind
-from radar_mjx.policy.retarget import Adapt, DemoContext
 from radar_mjx.task_group import (H, HOME_LIFT_M, HOME_STEPS, HOME_TOL_RAD, SUBTASK_SLACK_S, TaskGroup,
                                   ee_pose)
 
@@ -190,7 +187,7 @@ def _begin_subtasks(fac, g, s, starts, done, phase, phase_before) -> list:
     names = [o.name for o in g.task.objects]
     rel = np.zeros((n, g.k), np.int32)
     obj_id, dest_id, goal, max_steps = (np.zeros(n, np.int64) for _ in range(4))
-    demo_rows, gnn_rows, adapt_rows, homing_rows, new_forward = {}, {}, {}, [], []
+    ex_rows, homing_rows, new_forward = {}, [], []
     for j, wi in enumerate(starts):
         plan = s.plans[wi]
         steps = plan.forward if phase[wi] == fsm_lib.B_FORWARD else plan.reverse
@@ -201,15 +198,10 @@ def _begin_subtasks(fac, g, s, starts, done, phase, phase_before) -> list:
         goal[j] = list(g.plan_steps).index(st) if st in g.plan_steps else 0
         ranked = list(step.demo_ids) or [d.id for d in fac.library.nearest(
             st.skill, dest_kind(g.task.objects, st), shapes.object_descriptor(g.task.object(st.obj)), k=8)]
-        arr = fac.demo_arrays(ranked[0])
-        demo_rows[wi] = arr
-        if g.adapt:
-            adapt_rows[wi] = cross_shape.adapt_row(g.task, st, fac.demo_geometry(ranked[0]))
-        if fac.gnn is not None:
-            gnn_rows[wi] = fac.gnn_ctx(tuple(ranked[:fac.gnn.cfg.n_demos]))
+        ex_rows[wi] = g.executor.context(fac.library, tuple(ranked), g.task, st)
         mask = list(step.mask) or [int(obj_id[j])] + ([int(dest_id[j])] if dest_id[j] else [])
         rel[j, :len(mask)] = mask
-        max_steps[j] = int((arr["t"][-1] + SUBTASK_SLACK_S) / scene_lib.CTRL_DT_S)
+        max_steps[j] = int((fac.library.duration_s(ranked[0]) + SUBTASK_SLACK_S) / scene_lib.CTRL_DT_S)
         kind = "forward" if phase[wi] == fsm_lib.B_FORWARD else "reverse"
         if int(sub[wi]) == 0:
             if kind == "forward":
@@ -242,17 +234,7 @@ def _begin_subtasks(fac, g, s, starts, done, phase, phase_before) -> list:
         for j in range(len(hs)):
             lift[j, 2, 3] += HOME_LIFT_M
         c = scatter_fields(c, starts[hs], homing=np.full(len(hs), HOME_STEPS), home_lift=lift)
-    dem = c.demo
-    c = c.replace(demo=DemoContext(**{f.name: set_rows(getattr(dem, f.name), demo_rows, f.name)
-                                      for f in dataclasses.fields(DemoContext)}))
-    if adapt_rows:
-        c = c.replace(adapt=Adapt(**{f.name: set_rows(getattr(c.adapt, f.name), adapt_rows, f.name)
-                                     for f in dataclasses.fields(Adapt)}))
-    if gnn_rows:
-        gr = jnp.asarray(list(gnn_rows))
-        now = gnn_context.grip_pm(c.grip[gr])         # the gripper as it is commanded now (hook grip kept)
-        c = c.replace(gctx={k: set_rows(v, gnn_rows, k) for k, v in c.gctx.items()},
-                      ggrip=c.ggrip.at[gr].set(now))
+    c = c.replace(ex=g.executor.set_context(c.ex, ex_rows))
     if new_forward:
         # Plan start: goals 'back to initial' refer to this state; anchors are the object clouds now.
         nfw = np.zeros(g.w, bool)

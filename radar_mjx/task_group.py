@@ -21,12 +21,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from radar_mjx import sharding
-from radar_mjx.carry import L, PD, Carry
+from radar_mjx.carry import PD, Carry
 from radar_mjx.envs import engines as engines_lib
 from radar_mjx.envs import compose, ik, kinematics, observation, predicates, scene as scene_lib, spawn, tasks as tasks_lib
 from radar_mjx.envs.math import make_pose, min_jerk, quat_to_mat
-from radar_mjx.policy import context as gnn_context, executor as gnn_exec
-from radar_mjx.policy.retarget import Adapt, DemoContext, RetargetExecutor, _world_begin, batched_act, batched_begin
+from radar_mjx.policy import protocol
+from radar_mjx.policy.protocol import ExecObs
 
 H = 8                      # executor chunk: control steps per act() call and per factory tick
 NUM_POINTS = 512           # observed cloud size
@@ -49,15 +49,13 @@ class TaskGroup:
     """All worlds of one task: its scene, engine and jit-compiled device functions."""
 
     def __init__(self, task: tasks_lib.TaskSpec, world_ids: np.ndarray, engine: str, seed: int, mesh=None,
-                 gnn=None, proposals: tuple[tasks_lib.TaskSpec, ...] = (), scene_text: str = ""):
+                 policy=None, proposals: tuple[tasks_lib.TaskSpec, ...] = (), scene_text: str = ""):
         """task: the group's task, or (with `proposals`) a scene's base spec (objects and spawn rules):
         then the worlds run the composed tasks the planner proposes, and the hold counter evaluates
-        every goal they can have (envs.compose.goal_table). scene_text: the scene file the group comes
+        every goal they can have (envs.compose.goal_table). policy: a policy.executor.GNNPolicy (the
+        graph-diffusion executor), or None (retargeting). scene_text: the scene file the group comes
         from ('' for a registry task), carried in the episodes' metadata."""
         self.mesh = mesh          # jax.sharding.Mesh over the world axis, or None (one device)
-        self.gnn = gnn            # policy.executor.GNNExecutor (its params and config), or None: retargeting
-        if gnn is not None and gnn.cfg.horizon != H:
-            raise ValueError(f"the GNN policy's horizon is {gnn.cfg.horizon}; the factory's chunk is H = {H}")
         self.task = task
         self.world_ids = np.asarray(world_ids)
         self.w = len(world_ids)
@@ -67,7 +65,11 @@ class TaskGroup:
         self.scene_text = scene_text
         # Scene-file groups may meet objects of shapes no demo was recorded on: their executor adapts
         # (retarget.Adapt). The registry tasks keep the plain executor graph (their demos match).
-        self.adapt = bool(scene_text) and gnn is None
+        self.adapt = bool(scene_text) and policy is None
+        # One Executor protocol (policy/protocol.py) for both executors: begin/act in the tick below,
+        # context/set_context in routing.
+        self.executor = protocol.make("gnn" if policy is not None else "retarget", horizon=H, policy=policy,
+                                      adapt=self.adapt)
         self.engine = engines_lib.make_engine(engine, self.m, self.w)
         self.engine_name = engine
         self.chain = kinematics.ArmChain.from_model(self.m)
@@ -78,7 +80,6 @@ class TaskGroup:
         self.nf = len(task.forward)
         self.seed = seed
         self.resets = np.zeros(self.w, np.int64)
-        self.executor = RetargetExecutor(horizon=H)
         self.renderer = None          # envs.render.WorldRenderer, made when a backend needs images
         self._build_functions()
 
@@ -149,44 +150,23 @@ class TaskGroup:
                 return observation.mask_objects(c, rel, k, NUM_POINTS)
             return jax.vmap(one)(cloud, ids, jax.random.split(jax.random.PRNGKey(0), w))
 
-        gnn = self.gnn
-
-        def gnn_chunk_begin(c, params, full, seen, ee, key):
-            """The graph-diffusion policy: the demo encodings of the worlds that begin a subtask now (homing
-            over) re-cached, only those rows; the reset anchor added where the destination is the
-            object's initial place; then one denoised H-step action chunk per world."""
-            gcfg = gnn.cfg
-            ready = c.homing == 0
-            cache = gnn_exec.recache_rows(params, c.gctx, c.begin & ready, c.gcache, gcfg, rows=16)
-            pts, ok = gnn_context.fit_points(seen.points, seen.valid & (seen.object_id != 0), gcfg.n_points)
-            pts, ok = gnn_context.add_anchor(pts, ok, c.anchor_pts, c.anchor_ok, c.dest_id == 0)
-            obs = {"points": pts, "valid": ok, "ee_pose": ee, "grip": c.ggrip}
-            tg, g, done = jax.vmap(lambda ca, o, k: gnn_exec.act_world(params, ca, o, k, gcfg, num_steps=gnn.num_steps))(
-                cache, obs, jax.random.split(jax.random.fold_in(key, 1), w))
-            run = c.active & ~c.exec_done & ready
-            c = c.replace(gcache=cache, ggrip=jnp.where(run, g[:, -1], c.ggrip), begin=c.begin & ~ready,
-                     exec_done=c.exec_done | (run & done))
-            return c, tg, gnn_context.grip_cmd(g), run, full
+        executor = self.executor
 
         def chunk_begin(c, key, params=None):
-            """Observation + executor begin/act at the start of a chunk -> (carry, targets, grips, cloud)."""
+            """Observation + executor begin/act at the start of a chunk -> (carry, targets, grips, run, cloud).
+            A homing world begins its subtask when homing is over; the worlds not running keep their
+            executor state."""
             ro = predicates.readout(info, c.sd)
             full = observe(c.sd, key)
             seen = select(full, c.relevant)
-            ee = ee_pose(ro)
-            if gnn is not None:
-                return gnn_chunk_begin(c, params, full, seen, ee, key)
-            pts, oid, ok = seen.points, seen.object_id, seen.valid
-            co, co_ok, cd, cd_ok = self.executor._clouds((pts, oid, ok), c.obj_id, c.dest_id,
-                                                         (c.anchor_pts, c.anchor_ok))
-            ready = c.homing == 0       # a homing world begins its subtask when homing is over
-            ex = batched_begin(c.begin & ready, c.ex, c.demo, ee, co, co_ok, cd, cd_ok, c.adapt)
-            ex2, tg, gr, done = batched_act(ex, ee, co, co_ok, cd, cd_ok, horizon=H, dt=scene_lib.CTRL_DT_S,
-                                            adapt=c.adapt)
+            obs = ExecObs(points=seen.points, object_id=seen.object_id, valid=seen.valid, ee=ee_pose(ro),
+                          grip=c.grip, obj_id=c.obj_id, dest_id=c.dest_id, anchor_pts=c.anchor_pts,
+                          anchor_ok=c.anchor_ok)
+            ready = c.homing == 0
+            ex = executor.begin(params, c.ex, c.begin & ready, obs)
             run = c.active & ~c.exec_done & ready
-            ex = jax.tree.map(lambda a, b: jnp.where(run.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), ex2, ex)
-            c = c.replace(ex=ex, begin=c.begin & ~ready,
-                     exec_done=c.exec_done | (run & done))
+            ex, tg, gr, done = executor.act(params, ex, obs, run, jax.random.fold_in(key, 1))
+            c = c.replace(ex=ex, begin=c.begin & ~ready, exec_done=c.exec_done | (run & done))
             return c, tg, gr, run, full
 
         def control(c, tg, gr, run):
@@ -252,39 +232,20 @@ class TaskGroup:
         ro = self._readout(sd)
         z = jnp.zeros(w, jnp.int32)
         f = jnp.zeros(w, bool)
-        demo = DemoContext(T=jnp.tile(jnp.eye(4), (w, L, 1, 1)), grip=jnp.ones((w, L)), t=jnp.tile(jnp.arange(L, dtype=jnp.float32), (w, 1)),
-                           ref=jnp.zeros((w, L), jnp.int32), reest=jnp.zeros((w, L), bool),
-                           obj_pts=jnp.zeros((w, L, PD, 3)), obj_ok=jnp.zeros((w, L, PD), bool),
-                           dest_pts=jnp.zeros((w, L, PD, 3)), dest_ok=jnp.zeros((w, L, PD), bool))
-        ex = jax.vmap(_world_begin)(demo, ee_pose(ro), demo.obj_pts[:, 0], demo.obj_ok[:, 0], demo.dest_pts[:, 0],
-                                    demo.dest_ok[:, 0])
-        return Carry(sd=jnp.asarray(sd), ex=ex, demo=demo, q_cmd=jnp.tile(jnp.asarray(scene_lib.Q_HOME), (w, 1)),
+        return Carry(sd=jnp.asarray(sd), ex=self.executor.init(w), q_cmd=jnp.tile(jnp.asarray(scene_lib.Q_HOME), (w, 1)),
                      grip=jnp.ones(w), active=f, begin=f, exec_done=f, ended=f, settle=z, hold=z,
                      nsub=z, max_steps=jnp.full(w, 10**6, jnp.int32), goal=z,
                      homing=z, home_from=jnp.tile(jnp.asarray(scene_lib.Q_HOME), (w, 1)),
                      home_lift=jnp.tile(jnp.eye(4), (w, 1, 1)),
                      obj_id=z, dest_id=z, relevant=jnp.zeros((w, self.k), jnp.int32),
-                     anchor_pts=jnp.zeros((w, PD, 3)), anchor_ok=jnp.zeros((w, PD), bool), init_ro=ro,
-                     adapt=Adapt.none(w) if self.adapt else None, **self._gnn_carry())
-
-    def _gnn_carry(self) -> dict:
-        """The GNN's per-world context (world-frame demo waypoints), its encodings and current grip."""
-        if self.gnn is None:
-            return {}
-        g, w = self.gnn.cfg, self.w
-        N, Lg, P = g.n_demos, g.n_waypoints, g.n_points
-        ctx = {"points": jnp.zeros((w, N, Lg, P, 3)), "valid": jnp.zeros((w, N, Lg, P), bool),
-               "poses": jnp.tile(jnp.eye(4), (w, N, Lg, 1, 1)), "grips": jnp.ones((w, N, Lg)),
-               "mask": jnp.ones((w, N), bool)}
-        cache = jax.jit(lambda p, cx: jax.vmap(lambda x: gnn_exec.context_cache(p, x, g))(cx))(self.gnn.params, ctx)
-        return {"gctx": ctx, "gcache": cache, "ggrip": jnp.ones(w)}
+                     anchor_pts=jnp.zeros((w, PD, 3)), anchor_ok=jnp.zeros((w, PD), bool), init_ro=ro)
 
     def tick(self, c: Carry, sim, key):
         """One chunk of H control steps for every world: (carry, sim, records).
 
         records (numpy): sd [H, W, ns], ctrl [H, W, nu], target [H, W, 4, 4], grip [H, W], and the
         full cloud at the chunk start, points [W, P, 3] float16, ids [W, P] int16."""
-        params = None if self.gnn is None else self.gnn.params
+        params = self.executor.params
         if self.engine_name == "mjx":
             c, sim, sds, ctrls, tg, gr, full = self._fused(c, sim, key, params)
             rec = {"sd": sds, "ctrl": ctrls, "target": jnp.moveaxis(tg, 1, 0), "grip": jnp.moveaxis(gr, 1, 0),

@@ -1,6 +1,7 @@
 """Factory loops: a forward plan that starts away from home goes home first, and a scene that
 keeps failing its forward plans is respawned with the arm back home."""
 
+import dataclasses
 import os
 
 import numpy as np
@@ -56,8 +57,11 @@ def test_scene_failing_forward_twice_is_respawned_with_arm_home(tmp_path):
                                 out=str(tmp_path / "fail"))
     cfg.validate()
     fac = factory.Factory(cfg, config.prepare_run_dir(cfg))
-    real_demo = fac.demo_arrays
-    fac.demo_arrays = lambda demo_id: dict(real_demo(demo_id), grip=np.ones_like(real_demo(demo_id)["grip"]))
+    for g in fac.groups:   # every demo's gripper stays open
+        def no_grasp(library, ids, task, sub, real=g.executor.context, **kw):
+            row = real(library, ids, task, sub, **kw)
+            return dict(row, ctx=dataclasses.replace(row["ctx"], grip=np.ones_like(row["ctx"].grip)))
+        g.executor.context = no_grasp
     seen = []
     real = fac._route
 

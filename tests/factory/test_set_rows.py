@@ -1,16 +1,17 @@
-"""carry.set_rows / carry.scatter_leaves: per-world rows of device-side carry leaves replaced in place;
+"""policy.rows.set_rows / carry.scatter_leaves: per-world rows of device-side leaves replaced in place;
 carry.GroupState: chunk records kept exactly as long as a recording needs them."""
 
 import jax.numpy as jnp
 import numpy as np
 
-from radar_mjx.carry import GroupState, Pending, scatter_leaves, set_rows
+from radar_mjx.carry import GroupState, Pending, scatter_leaves
+from radar_mjx.policy.rows import set_rows
 
 
 def test_set_rows_replaces_exactly_the_given_rows():
     a = jnp.zeros((7, 2, 3), jnp.float32)
-    rows = {5: {"x": np.full((2, 3), 5.0)}, 1: {"x": np.full((2, 3), 1.0)}, 2: {"x": np.full((2, 3), 2.0)}}
-    out = np.asarray(set_rows(a, rows, "x"))      # 3 rows, padded to 4 with a repeat of the first
+    rows = {5: np.full((2, 3), 5.0), 1: np.full((2, 3), 1.0), 2: np.full((2, 3), 2.0)}
+    out = np.asarray(set_rows(a, rows))           # 3 rows, padded to 4 with a repeat of the first
     assert out.dtype == np.float32
     for w in range(7):
         np.testing.assert_array_equal(out[w], np.full((2, 3), float(w) if w in rows else 0.0))
@@ -18,8 +19,15 @@ def test_set_rows_replaces_exactly_the_given_rows():
 
 def test_set_rows_casts_to_the_array_dtype():
     a = jnp.zeros((3, 4), bool)
-    out = np.asarray(set_rows(a, {0: {"ok": np.array([1, 0, 1, 0])}}, "ok"))
+    out = np.asarray(set_rows(a, {0: np.array([1, 0, 1, 0])}))
     assert out.dtype == bool and out[0].tolist() == [True, False, True, False] and not out[1:].any()
+
+
+def test_set_rows_sets_every_leaf_of_a_pytree():
+    tree = {"p": jnp.zeros((4, 2)), "ok": jnp.zeros((4,), bool)}
+    out = set_rows(tree, {3: {"p": np.array([1.0, 2.0]), "ok": True}})
+    assert np.asarray(out["p"])[3].tolist() == [1.0, 2.0] and np.asarray(out["ok"]).tolist() == [False] * 3 + [True]
+    assert not np.asarray(out["p"])[:3].any()
 
 
 def test_scatter_leaves_sets_only_the_given_rows_in_each_leaf_dtype():

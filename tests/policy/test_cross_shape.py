@@ -5,10 +5,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from radar_mjx import cross_shape
+from radar_mjx.policy import cross_shape
 from radar_mjx.datasets.library import Library
 from radar_mjx.envs import scene_file, tasks
-from radar_mjx.evaluate import demo_context
+from radar_mjx.policy.retarget_executor import RetargetExecutor
 from radar_mjx.policy import retarget as rt
 
 CUBE_DEMO = "pick_place-container_block-forward0-s100w0"
@@ -52,7 +52,7 @@ def test_grasp_height_comes_from_the_object_not_the_registration():
 
 def test_flags_off_gives_the_plain_registration():
     """With an Adapt whose flags are off, every transform is the plain registration's."""
-    demo = jax.tree.map(lambda a: a[0], demo_context(Library.load(), CUBE_DEMO, 1))
+    demo = jax.tree.map(jnp.asarray, RetargetExecutor().context(Library.load(), (CUBE_DEMO,), None, None)["ctx"])
     co, co_ok = demo.obj_pts[0] + jnp.array([0.02, -0.03, 0.0]), demo.obj_ok[0]
     cd, cd_ok = demo.dest_pts[0] + jnp.array([-0.01, 0.02, 0.0]), demo.dest_ok[0]
     off = jax.tree.map(lambda a: a[0], rt.Adapt.none(1))

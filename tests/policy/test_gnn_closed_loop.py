@@ -51,8 +51,8 @@ def test_demo_context_keeps_only_the_subtasks_objects_and_the_grip_toggles(lib, 
 def test_run_executor_drives_the_gnn_policy_closed_loop(lib, tiny_cfg, tiny_params):
     """Two worlds of push_block, two policy calls: targets reach the engine, the result is the
     GNN's, shapes are right and the physics stays finite."""
-    ex = executor.GNNExecutor(params=tiny_params, cfg=tiny_cfg)
-    res = evaluate.run_executor(tasks.get_task("push_block"), worlds=2, seed=0, library=lib, gnn=ex,
+    policy = executor.GNNPolicy(params=tiny_params, cfg=tiny_cfg)
+    res = evaluate.run_executor(tasks.get_task("push_block"), worlds=2, seed=0, library=lib, policy=policy,
                                 max_calls=2, record=True)
     assert res.executor == "gnn" and res.forward.shape == (2,) and res.subtasks.shape == (2, 1)
     assert res.forward.dtype == bool

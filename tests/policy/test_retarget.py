@@ -1,9 +1,21 @@
 """Retargeting: cloud registration recovers a known rigid transform; the executor maps waypoints."""
 
+import functools
+
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 from radar_mjx.policy import retarget as rt
+
+_BEGIN = jax.jit(jax.vmap(rt._world_begin))
+_ACT = jax.jit(functools.partial(rt.batched_act, horizon=8, dt=0.02))
+
+
+def _clouds(cloud, obj_id, dest_id, n=128):
+    """(object cloud, ok, destination cloud, ok) [W, n] of a (points, ids, valid) cloud, as the executor selects them."""
+    sel = jax.vmap(lambda p, i, v, o: rt._select_cloud(p, i, v, o, n))
+    return (*sel(*cloud, obj_id), *sel(*cloud, dest_id))
 
 
 def _slab_cloud(n=200, half=(0.075, 0.0325, 0.015), seed=0):
@@ -73,13 +85,13 @@ def test_executor_maps_demo_waypoints_into_the_scene():
     ids = np.zeros((W, P), np.int32)
     ids[:, :Pd] = 3
     cloud = (jnp.asarray(pts), jnp.asarray(ids), jnp.asarray(ids > 0))
-    ex = rt.RetargetExecutor(horizon=8, ctrl_dt=0.02)
     ee = jnp.asarray(np.broadcast_to(wp[0], (W, 4, 4)))
     oid = jnp.full(W, 3, jnp.int32)
-    st = ex.begin(demo, ee, cloud, oid, oid)
+    clouds = _clouds(cloud, oid, oid)
+    st = _BEGIN(demo, ee, *clouds)
     targets = []
     for _ in range(30):
-        st, tg, g, done = ex.act(st, ee, cloud, oid, oid)
+        st, tg, g, done = _ACT(st, ee, *clouds)
         targets.append(np.asarray(tg))
     final = targets[-1][:, -1]
     expect = T @ wp[-1]
@@ -156,12 +168,12 @@ def test_executor_uses_gripper_symmetry():
     ee[:, :3, 3] = [0.35, 0.1, 0.3]
     ee[0, :3, :3] = wp[0, :3, :3]                                       # world 0: the demo's hand
     ee[1, :3, :3] = _T(np.deg2rad(170), (0, 0, 0))[:3, :3] @ wp[0, :3, :3]   # world 1: turned 170 deg
-    ex = rt.RetargetExecutor(horizon=8, ctrl_dt=0.02)
     one, two = jnp.ones(W, jnp.int32), jnp.full(W, 2, jnp.int32)
-    st = ex.begin(demo, jnp.asarray(ee), cloud, one, two)
+    clouds = _clouds(cloud, one, two)
+    st = _BEGIN(demo, jnp.asarray(ee), *clouds)
     assert np.asarray(st.flip).tolist() == [False, True]
     for _ in range(30):
-        st, tg, _, _ = ex.act(st, jnp.asarray(ee), cloud, one, two)
+        st, tg, _, _ = _ACT(st, jnp.asarray(ee), *clouds)
     final = np.asarray(tg)[:, -1]
     np.testing.assert_allclose(final[:, :3, 3], np.broadcast_to(wp[-1, :3, 3], (W, 3)), atol=2e-3)
     np.testing.assert_allclose(final[0, :3, :3], wp[-1, :3, :3], atol=1e-4)

@@ -102,7 +102,7 @@ def test_train_policy_command_trains_resumes_and_ships(tmp_path, bank_path, monk
     assert out["done"] and out["step"] == 25 and out["shipped"] == str(shipped)
     params, cfg_d, meta = checkpoint.load_weights(shipped)
     assert meta["policy_steps"] == 25 and cfg_d["n_points"] > 0
-    ex = executor.GNNExecutor.from_weights()          # the shipped file is the default now
+    ex = executor.GNNPolicy.from_weights()            # the shipped file is the default now
     assert ex.cfg.n_points == cfg_d["n_points"]
 
 

@@ -100,9 +100,9 @@ class WorldRenderer:
         return Frames(rgb, marks)
 
     def close(self) -> None:
-        if getattr(self, "_renderer", None) is not None:
-            self._renderer.close()
-            self._renderer = None
+        r, self._renderer = getattr(self, "_renderer", None), None
+        if r is not None:
+            r.close()
 
     def __enter__(self):
         return self

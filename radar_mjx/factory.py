@@ -167,6 +167,8 @@ class Factory:
             timeline.tick(self.control_steps, self.counts, state, final=True)
             self.planner.save_stats(os.path.join(self.run_dir, "planner_stats.json"))
             self.planner.close()
+            for g in self.groups:
+                g.close()
             if bar is not None:
                 bar.close()
         wall = time.perf_counter() - t_start

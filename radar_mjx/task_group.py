@@ -136,6 +136,13 @@ class TaskGroup:
         mp, mq = (np.asarray(a)[rows] for a in self.engine.mocap(sim))
         return self.renderer.render(q, mp, mq)
 
+    def close(self) -> None:
+        """Release the camera renderer (its GL context belongs to the thread that rendered; closing it
+        there, not at garbage collection in another thread, keeps EGL from refusing)."""
+        if self.renderer is not None:
+            self.renderer.close()
+            self.renderer = None
+
     def _build_functions(self):
         info, spec, task, chain, w = self.info, self.spec, self.task, self.chain, self.w
         steps = self.plan_steps

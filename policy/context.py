@@ -28,6 +28,7 @@ import numpy as np
 
 from radar_mjx.policy import executor, waypoints
 from radar_mjx.policy.config import IPConfig
+from radar_mjx.policy.rows import first_matches
 
 
 GRIP_SNAP = 0.08
@@ -73,7 +74,7 @@ def add_anchor(points, valid, anchor_pts, anchor_ok, use):
         v = v & ~(rank_v <= evict)
         free = ~v
         slot_rank = jnp.cumsum(free) - 1                   # k-th free slot
-        a_order = jnp.argsort(~aok, stable=True)           # valid anchors first
+        a_order = first_matches(aok, A)                    # valid anchors first
         k = jnp.clip(slot_rank, 0, A - 1)
         src = a_order[k]
         take = free & (slot_rank < n_a) & u

@@ -48,7 +48,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from radar_mjx.envs.math import min_jerk, so3_exp, so3_log
-from radar_mjx.policy.rows import update_rows
+from radar_mjx.policy.rows import first_matches, update_rows
 
 REF_OBJ, REF_DEST, REF_PAIR = 0, 1, 2
 YAW_COARSE = 36          # 10 deg grid, on COARSE_POINTS of each cloud
@@ -221,9 +221,9 @@ def pair_transform(obj_src, obj_src_ok, dest_src, dest_src_ok, obj_dst, obj_dst_
 def _select_cloud(points, ids, valid, obj_id, n):
     """The n points [n,3] of object obj_id in a cloud (first n matches; ok [n])."""
     m = valid & (ids == obj_id)
-    order = jnp.argsort(~m)  # matches first (stable)
-    take = order[:n]
+    take = first_matches(m, n)
     return points[take], m[take]
+
 
 
 def _zmin(p, ok):

@@ -5,7 +5,9 @@ begin (cloud registration of the demo to the scene), a re-estimation at a waypoi
 demo context. Under `vmap` + `where` such a step costs W worlds whenever any one world needs it,
 which in a desynchronised factory is nearly every tick. `update_rows` gathers the worlds that need
 it, `rows` at a time (a `lax.while_loop`: shapes stay fixed, one compile), runs the step on those
-only and scatters the results back; a tick where none needs it does no work.
+only and scatters the results back; a tick where none needs it does no work. `first_matches`
+is the index compaction this (and the executors' cloud selection) is built on; `set_rows` scatters
+a few worlds' rows from the host.
 """
 
 from __future__ import annotations
@@ -15,6 +17,16 @@ from typing import Any, Callable
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+
+def first_matches(m, n):
+    """Indices [n] (n <= N) of the True entries of m [N] in order, then the False ones in order: the
+    first n of `argsort(~m, stable=True)`, by prefix sums (an O(N) scatter; XLA's CPU sort of 512 entries
+    per world cost 6 ms a tick at 64 worlds)."""
+    N = m.shape[0]
+    n_true = jnp.sum(m)
+    pos = jnp.where(m, jnp.cumsum(m) - 1, n_true + jnp.cumsum(~m) - 1)
+    return jnp.zeros(n, jnp.int32).at[pos].set(jnp.arange(N, dtype=jnp.int32), mode="drop")
 
 
 def default_rows(num_worlds: int) -> int:
@@ -32,7 +44,7 @@ def update_rows(fn: Callable[..., Any], mask: jax.Array, inputs: tuple, current:
     gathered worlds), in world order. Pure and jittable."""
     W = mask.shape[0]
     rows = default_rows(W) if rows is None else max(1, min(int(rows), W))
-    order = jnp.argsort(~mask, stable=True)          # masked worlds first, in world order
+    order = first_matches(mask, W)                   # masked worlds first, in world order
     n = jnp.sum(mask)
 
     def body(carry):

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from radar_mjx.policy.rows import default_rows, update_rows
+from radar_mjx.policy.rows import default_rows, first_matches, update_rows
 
 
 def _fn(x, y):
@@ -35,3 +35,12 @@ def test_rows_are_capped_by_the_world_count():
     W = 3
     got = update_rows(lambda v: v * 2, jnp.ones(W, bool), (jnp.arange(W, dtype=jnp.float32),), jnp.zeros(W), rows=16)
     np.testing.assert_array_equal(np.asarray(got), [0.0, 2.0, 4.0])
+
+
+@pytest.mark.parametrize("frac", [0.0, 0.1, 0.5, 1.0])
+@pytest.mark.parametrize("N,n", [(512, 128), (512, 512), (16, 10)])
+def test_first_matches_is_the_stable_argsort_prefix(frac, N, n):
+    for seed in range(5):
+        m = np.random.default_rng(seed).uniform(size=N) < frac
+        np.testing.assert_array_equal(np.asarray(first_matches(jnp.asarray(m), n)),
+                                      np.argsort(~m, kind="stable")[:n])

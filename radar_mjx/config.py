@@ -34,6 +34,9 @@ class FactoryConfig:
     scene: str = ""
     """A scene file (TOML, see README "Make a scene"): run its fixed tasks (a group each) or, in propose
     mode, the tasks composed from its objects (one group). Excludes --task."""
+    library: str = ""
+    """Affordance library folder (default: the shipped one), e.g. one grown by `radar-mjx library
+    record --scene` with demos of a scene's own articulations."""
     episodes: int = 64
     """Stop after this many stored episodes (0: no limit)."""
     duration_s: Annotated[float, tyro.conf.arg(aliases=("--duration",))] = 420.0
@@ -103,6 +106,9 @@ class FactoryConfig:
         if self.episodes == 0 and self.duration_s == 0 and self.max_control_steps == 0:
             raise UsageError("give a bound: --episodes N, --duration-s SECONDS or --max-control-steps N "
                              "(all 0 would run forever)")
+        if self.library and not os.path.isfile(os.path.join(self.library, "index.json")):
+            raise UsageError(f"--library {self.library}: no affordance library there (no index.json; make one with "
+                             "`radar-mjx library record --root DIR`)")
         if self.scene and self.task != "all":
             raise UsageError("--scene and --task exclude each other (a scene file names its own tasks)")
         for t in self.task_ids() if not self.scene else ():

@@ -57,7 +57,7 @@ class Factory:
         self.run_dir = run_dir
         self.log = log
         self.engine = engines_lib.default_engine_name() if cfg.engine == "auto" else cfg.engine
-        self.library = Library.load()
+        self.library = Library.load(cfg.library or None)
         if not len(self.library):
             raise RuntimeError(f"the affordance library at {self.library.root} is empty")
         ids = cfg.task_ids()
@@ -132,10 +132,13 @@ class Factory:
             while not self.stop:
                 timeline.tick(self.control_steps, self.counts, state)   # the first row: before the compile
                 t0 = time.perf_counter()
-                for g, s in zip(self.groups, state):
+                recs = []
+                for g, s in zip(self.groups, state):   # dispatch every group's tick first (async on mjx) ...
                     key, k = jax.random.split(key)
                     s.c, s.sim, rec = g.tick(s.c, s.sim, k)
-                    s.chunks[s.chunk] = rec
+                    recs.append(rec)
+                for g, s, rec in zip(self.groups, state, recs):   # ... then bring the records to the host
+                    s.chunks[s.chunk] = jax.tree.map(np.asarray, rec)
                     s.states[s.chunk] = g.engine.full_state(s.sim)   # replay states: one array per tick
                     s.chunk += 1
                 self.control_steps += H
@@ -323,6 +326,7 @@ class Factory:
         steps = self.control_steps * self.cfg.worlds
         return {
             "run": self.run_dir, "worlds": self.cfg.worlds, "tasks": [g.task.id for g in self.groups],
+            "library": self.library.root,
             "engine": self.engine, "vlm": self.cfg.vlm, "executor": self.executor_name,
             "executor_reason": self.executor_choice.reason, "seed": self.cfg.seed,
             "devices": [str(d) for d in (self.mesh.devices.flat if self.mesh is not None else jax.local_devices()[:1])],

@@ -94,8 +94,9 @@ def expert_subtask_demos(cfg: RecordConfig, sources=SOURCES, log=None):
     experts solved: cpu engine, `cfg.demos_per_variant` worlds from `cfg.seed`, the experts run once
     per task. `log(str)`, if given, hears the expert run times."""
     cache = {}
-    for tid, plan_name, si in sources:
-        task = tasks.get_task(tid)
+    for src, plan_name, si in sources:
+        task = tasks.get_task(src) if isinstance(src, str) else src   # a task id, or a scene's TaskSpec
+        tid = task.id
         if tid not in cache:
             t0 = time.perf_counter()
             cache[tid] = runner.run_experts(task, worlds=cfg.demos_per_variant, seed=cfg.seed, engine="cpu",
@@ -115,10 +116,28 @@ def expert_subtask_demos(cfg: RecordConfig, sources=SOURCES, log=None):
                     yield tid, plan_name, si, w, ep
 
 
-def record_library(cfg: RecordConfig, sources=SOURCES, log=print) -> dict:
-    """Record demos for every source variant into `cfg.root`; returns counts."""
+def scene_sources(scene, task_ids=()) -> list[tuple]:
+    """(TaskSpec, plan, subtask index) for the forward and LIFO-reverse subtask of every atomic task
+    of a scene file (its fixed tasks and its proposals), or of `task_ids` among them."""
+    atomic = {t.id: t for t in tuple(scene.tasks) + tuple(scene.proposals) if len(t.forward) == 1}
+    unknown = [t for t in task_ids if t not in atomic]
+    if unknown:
+        raise ValueError(f"--task: {', '.join(unknown)} is not an atomic task of scene {scene.id} "
+                         f"(atomic: {', '.join(atomic) or 'none'})")
+    chosen = [atomic[t] for t in task_ids] if task_ids else list(atomic.values())
+    return [(t, plan, 0) for t in chosen for plan in ("forward", "reverse") if (t.forward if plan == "forward" else t.reverse)]
+
+
+def record_library(cfg: RecordConfig, sources=SOURCES, log=print, seed_library: Library | None = None) -> dict:
+    """Record demos for every source variant into `cfg.root`; returns counts. seed_library: copied
+    into the root first when the root holds no demo yet (a library of one's own starts from the
+    shipped one)."""
     lib = Library.load(cfg.root)
     os.makedirs(os.path.join(cfg.root, "demos"), exist_ok=True)
+    if seed_library is not None and not len(lib) and os.path.abspath(seed_library.root) != os.path.abspath(cfg.root):
+        for d in seed_library.list():
+            lib.add(seed_library.path(d.id), d.id)
+        log(f"copied the {len(seed_library)} demos of {seed_library.root}")
     done = {}
     for tid, plan_name, si, w, ep in expert_subtask_demos(cfg, sources):
         sub = ep.meta["subtask"]

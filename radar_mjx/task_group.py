@@ -250,14 +250,18 @@ class TaskGroup:
     def tick(self, c: Carry, sim, key):
         """One chunk of H control steps for every world: (carry, sim, records).
 
-        records (numpy): sd [H, W, ns], ctrl [H, W, nu], target [H, W, 4, 4], grip [H, W], and the
-        full cloud at the chunk start, points [W, P, 3] float16, ids [W, P] int16."""
+        records: sd [H, W, ns], ctrl [H, W, nu], target [H, W, 4, 4], grip [H, W], and the full
+        cloud at the chunk start, points [W, P, 3] float16, ids [W, P] int16; numpy on `cpu`, on
+        `mjx` device arrays whose copies to the host have started (read them with np.asarray once
+        every group's tick is dispatched, so the device steps the next group meanwhile)."""
         params = self.executor.params
         if self.engine_name == "mjx":
             c, sim, sds, ctrls, tg, gr, full = self._fused(c, sim, key, params)
             rec = {"sd": sds, "ctrl": ctrls, "target": jnp.moveaxis(tg, 1, 0), "grip": jnp.moveaxis(gr, 1, 0),
                    "points": full.points.astype(jnp.float16), "ids": full.object_id.astype(jnp.int16)}
-            return c, sim, jax.tree.map(np.asarray, rec)
+            for leaf in jax.tree.leaves(rec):   # start the copies now; the caller reads them after dispatching every group
+                leaf.copy_to_host_async()
+            return c, sim, rec
         c, tg, gr, run, full = self._chunk_begin(c, key, params)
         tg, gr = np.asarray(tg), np.asarray(gr)    # sliced per step on the host: a device slice is a dispatch
         sds, ctrls = [], []

@@ -4,6 +4,7 @@
     radar-mjx library show pick_place-container_cup-forward0-s100w0
     radar-mjx library import my_demo.mcap --root my_library
     radar-mjx library record --root my_library --demos-per-variant 2 --seed 100
+    radar-mjx library record --scene my_scene.toml --root my_library [--task open_lid.cabinet]
 """
 
 from __future__ import annotations
@@ -32,12 +33,23 @@ class LibraryConfig:
     """record: demos per skill variant (each from its own seeded world)."""
     seed: int = 100
     """record: spawn seed of the recording worlds."""
+    scene: str = ""
+    """record: a scene file whose atomic tasks the scripted experts demonstrate (forward and LIFO reverse),
+    into --root (required; a new root starts with a copy of the shipped demos)."""
+    task: str = ""
+    """record --scene: only these of the scene's atomic tasks (comma-separated ids, see `radar-mjx tasks --scene`)."""
 
     def validate(self) -> None:
         if self.action in ("show", "import") and not self.target:
             raise UsageError(f"library {self.action} needs a {'demo id' if self.action == 'show' else 'file'}")
         if self.action == "record" and self.demos_per_variant <= 0:
             raise UsageError(f"--demos-per-variant must be positive, got {self.demos_per_variant}")
+        if (self.scene or self.task) and self.action != "record":
+            raise UsageError("--scene and --task are options of `library record`")
+        if self.task and not self.scene:
+            raise UsageError("--task needs --scene (the ten tasks' demos are recorded all together)")
+        if self.scene and not self.root:
+            raise UsageError("library record --scene needs --root: the shipped library stays as it ships")
 
 
 def run(cfg: LibraryConfig) -> dict:
@@ -45,9 +57,18 @@ def run(cfg: LibraryConfig) -> dict:
 
     root = cfg.root or DEFAULT_ROOT
     if cfg.action == "record":
-        from radar_mjx.library_record import RecordConfig, record_library
+        from radar_mjx.library_record import RecordConfig, record_library, scene_sources
 
-        return record_library(RecordConfig(root=root, demos_per_variant=cfg.demos_per_variant, seed=cfg.seed))
+        rc = RecordConfig(root=root, demos_per_variant=cfg.demos_per_variant, seed=cfg.seed)
+        if not cfg.scene:
+            return record_library(rc)
+        from radar_mjx.envs import scene_file
+
+        try:
+            sources = scene_sources(scene_file.load(cfg.scene), [t for t in cfg.task.split(",") if t.strip()])
+        except (scene_file.SceneError, ValueError) as e:
+            raise UsageError(str(e)) from None
+        return record_library(rc, sources, seed_library=Library.load(DEFAULT_ROOT))
     try:
         lib = Library.load(root)
     except LibraryError as e:

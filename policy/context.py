@@ -1,6 +1,6 @@
 """GNN demo context from recorded episodes (the affordance library or a run folder).
 
-Builds `executor.DemoSet` for the IP-S policy exactly as training builds it from
+Builds `DemoSet` for the IP-S policy exactly as training builds it from
 pseudo-demos: L = cfg.n_waypoints waypoints picked by `waypoints.select` on the demo's EE
 trajectory (start, end, grip toggles, path-length spread), each with the segmented cloud of the
 subtask's relevant objects *at that step*: the stored cloud nearest the step (clouds are kept
@@ -22,11 +22,13 @@ retargeting executor gets them), so the goal is visible.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from radar_mjx.policy import executor, waypoints
+from radar_mjx.policy import waypoints
 from radar_mjx.policy.config import IPConfig
 from radar_mjx.policy.rows import first_matches
 
@@ -34,6 +36,19 @@ from radar_mjx.policy.rows import first_matches
 GRIP_SNAP = 0.08
 """Commands within this of 0 or 1 snap to fully closed / open (`grip_cmd`): a trained policy's
 -0.9 means closed, not 5 % open; partial grips (0.2) lie well inside."""
+
+
+class DemoSet(NamedTuple):
+    """The N demos of one subtask, world frame: points [.., N, L, P, 3], valid [.., N, L, P] (or
+    object_id [.., N, L, P] int, 0 = masked out), poses [.., N, L, 4, 4] EE (tcp) poses, grips
+    [.., N, L] (+1 open, -1 closed, continuous), mask [.., N] (default all)."""
+
+    points: jax.Array
+    object_id: jax.Array | None
+    poses: jax.Array
+    grips: jax.Array
+    mask: jax.Array | None = None
+    valid: jax.Array | None = None
 
 
 def grip_pm(grip_cmd):
@@ -232,7 +247,7 @@ def demo_arrays(ep, cfg: IPConfig, *, ids: tuple[int, ...] | None = None, seed: 
     return {"points": pts, "valid": ok, "poses": poses[idx], "grips": grips[idx]}
 
 
-def demo_context(episodes, cfg: IPConfig, *, ids: tuple[int, ...] | None = None) -> executor.DemoSet:
+def demo_context(episodes, cfg: IPConfig, *, ids: tuple[int, ...] | None = None) -> DemoSet:
     """N = cfg.n_demos episodes of one skill -> a shared DemoContext (fewer demos are repeated,
     as the context mask would otherwise leave the policy's demo slots empty)."""
     if not episodes:
@@ -240,6 +255,5 @@ def demo_context(episodes, cfg: IPConfig, *, ids: tuple[int, ...] | None = None)
     eps = [episodes[i % len(episodes)] for i in range(cfg.n_demos)]
     arrs = [demo_arrays(ep, cfg, ids=ids, seed=k) for k, ep in enumerate(eps)]
     stack = {k: np.stack([a[k] for a in arrs]) for k in arrs[0]}
-    return executor.DemoSet(points=jnp.asarray(stack["points"]), object_id=None,
-                                poses=jnp.asarray(stack["poses"]), grips=jnp.asarray(stack["grips"]),
-                                mask=jnp.ones(cfg.n_demos, bool), valid=jnp.asarray(stack["valid"]))
+    return DemoSet(points=jnp.asarray(stack["points"]), object_id=None, poses=jnp.asarray(stack["poses"]),
+                   grips=jnp.asarray(stack["grips"]), mask=jnp.ones(cfg.n_demos, bool), valid=jnp.asarray(stack["valid"]))

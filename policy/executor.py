@@ -29,35 +29,23 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from radar_mjx.policy import checkpoint, geometry as geo, model
+from radar_mjx.policy import checkpoint, context as gnn_context, geometry as geo, model
 from radar_mjx.policy.config import IPConfig
 from radar_mjx.policy.rows import set_rows, update_rows
 
 DEFAULT_WEIGHTS = Path(__file__).parent / "assets" / "ip_s.npz"
 
 
-class DemoSet(NamedTuple):
-    """The N demos of one subtask (see the module docstring for shapes; object_id [.., N, L, P] int,
-    0 = masked out, may stand in for valid)."""
-
-    points: jax.Array
-    object_id: jax.Array | None
-    poses: jax.Array
-    grips: jax.Array
-    mask: jax.Array | None = None
-    valid: jax.Array | None = None
-
-
 def _ctx_dict(ctx) -> dict:
     if isinstance(ctx, dict):
-        ctx = DemoSet(points=ctx["points"], object_id=ctx.get("object_id"), poses=ctx["poses"],
-                      grips=ctx["grips"], mask=ctx.get("mask"), valid=ctx.get("valid"))
+        ctx = gnn_context.DemoSet(points=ctx["points"], object_id=ctx.get("object_id"), poses=ctx["poses"],
+                                  grips=ctx["grips"], mask=ctx.get("mask"), valid=ctx.get("valid"))
     valid = ctx.valid if ctx.valid is not None else (jnp.asarray(ctx.object_id) > 0)
     mask = ctx.mask if ctx.mask is not None else jnp.ones(jnp.shape(ctx.grips)[:-1], bool)
     return {"points": jnp.asarray(ctx.points, jnp.float32), "valid": jnp.asarray(valid, bool),
@@ -183,8 +171,6 @@ class GNNExecutor:
     def context(self, library, demo_ids, task, subtask, *, mask: bool = True) -> dict:
         """One world's context: the first cfg.n_demos of `demo_ids` (numpy, cached per ids).
         mask=False (the masking ablation): the demos' clouds keep every object."""
-        from radar_mjx.policy import context as gnn_context   # context.py builds DemoSets from this module
-
         ids = tuple(dict.fromkeys(demo_ids[:self.cfg.n_demos]))
         key = (ids, mask, len(task.objects))
         if key not in self._rows:
@@ -202,15 +188,11 @@ class GNNExecutor:
         return dataclasses.replace(state, ctx=set_rows(state.ctx, rows))
 
     def begin(self, params, state: GnnRun, mask: jax.Array, obs) -> GnnRun:
-        from radar_mjx.policy import context as gnn_context
-
         cache = recache_rows(params, state.ctx, mask, state.cache, self.cfg, rows=self.rows)
         grip = jnp.where(mask, gnn_context.grip_pm(jnp.asarray(obs.grip)), state.grip)   # hook grip kept
         return dataclasses.replace(state, cache=cache, grip=grip)
 
     def act(self, params, state: GnnRun, obs, running: jax.Array, key: jax.Array):
-        from radar_mjx.policy import context as gnn_context
-
         W = obs.points.shape[0]
         pts, ok = gnn_context.fit_points(obs.points, obs.valid & (obs.object_id != 0), self.cfg.n_points)
         pts, ok = gnn_context.add_anchor(pts, ok, obs.anchor_pts, obs.anchor_ok, obs.dest_id == 0)

@@ -16,7 +16,10 @@ from radar_mjx.policy.protocol import ExecObs
 
 @pytest.fixture(scope="module")
 def ex(tiny_params, tiny_cfg):
-    return protocol.make("gnn", horizon=tiny_cfg.horizon, policy=executor.GNNPolicy(params=tiny_params, cfg=tiny_cfg))
+    """The GNN executor with begin/act jitted (as the tick runs them; eager op-by-op is ~4x slower)."""
+    gnn = protocol.make("gnn", horizon=tiny_cfg.horizon, policy=executor.GNNPolicy(params=tiny_params, cfg=tiny_cfg))
+    gnn.begin, gnn.act = jax.jit(gnn.begin), jax.jit(gnn.act)
+    return gnn
 
 
 def _row(cfg, seed=0):

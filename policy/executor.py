@@ -180,10 +180,6 @@ class GNNExecutor:
             self._rows[key] = {k: np.asarray(v) for k, v in d.items()}
         return self._rows[key]
 
-    def duration_s(self, row: dict) -> float | None:
-        """The context's demo duration is not kept (waypoints only): None."""
-        return None
-
     def set_context(self, state: GnnRun, rows: dict[int, dict]) -> GnnRun:
         return dataclasses.replace(state, ctx=set_rows(state.ctx, rows))
 

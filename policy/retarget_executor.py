@@ -95,10 +95,6 @@ class RetargetExecutor:
             row["adapt"] = Adapt(**cross_shape.adapt_row(task, subtask, self._geometry[demo_id]))
         return row
 
-    def duration_s(self, row: dict) -> float:
-        """How long the context's demo takes (s): the time of its last waypoint."""
-        return float(row["ctx"].t[-1])
-
     def set_context(self, state: RetargetRun, rows: dict[int, dict]) -> RetargetRun:
         ctx = set_rows(state.ctx, {w: r["ctx"] for w, r in rows.items()})
         adapt = state.adapt

@@ -2,7 +2,9 @@
 
 `extract_waypoints(T_WE, grip, L)` picks L step indices of a demonstration, in this order:
   1. the first and the last step;
-  2. every gripper change (the last step before the change and the first step after it);
+  2. every gripper change (the last step before the change and the first step after it): the
+     command crossing half-open, or jumping by more than GRIP_JUMP (a partial opening such as
+     the 0.3 before pinching a drawer's bar handle is a change too);
   3. "slow" steps: pose change to the next step (translation m + rotation rad) below
      `slow_tol`, more than `min_gap` steps from every waypoint chosen so far (never more
      than the L-slot budget left after 1-2);
@@ -20,6 +22,7 @@ from .rotations import rot_angle
 
 SLOW_TOL = 3.5e-3
 MIN_GAP = 5
+GRIP_JUMP = 0.1    # of the command's 0 (closed) .. 1 (open) range, between two steps
 
 
 def step_distances(T: np.ndarray) -> np.ndarray:
@@ -35,8 +38,8 @@ def extract_waypoints(T_WE: np.ndarray, grip: np.ndarray, L: int = 10, *, slow_t
 
     Args:
       T_WE: [T, 4, 4] end-effector poses (world frame).
-      grip: [T] gripper state; a change is any step where the sign of (grip - 0.5) flips
-        (works for {0, 1} commands and for {-1, +1}).
+      grip: [T] gripper command, 0 closed .. 1 open (or -1 .. +1); a change is any step where it
+        crosses half-open or moves by more than GRIP_JUMP of that range.
       L: number of waypoints (>= 2).
     """
     T_WE = np.asarray(T_WE, np.float64)
@@ -44,8 +47,10 @@ def extract_waypoints(T_WE: np.ndarray, grip: np.ndarray, L: int = 10, *, slow_t
     if n < 2 or L < 2:
         raise ValueError(f"need at least 2 steps and L >= 2, got {n} steps, L={L}")
     g = np.asarray(grip, np.float64)
-    closed = g < (0.5 if g.min() >= 0 else 0.0)
-    change = np.nonzero(closed[1:] != closed[:-1])[0]          # change between i and i+1
+    g01 = g if g.min() >= 0 else (g + 1.0) / 2.0
+    closed = g01 < 0.5
+    jump = np.abs(np.diff(g01)) > GRIP_JUMP
+    change = np.nonzero((closed[1:] != closed[:-1]) | jump)[0]          # change between i and i+1
     must = {0, n - 1}
     grip_idx = sorted({int(i) for c in change for i in (c, c + 1)})
     if len(must) + len(grip_idx) > L:

@@ -27,7 +27,7 @@ import numpy as np
 from radar_mjx.envs import objects as objs
 from radar_mjx.envs.math import min_jerk
 from radar_mjx.envs.predicates import Readout, quat_yaw
-from radar_mjx.envs.scene import SceneInfo
+from radar_mjx.envs.scene import GRIPPER_OPEN, SceneInfo
 from radar_mjx.envs.tasks import INITIAL, Subtask
 
 OPEN, CLOSED = 1.0, 0.0
@@ -43,6 +43,9 @@ PAD_HALF_X = 0.0095        # pad half-thickness along the push direction (hand x
 ARC_STEPS = 14
 SETTLE_S = 0.9             # time after a program for the scene to settle and the hold window
 PINCH_S = 1.2              # imported handles: time to close on the handle before pulling (the fingers close slowly)
+HOVER_DZ = 0.03            # imported handles: the hand stops this high above the handle before the last descent (m)
+BAR_RATIO = 2.0            # a handle this many times longer than thick (horizontally) is a bar, pinched across
+BAR_CLEAR_M = 0.007        # pad clearance on each side of a bar while the fingers go down around it (m)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -253,9 +256,12 @@ def handle_position(jf, base_pos, base_quat, q):
 
 
 def articulation(info: SceneInfo, sub: Subtask, ro: Readout, init: Readout, start_pos, start_yaw) -> Program:
-    """open_lid / close_lid of an imported hinge or drawer: pinch the handle site, the fingers
-    closing across the motion (along a hinge's axis, across a drawer's slide), carry it along the
-    joint's arc or line to the open / closed set point, release, lift."""
+    """open_lid / close_lid of an imported hinge or drawer: pinch the handle site, carry it along
+    the joint's arc or line to the open / closed set point, release, lift. A bar handle (its
+    horizontal bounding box BAR_RATIO times longer than thick) is pinched across its thickness,
+    the fingers opened only BAR_CLEAR_M beyond it, so the inner pad fits between the bar and the
+    front it stands off from; a knob is pinched across the motion (along a hinge's axis, across a
+    drawer's slide) from fully open fingers."""
     k = info.object_index(sub.obj)
     o, jf = info.objects[k], info.joints[info.objects[k].name]
     a = o.entry.articulation
@@ -264,17 +270,23 @@ def articulation(info: SceneInfo, sub: Subtask, ro: Readout, init: Readout, star
     bp, bq = ro.obj_pos[:, k], ro.obj_quat[:, k]
     yaw_b = quat_yaw(bq)
     ax = jf.axis if jf.kind == "hinge" else np.array([-jf.axis[1], jf.axis[0], 0.0])
+    half = np.abs(np.asarray(jf.handle_half[:2], np.float64))
+    bar = half.max() >= BAR_RATIO * max(half.min(), 1e-4)
+    if bar:   # close along the bar's thin side
+        ax = np.array([1.0, 0.0, 0.0]) if half[0] < half[1] else np.array([0.0, 1.0, 0.0])
+    ready = min(OPEN, (half.min() + BAR_CLEAR_M) / GRIPPER_OPEN) if bar else OPEN
     across = jnp.arctan2(ax[1], ax[0]) + yaw_b          # closing axis (hand y) along `ax`, world
     yaw = _near_yaw(across, start_yaw, math.pi)
     at = lambda q: handle_position(jf, bp, bq, q)  # noqa: E731
     first = at(q0)
     pre = first.at[:, 2].add(APPROACH_DZ)
-    wps = [(start_pos, start_yaw, OPEN, 0.0), (pre, yaw, OPEN, _travel(start_pos, pre)),
-           (first, yaw, OPEN, 0.8), (first, yaw, CLOSED, PINCH_S)]
+    hover = first.at[:, 2].add(HOVER_DZ)   # settle above the handle: the last few cm go down slowly
+    wps = [(start_pos, start_yaw, OPEN, 0.0), (pre, yaw, ready, _travel(start_pos, pre)),
+           (hover, yaw, ready, 0.8), (first, yaw, ready, 0.7), (first, yaw, CLOSED, PINCH_S)]
     for i in range(1, ARC_STEPS + 1):
         wps.append((at(q0 + (q1 - q0) * i / ARC_STEPS), yaw, CLOSED, 0.25))
     last = wps[-1][0]
-    wps += [(last, yaw, OPEN, 0.4), (last.at[:, 2].add(0.10), yaw, OPEN, 0.6)]
+    wps += [(last, yaw, ready, 0.4), (last.at[:, 2].add(0.10), yaw, ready, 0.6)]
     return _stack(wps)
 
 

@@ -11,7 +11,10 @@ this module turns it into MJCF by role:
 * articulated: the entry's MJCF body tree, every name prefixed with `<object name>_`, its base welded
                to a mocap anchor as the built-in box is (MJX places children of a mocap body from the
                model, not the mocap pose). The articulation's joint and handle site get the scene's
-               standard sensors `<name>_hinge_q`, `<name>_hinge_qd`, `<name>_knob_pos`.
+               standard sensors `<name>_hinge_q`, `<name>_hinge_qd`, `<name>_knob_pos`. Its <default>
+               classes are written out into the elements they apply to and its angles converted to
+               the scene's radians first (`resolve_defaults`, `to_radians`): the scene has neither
+               the entry's classes nor its compiler settings.
 
 Meshes are written inline (vertex/face attributes), so the scene MJCF that episodes carry is
 self-contained and replays without the catalog folder. Frames and units: the entry's body frame
@@ -121,6 +124,8 @@ def _articulated_cached(o: objs.ObjectSpec) -> tuple[ET.Element, list[ET.Element
     path = os.path.join(o.entry_dir, art.mjcf)
     root = ET.parse(path).getroot()
     if root.tag == "mujoco":
+        resolve_defaults(root)
+        to_radians(root, path)
         wb = root.find("worldbody")
         base = wb.find("body") if wb is not None else None
     else:
@@ -158,6 +163,76 @@ def _articulated_cached(o: objs.ObjectSpec) -> tuple[ET.Element, list[ET.Element
                              f"{what} of the MJCF")
     ET.SubElement(body, "site", {"name": f"{o.name}_site", "pos": "0 0 0", "size": "0.005", "group": "4"})
     return body, assets, moving
+
+
+def resolve_defaults(root: ET.Element) -> None:
+    """Write the <default> classes of an MJCF tree (root <mujoco>) into the elements they apply to,
+    in place, as the compiler would: an element takes its `class`, else the nearest enclosing
+    body's `childclass`, else the top-level class; a class inherits its parent's attributes; an
+    attribute set on the element wins. The <default> sections are removed afterwards."""
+    classes: dict[str, dict[str, dict[str, str]]] = {}
+
+    def walk(el: ET.Element, name: str, inherited: dict) -> None:
+        mine = {tag: dict(attrs) for tag, attrs in inherited.items()}
+        for c in el:
+            if c.tag != "default":
+                mine.setdefault(c.tag, {}).update(c.attrib)
+        classes[name] = mine
+        for c in el.findall("default"):
+            walk(c, c.get("class", ""), mine)
+
+    tops = root.findall("default")
+    for top in tops:
+        walk(top, top.get("class", "main"), {})
+        root.remove(top)
+    if not classes:
+        return
+
+    def apply(el: ET.Element, active: str) -> None:
+        cls = el.get("class") or active
+        if cls not in classes:
+            raise ValueError(f"MJCF class {cls!r} (on <{el.tag} name={el.get('name')!r}>) is not defined")
+        for k, v in classes[cls].get(el.tag, {}).items():
+            el.attrib.setdefault(k, v)
+        inner = el.get("childclass") or active
+        for c in el:
+            apply(c, inner)
+
+    for section in ("asset", "worldbody"):
+        for el in root.findall(section):
+            for c in el:
+                apply(c, "main")
+
+
+_ANGLE_ATTRS = ("euler",)   # every value an angle; joint range/ref/springref only for hinges, axisangle's 4th
+
+
+def to_radians(root: ET.Element, path: str = "<mjcf>") -> None:
+    """Convert the angles of an MJCF tree written in degrees (its <compiler angle>, MuJoCo's default
+    "degree") to radians in place: euler, axisangle's angle, hinge and ball joints' range, ref and
+    springref. Raises for settings the scene cannot honour (a non-default eulerseq)."""
+    comp = root.find("compiler")
+    angle = comp.get("angle", "degree") if comp is not None else "degree"
+    if comp is not None and comp.get("eulerseq", "xyz") != "xyz":
+        raise ValueError(f"{path}: <compiler eulerseq={comp.get('eulerseq')!r}> is not supported (use xyz)")
+    if angle == "radian":
+        return
+    if angle != "degree":
+        raise ValueError(f"{path}: <compiler angle={angle!r}> must be 'degree' or 'radian'")
+    rad = lambda text: " ".join(repr(float(v) * np.pi / 180.0) for v in text.split())  # noqa: E731
+    for el in root.iter():
+        for k in _ANGLE_ATTRS:
+            if el.get(k):
+                el.set(k, rad(el.get(k)))
+        if el.get("axisangle"):
+            v = el.get("axisangle").split()
+            el.set("axisangle", " ".join(v[:3] + [rad(v[3])]))
+        if el.tag == "joint" and el.get("type", "hinge") in ("hinge", "ball"):
+            for k in ("range", "ref", "springref"):
+                if el.get(k):
+                    el.set(k, rad(el.get(k)))
+    if comp is not None:
+        comp.set("angle", "radian")
 
 
 def _prefixed(el: ET.Element, pre) -> ET.Element:

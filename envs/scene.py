@@ -43,13 +43,16 @@ GRIPPER_CLOSED = 0.0
 @dataclasses.dataclass(frozen=True)
 class JointFrame:
     """An imported articulation's joint in its base body's frame (m), at joint value q0: kind
-    ("hinge" | "slide"), anchor [3] and unit axis [3] of the joint, handle [3] = the handle site."""
+    ("hinge" | "slide"), anchor [3] and unit axis [3] of the joint, handle [3] = the handle site,
+    handle_half [3] = half extents along the base axes of the handle geom's bounding box (the
+    moving geom nearest the site; zeros when the moving part has no geom)."""
 
     kind: str
     anchor: np.ndarray
     axis: np.ndarray
     handle: np.ndarray
     q0: float
+    handle_half: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(3))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -236,10 +239,36 @@ def _joint_frames(m: mujoco.MjModel, objects) -> dict:
         p0 = d.xpos[base]
         to_base = lambda v: R.T @ (v - p0)  # noqa: E731
         kind = "hinge" if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE else "slide"
+        site = d.site_xpos[m.site(imported.handle_site(o)).id].copy()
         out[o.name] = JointFrame(kind=kind, anchor=to_base(d.xanchor[j].copy()), axis=R.T @ d.xaxis[j],
-                                 handle=to_base(d.site_xpos[m.site(imported.handle_site(o)).id].copy()),
-                                 q0=float(m.qpos0[m.jnt_qposadr[j]]))
+                                 handle=to_base(site), q0=float(m.qpos0[m.jnt_qposadr[j]]),
+                                 handle_half=_handle_half(m, d, int(m.jnt_bodyid[j]), site, R))
     return out
+
+
+def _handle_half(m: mujoco.MjModel, d: mujoco.MjData, body: int, site: np.ndarray, R_base: np.ndarray) -> np.ndarray:
+    """Half extents [3] (m, base axes) of the bounding box of the geom that moves with `body` (or
+    its subtree) and lies nearest the world point `site` (distance to its box; 0 inside)."""
+    moving = {body} | {b for b in range(m.nbody) if _descends(m, b, body)}
+    best, best_dist = np.zeros(3), np.inf
+    for g in range(m.ngeom):
+        if int(m.geom_bodyid[g]) not in moving:
+            continue
+        Rg = d.geom_xmat[g].reshape(3, 3)
+        centre = d.geom_xpos[g] + Rg @ m.geom_aabb[g, :3]
+        half_world = np.abs(Rg) @ m.geom_aabb[g, 3:]
+        dist = np.linalg.norm(np.maximum(np.abs(site - centre) - half_world, 0.0))
+        if dist < best_dist:
+            best, best_dist = np.abs(R_base.T @ Rg) @ m.geom_aabb[g, 3:], dist
+    return best
+
+
+def _descends(m: mujoco.MjModel, b: int, ancestor: int) -> bool:
+    while b > 0:
+        b = int(m.body_parentid[b])
+        if b == ancestor:
+            return True
+    return False
 
 
 def cloud_spec(m: mujoco.MjModel, info: SceneInfo, samples_per_object: int = 1024,

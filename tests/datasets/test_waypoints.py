@@ -27,6 +27,20 @@ def test_gripper_change_steps_are_kept():
     assert len(idx) == 10 and np.all(np.diff(idx) >= 0)
 
 
+def test_partial_opening_changes_are_kept():
+    """A release to a partial opening (0.3, below half-open: the fingers around a drawer's bar) is a
+    gripper change, as is the jump to it from fully open; a slow ramp crossing half-open still is."""
+    g = np.ones(120)
+    g[10:40] = 0.3
+    g[40:90] = 0.0
+    g[90:] = 0.3
+    idx = extract_waypoints(_line(120), g, L=12)
+    assert {9, 10, 39, 40, 89, 90} <= set(idx.tolist()), idx
+    ramp = np.clip(np.linspace(1.2, -0.2, 120), 0, 1)          # 0.012 per step, crosses 0.5 at step 60
+    idx = extract_waypoints(_line(120), ramp, L=6)
+    assert {59, 60} <= set(idx.tolist()), idx
+
+
 def test_slow_pause_becomes_a_waypoint():
     """A pause away from other waypoints is picked as a slow point."""
     x = np.concatenate([np.linspace(0, 0.3, 40), np.full(20, 0.3), np.linspace(0.3, 0.6, 40)])

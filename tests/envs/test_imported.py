@@ -119,3 +119,25 @@ def test_expert_opens_and_closes_an_imported_drawer(imported_scene):
     t = dataclasses.replace(imported_scene.base, id="open_cabinet", forward=(Subtask("open_lid", "cabinet"),))
     res = runner.run_experts(t, worlds=1, seed=0, engine="cpu")
     assert res.forward.all() and res.reverse.all(), res.summary()
+
+
+def test_expert_pinches_the_example_drawers_bar_handle():
+    """The example cabinet's handle is a bar 8 cm long and 1 cm thick (JointFrame.handle_half): the
+    expert closes the fingers across its thickness from a partial opening, pulls the drawer open and
+    pushes it shut again with the bar between the pads (the opening stays ~ the bar's thickness)."""
+    import os
+    path = os.path.join(os.path.dirname(__file__), "..", "..", "examples", "scenes", "drawer_and_block.toml")
+    sc = scene_file.load(path)
+    t = {p.id: p for p in sc.proposals}["open_lid.cabinet"]
+    m, info, _ = scene.build_scene(t.objects)
+    np.testing.assert_allclose(info.joints["cabinet"].handle_half, [0.0052, 0.04, 0.006], atol=2e-4)
+    res = runner.run_experts(t, worlds=3, seed=1, engine="cpu", record=True)
+    assert res.forward.all() and res.reverse.all(), res.summary()
+    k = info.object_index("cabinet")
+    for plan in ("forward", "reverse"):
+        ro = P.readout(info, np.stack(res.recordings[plan].sensordata))       # [T, W, ...]
+        q = ro.lid[..., k]
+        moving = (q > 0.02) & (q < 0.10)                                     # mid-travel, both ways
+        assert moving.any(axis=0).all(), plan
+        assert np.all((ro.finger[moving] > 0.008) & (ro.finger[moving] < 0.014)), (plan, ro.finger[moving].min(),
+                                                                                 ro.finger[moving].max())

@@ -119,3 +119,70 @@ def test_hinged_lid_defaults_and_guess(tmp_path):
     a = result.entry.articulation
     assert (a.kind, a.closed, a.open, a.tolerance) == ("hinge", 0.0, 1.5, 0.1)
     assert result.entry.shape == "hinged_lid" and result.report["shape"]["guessed"]
+
+
+_CLASSED = """<mujoco model="chest">
+  <compiler angle="degree"/>
+  <default>
+    <joint damping="2"/>
+    <default class="wood">
+      <geom type="box" friction="0.9 0.005 0.0001" rgba="0.6 0.4 0.3 1"/>
+      <default class="trim"><geom size="0.008 0.02 0.006" rgba="0.1 0.1 0.1 1"/></default>
+    </default>
+  </default>
+  <worldbody>
+    <body name="chest" childclass="wood">
+      <geom name="floor" size="0.06 0.05 0.005" pos="0 0 0.005"/>
+      <geom name="wall" size="0.005 0.05 0.03" pos="0.055 0 0.035"/>
+      <body name="lid" pos="0.06 0 0.07">
+        <joint name="lid_hinge" type="hinge" axis="0 1 0" range="0 80"/>
+        <geom name="board" size="0.06 0.05 0.004" pos="-0.06 0 0"/>
+        <geom name="grip" class="trim" pos="-0.115 0 0.012" euler="0 0 90"/>
+        <geom name="stud" type="sphere" size="0.004" pos="-0.02 0 0.006"/>
+        <site name="grip_site" pos="-0.115 0 0.012"/>
+      </body>
+    </body>
+  </worldbody>
+</mujoco>"""
+
+
+def _scene_entry_geoms_match(entry_folder, obj, scene_model):
+    """Every geom and the joint of an entry compiled alone equal the scene's copies (prefixed names)."""
+    alone = mujoco.MjModel.from_xml_path(os.path.join(entry_folder, catalog.load(entry_folder).articulation.mjcf))
+    for g in range(alone.ngeom):
+        name = alone.geom(g).name
+        s = scene_model.geom(f"{obj}_{name}").id
+        assert scene_model.geom_type[s] == alone.geom_type[g], name
+        np.testing.assert_allclose(scene_model.geom_size[s], alone.geom_size[g], atol=1e-9, err_msg=name)
+        np.testing.assert_allclose(scene_model.geom_friction[s], alone.geom_friction[g], atol=1e-9, err_msg=name)
+        np.testing.assert_allclose(np.abs(scene_model.geom_quat[s] @ alone.geom_quat[g]), 1.0, atol=1e-6, err_msg=name)
+    for j in range(alone.njnt):
+        s = scene_model.joint(f"{obj}_{alone.joint(j).name}").id
+        np.testing.assert_allclose(scene_model.jnt_range[s], alone.jnt_range[j], atol=1e-9)
+        np.testing.assert_allclose(scene_model.dof_damping[scene_model.jnt_dofadr[s]],
+                                   alone.dof_damping[alone.jnt_dofadr[j]], atol=1e-9)
+
+
+def test_scene_copy_keeps_default_classes_and_degrees(tmp_path):
+    """In a scene, an articulated entry's geoms and joint are what the entry compiles to alone: its
+    <default> classes (nested, childclass, explicit attributes winning) and a degree compiler are
+    resolved, not dropped (the example drawer's boards once became spheres of their first size)."""
+    from radar_mjx.envs import scene, scene_file
+    src = tmp_path / "chest.xml"
+    src.write_text(_CLASSED)
+    result = mjcf_import.import_mjcf(str(src), mjcf_import.MjcfOptions(name="chest", joint="lid_hinge",
+                                                                       handle="grip_site"))
+    folder = mesh_import.write_entry(result.entry, str(tmp_path / "objects"), False, mjcf_import.fill_entry(result),
+                                     lambda f: None)
+    assert result.entry.articulation.range == pytest.approx((0.0, np.deg2rad(80.0)), abs=1e-6)
+    (tmp_path / "s.toml").write_text('[scene]\nid = "chest"\n\n[[object]]\nname = "chest"\ncatalog = "chest"\n'
+                                     'x_m = [0.5, 0.5]\ny_m = [0.1, 0.1]\n')
+    sc = scene_file.load(tmp_path / "s.toml")
+    m, _, _ = scene.build_scene(sc.base.objects)
+    _scene_entry_geoms_match(folder, "chest", m)
+    assert m.geom_type[m.geom("chest_board").id] == mujoco.mjtGeom.mjGEOM_BOX
+    assert m.geom_type[m.geom("chest_stud").id] == mujoco.mjtGeom.mjGEOM_SPHERE
+    ex = os.path.join(os.path.dirname(DRAWER), "..", "scenes")
+    sc = scene_file.load(os.path.join(ex, "drawer_and_block.toml"))
+    m, _, _ = scene.build_scene(sc.base.objects)
+    _scene_entry_geoms_match(os.path.join(ex, "objects", "drawer"), "cabinet", m)

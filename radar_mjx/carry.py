@@ -2,7 +2,7 @@
 
 `Carry` is the pytree the jitted tick takes and returns (a registered dataclass: array fields
 are children, so it jits, vmaps and shards like a dict did); `GroupState` is the host's view of
-one group between ticks (the carry, the physics, the FSM, the chunk records and the recordings
+one group between ticks (the carry, the physics, the FSM, the episode buffer and the recordings
 in progress). `scatter_fields` updates a few worlds' rows of carry leaves on the
 device, so host routing never copies a whole carry leaf to the host and back.
 """
@@ -76,8 +76,8 @@ jax.tree_util.register_dataclass(Carry, data_fields=[f.name for f in dataclasses
 class Pending:
     """A recording in progress for one world (host): chunk range, subtask verdicts, replay spans.
 
-    Its replay states are not copied per tick: they are the full physics states the group keeps
-    per chunk (GroupState.states), gathered once when the recording is stored."""
+    Its records and replay states are not copied per tick: they stay in the group's episode buffer
+    (GroupState.buf) and are gathered once, when the recording is stored."""
 
     kind: str                      # forward | reverse
     start_chunk: int
@@ -93,24 +93,18 @@ class Pending:
     task_id: str = ""              # the plan's task (a composed chain's id in an open-proposal scene)
 
 
-NO_CHUNK = np.iinfo(np.int64).max   # "no chunk" in GroupState's [W] chunk-index arrays
-
-
 @dataclasses.dataclass
 class GroupState:
     """Host state of one task group between ticks (W worlds).
 
-    c: the device Carry; sim: the engine's physics state; fsm: FsmState [W]; chunk: ticks so far;
-    chunks: chunk index -> that tick's records {sd [H, W, ns], ctrl [H, W, nu], target [H, W, 4, 4],
-    grip [H, W], points [W, P, 3] float16, ids [W, P] int16}; states: chunk index -> full physics
-    state [W, nstate] after that tick (replay records); both kept while a recording needs them.
-    blow [W] bool: physics failure seen this round; pending [W]: the recording in progress (or
-    None); fwd_done: world -> (finished forward, end chunk) parked until its reverse decides D or
-    E; fwd_start_chunk: world -> chunk its forward plan started at (anchor clouds); plans [W]: the
-    world's plan; rejects, fail_streak [W] int: consecutive rejected plan rounds / failed forwards;
-    fwd_ok, rev_ok: outcomes of finished forwards / reverses; init_image: world -> camera image at
-    plan start (VQA). The start chunks of the three recording maps are mirrored in [W] int64
-    arrays (NO_CHUNK where none), so that dropping old chunks is one vectorised min.
+    c: the device Carry; sim: the engine's physics state; fsm: FsmState [W]; buf: the episode buffer
+    (episode_buffer.Chunks [W, C, ...]: the last C ticks' records and physics states, on the device for
+    `mjx`); chunk: ticks so far (the next tick writes slot chunk % C). blow [W] bool: physics failure
+    seen this round; pending [W]: the recording in progress (or None); fwd_done: world -> (finished
+    forward, end chunk) parked until its reverse decides D or E; fwd_start_chunk: world -> chunk its
+    forward plan started at (anchor clouds); plans [W]: the world's plan; rejects, fail_streak [W] int:
+    consecutive rejected plan rounds / failed forwards; fwd_ok, rev_ok: outcomes of finished forwards
+    / reverses; init_image: world -> camera image at plan start (VQA).
     """
 
     c: Carry
@@ -120,8 +114,7 @@ class GroupState:
     plans: list
     rejects: np.ndarray
     fail_streak: np.ndarray
-    chunks: dict = dataclasses.field(default_factory=dict)
-    states: dict = dataclasses.field(default_factory=dict)
+    buf: Any = None
     chunk: int = 0
     blow: np.ndarray | None = None
     fwd_done: dict = dataclasses.field(default_factory=dict)
@@ -129,47 +122,27 @@ class GroupState:
     fwd_ok: list = dataclasses.field(default_factory=list)
     rev_ok: list = dataclasses.field(default_factory=list)
     init_image: dict = dataclasses.field(default_factory=dict)
-    starts: np.ndarray | None = None        # [3, W] int64: pending, parked forward, forward plan start chunks
 
-    def __post_init__(self):
-        if self.starts is None:
-            self.starts = np.full((3, len(self.pending)), NO_CHUNK, np.int64)
+    @property
+    def capacity(self) -> int:
+        """Chunks the episode buffer holds per world."""
+        return self.buf.sd.shape[1]
 
     def set_pending(self, wi: int, p: "Pending | None") -> None:
         self.pending[wi] = p
-        self.starts[0, wi] = NO_CHUNK if p is None else p.start_chunk
 
     def park_forward(self, wi: int, item) -> None:
         """Park world wi's finished forward (Pending or None, end chunk) until its reverse ends."""
         self.fwd_done[wi] = item
-        self.starts[1, wi] = NO_CHUNK if item[0] is None else item[0].start_chunk
 
     def unpark_forward(self, wi: int):
-        self.starts[1, wi] = NO_CHUNK
         return self.fwd_done.pop(wi, None)
 
     def set_forward_start(self, wi: int, chunk: int | None) -> None:
         if chunk is None:
             self.fwd_start_chunk.pop(wi, None)
-            self.starts[2, wi] = NO_CHUNK
         else:
             self.fwd_start_chunk[wi] = chunk
-            self.starts[2, wi] = chunk
-
-    def drop_old_chunks(self) -> None:
-        """Forget chunk records no recording needs: below the lowest start chunk (and, for the
-        replay states, below the chunk before it: a recording's first state is the one before its
-        first chunk)."""
-        low = min(int(self.starts.min()), self.chunk)
-        for k in [k for k in self.chunks if k < low]:
-            del self.chunks[k]
-        for k in [k for k in self.states if k < low - 1]:
-            del self.states[k]
-
-    def replay_states(self, wi: int, p: "Pending", end_chunk: int) -> list:
-        """World wi's full physics states [nstate] at recording p's chunk boundaries: before its
-        first chunk, then after each chunk through end_chunk - 1."""
-        return [self.states[k][wi] for k in range(p.start_chunk - 1, end_chunk) if k in self.states]
 
 
 def where_worlds(mask: jax.Array, new, old):

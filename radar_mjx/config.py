@@ -97,10 +97,16 @@ class FactoryConfig:
     mcap_encoding: Literal["protobuf", "json"] = "protobuf"
     """Message encoding of the episode MCAP files, both with Foxglove's schemas: `protobuf` (binary,
     measured faster to encode and smaller: benchmarks/RESULTS.md) or `json`. The reader reads both."""
+    episode_buffer_s: float = 0.0
+    """Seconds of control each world's episode buffer keeps (radar_mjx/episode_buffer.py; on `mjx` it
+    lives on the device). 0: sized for the longest forward + reverse the run's tasks can take, every
+    subtask at its timeout. A recording longer than the buffer is not stored (summary: too_long)."""
 
     def validate(self) -> None:
         if self.worlds <= 0:
             raise UsageError(f"--worlds must be a positive integer, got {self.worlds}")
+        if self.episode_buffer_s < 0:
+            raise UsageError(f"--episode-buffer-s must be >= 0 (0: sized from the tasks), got {self.episode_buffer_s}")
         if self.episodes < 0 or self.duration_s < 0 or self.max_control_steps < 0:
             raise UsageError("--episodes, --duration-s and --max-control-steps must be >= 0")
         if self.episodes == 0 and self.duration_s == 0 and self.max_control_steps == 0:

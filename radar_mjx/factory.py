@@ -5,13 +5,13 @@ then runs one host round over all groups:
 
     device (jit, all worlds of a group)            host
     -----------------------------------            ----
-    TaskGroup.tick: observe, begin/act,            chunk records + physics state -> per-group buffers
-    H x (IK, physics, hold/settle)                 worlds done -> ONE VQA round (all groups)
-                                                   worlds in A -> ONE plan round (all groups)
-                                                   routing.route (only the worlds with an
-                                                   event): fsm.transition -> D/E events,
+    TaskGroup.tick: observe, begin/act,            worlds done -> ONE VQA round (all groups)
+    H x (IK, physics, hold/settle),                worlds in A -> ONE plan round (all groups)
+    the chunk's records -> the group's             routing.route (only the worlds with an
+    episode buffer [W, C, ...]                     event): fsm.transition -> D/E events,
                                                    respawns, new subtasks
-                                                   storage -> datasets.RunWriter (background)
+                                                   storage: a stored world's rows gathered
+                                                   from the buffer -> datasets.RunWriter
 
 Worlds that wait for the VLM hold their pose (masked), the others keep stepping. The FSM's rules
 (storage, failure streaks, respawns, path letters) are fsm.py's; the per-world state is
@@ -28,6 +28,7 @@ import time
 import jax
 import numpy as np
 
+from radar_mjx import episode_buffer
 from radar_mjx import fsm as fsm_lib
 from radar_mjx import routing, sharding
 from radar_mjx.carry import GroupState
@@ -45,7 +46,7 @@ from radar_mjx.planner.stats import SuccessStats
 from radar_mjx.planner.worlds import vqa_checks, world_states
 from radar_mjx.policy import executor as gnn_exec
 from radar_mjx.progress import ProgressLog
-from radar_mjx.task_group import H, TaskGroup
+from radar_mjx.task_group import H, HOME_STEPS, SUBTASK_SLACK_S, TaskGroup
 
 
 class Factory:
@@ -74,6 +75,13 @@ class Factory:
         else:
             self.groups = [TaskGroup(tasks_lib.get_task(t), s, self.engine, cfg.seed, self.mesh, self.policy)
                            for t, s in zip(ids, cfg.world_split())]
+        # Episode buffer: the last C ticks of every world stay where the tick wrote them (episode_buffer.py).
+        if cfg.episode_buffer_s:
+            self.buffer_chunks = max(2, int(np.ceil(cfg.episode_buffer_s / (H * scene_lib.CTRL_DT_S))))
+        else:
+            chains = [(t.forward, t.reverse) for g in self.groups for t in g.registry.values()]
+            self.buffer_chunks = episode_buffer.capacity_chunks(chains, self.library, H, scene_lib.CTRL_DT_S,
+                                                                SUBTASK_SLACK_S, HOME_STEPS)
         kw = {}
         if cfg.vlm == "scene-oracle":
             kw = dict(seed=cfg.seed, false_positive=cfg.vqa_false_positive, false_negative=cfg.vqa_false_negative)
@@ -97,7 +105,7 @@ class Factory:
         # setup: spawn, warm-up steps and their compile; drain: writing what is queued after the loop stops.
         self.timing = {"setup": 0.0, "compile_first_tick": 0.0, "physics_and_control": 0.0, "planner": 0.0,
                        "host_routing": 0.0, "drain": 0.0}
-        self.counts = {"D": 0, "E": 0, "discarded_forward": 0, "stored": 0, "gated": 0, "vqa_checks": 0,
+        self.counts = {"D": 0, "E": 0, "discarded_forward": 0, "stored": 0, "gated": 0, "too_long": 0, "vqa_checks": 0,
                        "plan_requests": 0, "respawns": 0,
                        "respawn_causes": {k: 0 for k in fsm_lib.RESPAWN_CAUSES}}
         self.control_steps = 0
@@ -112,7 +120,8 @@ class Factory:
         for g in self.groups:
             sim, c = g.start()
             state.append(GroupState(c=c, sim=sim, fsm=g.place(fsm_lib.init(g.w)), pending=[None] * g.w,
-                                    plans=[None] * g.w, rejects=np.zeros(g.w, int), fail_streak=np.zeros(g.w, int)))
+                                    plans=[None] * g.w, rejects=np.zeros(g.w, int), fail_streak=np.zeros(g.w, int),
+                                    buf=g.new_buffer(c, sim, self.buffer_chunks)))
         bar = None
         if cfg.progress:
             from tqdm import tqdm
@@ -132,14 +141,9 @@ class Factory:
             while not self.stop:
                 timeline.tick(self.control_steps, self.counts, state)   # the first row: before the compile
                 t0 = time.perf_counter()
-                recs = []
-                for g, s in zip(self.groups, state):   # dispatch every group's tick first (async on mjx) ...
-                    key, k = jax.random.split(key)
-                    s.c, s.sim, rec = g.tick(s.c, s.sim, k)
-                    recs.append(rec)
-                for g, s, rec in zip(self.groups, state, recs):   # ... then bring the records to the host
-                    s.chunks[s.chunk] = jax.tree.map(np.asarray, rec)
-                    s.states[s.chunk] = g.engine.full_state(s.sim)   # replay states: one array per tick
+                for g, s in zip(self.groups, state):   # every group's tick is dispatched (async on mjx) before
+                    key, k = jax.random.split(key)     # the host round reads any of them
+                    s.c, s.sim, s.buf = g.tick(s.c, s.sim, s.buf, s.chunk, k)
                     s.chunk += 1
                 self.control_steps += H
                 dt = time.perf_counter() - t0
@@ -261,16 +265,17 @@ class Factory:
             self.counts["gated"] += 1
             self.writer.discard("gated")
             return
-        chunks = [s.chunks[k] for k in range(p.start_chunk, end_chunk) if k in s.chunks]
-        if not chunks:
+        n_chunks = end_chunk - p.start_chunk
+        if n_chunks <= 0:
             return
-        sd = np.concatenate([ch["sd"][:, wi] for ch in chunks])
-        ctrl = np.concatenate([ch["ctrl"][:, wi] for ch in chunks])
-        tgt = np.concatenate([ch["target"][:, wi] for ch in chunks])
-        grip = np.concatenate([ch["grip"][:, wi] for ch in chunks])
-        pts = np.stack([ch["points"][wi] for ch in chunks])
-        ids = np.stack([ch["ids"][wi] for ch in chunks]).astype(np.int32)
-        states = s.replay_states(wi, p, end_chunk)
+        if not episode_buffer.fits(p.start_chunk, end_chunk, s.capacity):
+            if not self.counts["too_long"]:
+                self.log(f"radar-mjx generate: a {p.kind} recording of {n_chunks * H} control steps outgrew the "
+                         f"episode buffer ({s.capacity * H} steps) and is not stored; raise --episode-buffer-s")
+            self.counts["too_long"] += 1
+            self.writer.discard("too_long")
+            return
+        rows = episode_buffer.take(s.buf, wi, p.start_chunk, end_chunk)   # device copies start now (mjx)
         world = int(g.world_ids[wi])
         self.counts["stored"] += 1
         info, task, cfg = g.info, g.task, self.cfg
@@ -298,24 +303,26 @@ class Factory:
             meta_common["scene"] = g.scene_text
 
         def build(idx):   # runs in a writer thread
+            r = episode_buffer.to_host(rows, n_chunks + 1)   # row 0: the chunk before (its state only)
+            sd = r.sd[1:].reshape(-1, r.sd.shape[-1])
+            grip = r.grip[1:].reshape(-1).astype(np.float64)
             n = len(sd)
-            st = np.stack(states[: n // H + 1]) if states else None
-            replay = None
-            if st is not None and len(st) == n // H + 1:
-                replay = Replay(ctrl=ctrl, states=st, state_every_k=H, state_spec=nstate_spec,
-                                substeps=scene_lib.N_SUBSTEPS, mocap_pos=mpos, mocap_quat=mquat)
+            replay = Replay(ctrl=r.ctrl[1:].reshape(-1, r.ctrl.shape[-1]), states=r.state.astype(np.float64),
+                            state_every_k=H, state_spec=nstate_spec, substeps=scene_lib.N_SUBSTEPS,
+                            mocap_pos=mpos, mocap_quat=mquat)
             meta = dict(meta_common, episode_index=idx)
             bodies = info.tracked_bodies()
             ep = assemble_episode(robot_state(info, sd, bodies), meta=meta, bodies=bodies,
-                                  time_s=np.arange(n) * scene_lib.CTRL_DT_S, grip_cmd=grip.astype(np.float64),
-                                  action_ee=tgt, action_grip=grip.astype(np.float64), points=pts, point_ids=ids,
-                                  points_step=np.arange(len(pts), dtype=np.int64) * H, replay=replay, scene_xml=xml)
+                                  time_s=np.arange(n) * scene_lib.CTRL_DT_S, grip_cmd=grip,
+                                  action_ee=r.target[1:].reshape(-1, 4, 4), action_grip=grip, points=r.points[1:],
+                                  point_ids=r.ids[1:].astype(np.int32),
+                                  points_step=np.arange(n_chunks, dtype=np.int64) * H, replay=replay, scene_xml=xml)
             row = {"task": task_id, "world": world, "seed": cfg.seed, "kind": p.kind, "loop_index": meta["loop_index"],
                    "fsm_path": fsm_path, "verdict": verdict, "ground_truth": truth, "skills": p.skills,
                    "vqa_received": all(v["received"] for v in p.verdicts)}
             return ep, row
 
-        held = sum(a.nbytes for a in (sd, ctrl, tgt, grip, pts, ids)) + sum(x.nbytes for x in states)
+        held = rows.nbytes * (n_chunks + 1) // rows.sd.shape[0]
         self.writer.add(build, nbytes=held)
 
     def _summary(self, state: list[GroupState], wall: float, interrupted: bool) -> dict:
@@ -332,7 +339,9 @@ class Factory:
             "devices": [str(d) for d in (self.mesh.devices.flat if self.mesh is not None else jax.local_devices()[:1])],
             "episodes_stored": self.counts["stored"], "dual_storage_D": self.counts["D"],
             "single_storage_E": self.counts["E"], "discarded_forward": self.counts["discarded_forward"],
-            "gated": self.counts["gated"], "respawns": self.counts["respawns"],
+            "gated": self.counts["gated"], "too_long": self.counts["too_long"], "respawns": self.counts["respawns"],
+            "episode_buffer": {"chunks": self.buffer_chunks, "control_steps": self.buffer_chunks * H,
+                               "bytes_per_world": sum(s.buf.nbytes // len(s.pending) for s in state) // len(state)},
             "respawn_causes": dict(self.counts["respawn_causes"]),
             "forward_success": round(fo[0] / fo[1], 4) if fo[1] else None, "forward_attempts": fo[1],
             "reverse_success": round(ro[0] / ro[1], 4) if ro[1] else None, "reverse_attempts": ro[1],

@@ -11,11 +11,10 @@
   5. respawn (fsm.respawn_causes): fresh seeded scenes, the arm at home;
   6. new subtasks: the executor of those worlds is configured (demo retrieval, mask, timeout,
      homing before a forward that starts away from home, anchors for back-to-initial goals);
-  7. chunk records no recording needs any more are dropped.
 
 Events, not sweeps: every step touches only the worlds an event names (a verdict, a plan, a
 storage or discard, a respawn, a subtask start), with numpy masks and index arrays; a group
-with no event this round skips straight to 7. The carry is updated on the device by scattering
+with no event this round returns at once. The carry is updated on the device by scattering
 the rows of the worlds that begin a subtask (`carry.scatter_fields`, one jitted scatter); nothing of it travels to the
 host and back for the others.
 """
@@ -29,7 +28,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from radar_mjx import fsm as fsm_lib
-from radar_mjx.carry import NO_CHUNK, PD, GroupState, Pending, scatter_fields, where_worlds
+from radar_mjx import episode_buffer
+from radar_mjx.carry import PD, GroupState, Pending, scatter_fields, where_worlds
 from radar_mjx.envs import predicates, scene as scene_lib, shapes
 from radar_mjx.envs.tasks import INITIAL
 from radar_mjx.planner.oracle import dest_kind
@@ -45,7 +45,6 @@ def route(fac: "Factory", g: TaskGroup, s: GroupState, verdicts, plans) -> None:
     if not verdicts and not plans and not s.blow.any():
         # No event: the transition would change nothing (it moves a world only on a plan, a
         # verdict or a blow-up) and no respawn rule can fire (their counters move only on those).
-        s.drop_old_chunks()
         return
     w = g.w
     done = np.zeros(w, bool)
@@ -105,7 +104,6 @@ def route(fac: "Factory", g: TaskGroup, s: GroupState, verdicts, plans) -> None:
     if new_forward and fac.planner.needs_images:   # VQA compares the final image with this one
         for wi, im in zip(new_forward, g.render(s.sim, np.array(new_forward)).rgb):
             s.init_image[int(wi)] = im
-    s.drop_old_chunks()
 
 
 def _outcomes(fac, g, s, done, ok, got, phase_before, sub_before, nf, nr) -> None:
@@ -147,7 +145,7 @@ def _storage(fac, g, s, ev, phase, phase_before) -> None:
             fac.writer.discard("forward")
             s.set_pending(wi, None)
             s.unpark_forward(wi)
-    for wi in np.nonzero((phase == fsm_lib.A_PLAN) & (s.starts[2] != NO_CHUNK))[0]:   # back in A: no plan start
+    for wi in [wi for wi in s.fwd_start_chunk if phase[wi] == fsm_lib.A_PLAN]:   # back in A: no plan start
         s.set_forward_start(wi, None)
     for wi in np.nonzero((phase_before == fsm_lib.B_FORWARD) & (phase == fsm_lib.C_REVERSE))[0]:
         s.park_forward(wi, (s.pending[wi], chunk_now))
@@ -240,7 +238,7 @@ def _begin_subtasks(fac, g, s, starts, done, phase, phase_before) -> list:
         nfw = np.zeros(g.w, bool)
         nfw[new_forward] = True
         c = c.replace(init_ro=where_worlds(jnp.asarray(nfw), ro, c.init_ro))
-    # Anchors for back-to-initial steps: the object's cloud at plan start, from the chunk records.
+    # Anchors for back-to-initial steps: the object's cloud at plan start, from the episode buffer.
     a_rows, a_pts, a_ok = [], [], []
     for j in np.nonzero(dest_id == 0)[0]:
         cloud = _forward_start_cloud(s, starts[j])
@@ -259,9 +257,10 @@ def _begin_subtasks(fac, g, s, starts, done, phase, phase_before) -> list:
 
 
 def _forward_start_cloud(s: GroupState, wi: int):
-    """(points [P, 3] float32, ids [P]) of world wi's cloud when its forward plan started, if kept."""
+    """(points [P, 3] float32, ids [P]) of world wi's cloud when its forward plan started, while the
+    episode buffer still holds that chunk."""
     c0 = s.fwd_start_chunk.get(wi)
-    if c0 is None or c0 not in s.chunks:
+    if c0 is None or not 1 <= s.chunk - c0 <= s.capacity:   # not yet written, or overwritten
         return None
-    rec = s.chunks[c0]
-    return rec["points"][wi].astype(np.float32), rec["ids"][wi]
+    rows = episode_buffer.to_host(episode_buffer.take(s.buf, wi, c0 + 1, c0 + 1), 1)
+    return rows.points[0].astype(np.float32), rows.ids[0]

@@ -8,7 +8,9 @@ One tick is one executor chunk of H = 8 control steps for every world of the gro
 
 Worlds that wait for the VLM hold their pose (masked), the others keep stepping. On the `mjx`
 engine the H control steps are one `lax.scan` inside one jit (observation, executor, IK, physics
-substeps, subtask-end detection); on `cpu` the same jitted functions run around MuJoCo C stepping.
+substeps, subtask-end detection, and the write of the chunk's records into the group's episode
+buffer, which stays on the device: episode_buffer.py); on `cpu` the same jitted functions run around
+MuJoCo C stepping and the records go into a numpy buffer.
 Worlds of different tasks have different models, so each task is a group (`TaskGroup`) with its
 own engine. A forward plan that starts away from home first runs a homing motion (lift, then a
 joint move home; part of the episode): `control` carries it out, routing decides it.
@@ -20,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from radar_mjx import sharding
+from radar_mjx import episode_buffer, sharding
 from radar_mjx.carry import PD, Carry
 from radar_mjx.envs import engines as engines_lib
 from radar_mjx.envs import compose, ik, kinematics, observation, predicates, scene as scene_lib, spawn, tasks as tasks_lib
@@ -218,7 +220,7 @@ class TaskGroup:
             def physics(d, ctrl):
                 return engine.step(d, ctrl, scene_lib.N_SUBSTEPS)
 
-            def fused(c, sim, key, params=None):
+            def fused(c, sim, buf, slot, key, params=None):
                 c, tg, gr, run, full = chunk_begin(c, key, params)
 
                 def body(carry, j):
@@ -229,9 +231,14 @@ class TaskGroup:
                     return (c, sim), (sim.sensordata, ctrl)
 
                 (c, sim), (sds, ctrls) = jax.lax.scan(body, (c, sim), jnp.arange(H))
-                return c, sim, sds, ctrls, tg, gr, full
+                state = jnp.concatenate([sim.time[:, None], sim.qpos, sim.qvel, sim.act], axis=1)
+                rec = episode_buffer.Chunks(sd=jnp.moveaxis(sds, 0, 1), ctrl=jnp.moveaxis(ctrls, 0, 1), target=tg,
+                                            grip=gr, points=full.points.astype(jnp.float16),
+                                            ids=full.object_id.astype(jnp.int16), state=state)
+                return c, sim, episode_buffer.write(buf, slot, rec)
 
-            self._fused = jax.jit(fused)
+            # The buffer is donated: XLA writes the tick's slot in place instead of copying [W, C, ...].
+            self._fused = jax.jit(fused, donate_argnums=(2,))
 
     def initial_carry(self, sd) -> Carry:
         """The carry of worlds at rest after spawning (sd [W, ns]): nothing active, home commands."""
@@ -247,21 +254,29 @@ class TaskGroup:
                      obj_id=z, dest_id=z, relevant=jnp.zeros((w, self.k), jnp.int32),
                      anchor_pts=jnp.zeros((w, PD, 3)), anchor_ok=jnp.zeros((w, PD), bool), init_ro=ro)
 
-    def tick(self, c: Carry, sim, key):
-        """One chunk of H control steps for every world: (carry, sim, records).
-
-        records: sd [H, W, ns], ctrl [H, W, nu], target [H, W, 4, 4], grip [H, W], and the full
-        cloud at the chunk start, points [W, P, 3] float16, ids [W, P] int16; numpy on `cpu`, on
-        `mjx` device arrays whose copies to the host have started (read them with np.asarray once
-        every group's tick is dispatched, so the device steps the next group meanwhile)."""
-        params = self.executor.params
+    def new_buffer(self, c: Carry, sim, capacity: int) -> episode_buffer.Chunks:
+        """A zeroed episode buffer [W, capacity, ...] for this group's records (episode_buffer.py): on
+        the device (and the mesh) for `mjx`, numpy for `cpu`."""
+        fdt = jnp.zeros(()).dtype                  # what the jitted executor emits (float32 unless x64)
         if self.engine_name == "mjx":
-            c, sim, sds, ctrls, tg, gr, full = self._fused(c, sim, key, params)
-            rec = {"sd": sds, "ctrl": ctrls, "target": jnp.moveaxis(tg, 1, 0), "grip": jnp.moveaxis(gr, 1, 0),
-                   "points": full.points.astype(jnp.float16), "ids": full.object_id.astype(jnp.int16)}
-            for leaf in jax.tree.leaves(rec):   # start the copies now; the caller reads them after dispatching every group
-                leaf.copy_to_host_async()
-            return c, sim, rec
+            sd_dt = st_dt = np.dtype(self.engine.sensordata(sim).dtype)
+            nstate = 1 + self.m.nq + self.m.nv + self.m.na
+        else:
+            sd_dt = st_dt = np.dtype(np.float64)
+            nstate = self.engine.full_state(sim).shape[1]
+        one = episode_buffer.spec(self.w, H, self.m.nsensordata, self.m.nu, NUM_POINTS, nstate, sd_dt, fdt, st_dt)
+        if self.engine_name == "mjx":
+            return self.place(episode_buffer.allocate(one, capacity, on_device=True))
+        return episode_buffer.allocate(one, capacity, on_device=False)
+
+    def tick(self, c: Carry, sim, buf: episode_buffer.Chunks, chunk: int, key):
+        """One chunk of H control steps for every world: (carry, sim, buffer), the chunk's records
+        written into slot chunk % C of the episode buffer (episode_buffer.Chunks [W, C, ...]). On `mjx`
+        all of it stays on the device (the buffer is donated: do not use the one passed in again)."""
+        params = self.executor.params
+        slot = chunk % buf.sd.shape[1]
+        if self.engine_name == "mjx":
+            return self._fused(c, sim, buf, jnp.int32(slot), key, params)
         c, tg, gr, run, full = self._chunk_begin(c, key, params)
         tg, gr = np.asarray(tg), np.asarray(gr)    # sliced per step on the host: a device slice is a dispatch
         sds, ctrls = [], []
@@ -271,9 +286,9 @@ class TaskGroup:
             sim = self.engine.step(sim, ctrl_np, scene_lib.N_SUBSTEPS)
             sd = np.asarray(self.engine.sensordata(sim))
             c = self._post(c, jnp.asarray(sd))
-            sds.append(sd.copy())
+            sds.append(sd.copy())   # the engine may reuse its sensordata array
             ctrls.append(ctrl_np)
-        rec = {"sd": np.stack(sds), "ctrl": np.stack(ctrls), "target": np.moveaxis(tg, 1, 0),
-               "grip": np.moveaxis(gr, 1, 0), "points": np.asarray(full.points, np.float16),
-               "ids": np.asarray(full.object_id, np.int16)}
-        return c, sim, rec
+        rec = episode_buffer.Chunks(sd=np.stack(sds, 1), ctrl=np.stack(ctrls, 1), target=tg, grip=gr,
+                                    points=np.asarray(full.points, np.float16),
+                                    ids=np.asarray(full.object_id, np.int16), state=self.engine.full_state(sim))
+        return c, sim, episode_buffer.write_host(buf, slot, rec)

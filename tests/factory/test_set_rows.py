@@ -1,10 +1,9 @@
-"""policy.rows.set_rows / carry.scatter_leaves: per-world rows of device-side leaves replaced in place;
-carry.GroupState: chunk records kept exactly as long as a recording needs them."""
+"""policy.rows.set_rows / carry.scatter_leaves: per-world rows of device-side leaves replaced in place."""
 
 import jax.numpy as jnp
 import numpy as np
 
-from radar_mjx.carry import GroupState, Pending, scatter_leaves
+from radar_mjx.carry import scatter_leaves
 from radar_mjx.policy.rows import set_rows
 
 
@@ -41,19 +40,3 @@ def test_scatter_leaves_sets_only_the_given_rows_in_each_leaf_dtype():
     assert a.dtype == np.int32 and a.tolist() == [8, 10, 9, 30, 7, 50]
     assert b.dtype == bool and b.tolist() == [[False, True], [False, False], [True, True], [False, False],
                                               [True, False], [False, False]]
-
-
-def test_group_state_drops_chunks_no_recording_needs():
-    """Chunk records below the lowest start chunk go; replay states stay from the chunk before it."""
-    s = GroupState(c=None, sim=None, fsm=None, pending=[None] * 3, plans=[None] * 3, rejects=np.zeros(3, int),
-                   fail_streak=np.zeros(3, int))
-    for k in range(6):
-        s.chunks[k], s.states[k] = {"k": k}, np.full((3, 2), float(k))
-    s.chunk = 6
-    s.set_pending(1, Pending(kind="forward", start_chunk=3))
-    s.drop_old_chunks()
-    assert sorted(s.chunks) == [3, 4, 5] and sorted(s.states) == [2, 3, 4, 5]
-    assert [st[0] for st in s.replay_states(1, s.pending[1], 6)] == [2.0, 3.0, 4.0, 5.0]
-    s.set_pending(1, None)
-    s.drop_old_chunks()
-    assert s.chunks == {} and sorted(s.states) == [5]

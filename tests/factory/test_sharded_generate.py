@@ -25,10 +25,10 @@ def test_generate_sharded_over_two_devices_equals_the_one_device_run(run_a, tmp_
         from radar_mjx import cli, task_group
         seen = []
         tick = task_group.TaskGroup.tick
-        def spy(self, c, sim, key):
+        def spy(self, c, *args):
             seen.append(sorted({{len(x.sharding.device_set) for x in jax.tree.leaves((c, ))
                                 if hasattr(x, "sharding") and x.ndim and x.shape[0] == self.w}}))
-            return tick(self, c, sim, key)
+            return tick(self, c, *args)
         task_group.TaskGroup.tick = spy
         rc = cli.main(["generate", *{ARGS!r}, "--devices", "all", "--out", {out!r}])
         seen_sharded, seen[:] = list(seen), []

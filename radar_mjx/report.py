@@ -3,7 +3,7 @@
     data = read_run("runs/20261213-150000")        # RunFiles: config, summary, manifest, stats, timeline
     rep = build_report(data)                        # Report: totals, per-task rows, confusion, phases, timeline
 
-Plotting and HTML are report_render.py's; `radar-mjx inspect` prints the same numbers as text.
+Figures are report_figures.py's, the HTML page report_render.py's; `radar-mjx inspect` prints the same numbers as text.
 Sources: manifest.jsonl (stored episodes: the counts), planner_stats.json (forward / reverse
 attempts and VQA-judged successes per task), summary.json (verdict confusion of every subtask
 check, time by phase, throughput), progress.jsonl (the timeline: progress.py). A run without

@@ -3,6 +3,7 @@
     python benchmarks/factory.py --task container_block --worlds 64 --duration 120 --engine cpu
     python benchmarks/factory.py --task container_block --worlds 1024,4096 --duration 240 --engine mjx   # GPU
     python benchmarks/factory.py --engine mjx --worlds 4096 --devices all --duration 240   # multi-GPU scaling
+    python benchmarks/factory.py --engine mjx --worlds 4096 --overlap on,off --duration 120  # overlap or not
 
 For each world count W:
 1. raw physics: the scene's engine steps W worlds holding a pose (4 substeps per control step),
@@ -14,7 +15,8 @@ For each world count W:
    The writer's queue is bounded, so a writer that cannot keep up slows the loop itself.
 Reports both rates and their ratio, validated episodes and transitions (control steps of stored
 episodes) per second, time by phase (physics+control, planner, host routing, writing), host RSS
-and, where the backend reports it, device memory per world.
+and, where the backend reports it, device memory per world (the episode buffer's share: the row's
+`episode_buffer.bytes_per_world`). `--overlap on,off` runs the factory both ways at each W.
 
 `--devices all` (or a list such as 1,2,4) measures scaling: for each device count d the factory
 runs W worlds *per device* (W * d in all, `generate --devices d`), and the row gives validated
@@ -67,6 +69,8 @@ def main() -> int:
                     help="seconds per factory run: one value, or a comma list, one per --worlds entry")
     ap.add_argument("--writer-processes", default="auto",
                     help="MCAP encoder processes: 'auto', N, or a comma list to compare (e.g. auto,0)")
+    ap.add_argument("--overlap", default="off",
+                    help="routing one tick behind the device: on, off, or a comma list to compare (on,off)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--devices", default="1",
                     help="device counts to measure: 1, a comma list, or 'all' (1, 2, 4, ... up to every local device)")
@@ -95,6 +99,9 @@ def main() -> int:
         procs = [-1 if x == "auto" else int(x) for x in args.writer_processes.split(",")]
     except ValueError:
         ap.error(f"--writer-processes must be 'auto', N or a comma list, got {args.writer_processes!r}")
+    overlaps = args.overlap.split(",")
+    if any(o not in ("on", "off") for o in overlaps):
+        ap.error(f"--overlap must be on, off or a comma list of them, got {args.overlap!r}")
 
     from radar_mjx.envs import scene
     from radar_mjx.config import FactoryConfig, prepare_run_dir
@@ -104,7 +111,8 @@ def main() -> int:
     out = {"benchmark": "factory", "task": args.task, "engine": args.engine, **environment(), "rows": rows}
     base: dict[tuple[int, int], float] = {}
     raws: dict[int, float] = {}
-    for w_per, dur, d, wp in [(x, t, d, p) for x, t in zip(worlds, durations) for d in counts for p in procs]:
+    for w_per, dur, d, wp, ov in [(x, t, d, p, o) for x, t in zip(worlds, durations) for d in counts for p in procs
+                                  for o in overlaps]:
         w = w_per * d
         if d == 1 and w not in raws:
             raws[w] = raw_physics(args.task, args.engine, w, 100, args.seed)
@@ -112,7 +120,7 @@ def main() -> int:
         with tempfile.TemporaryDirectory() as tmp:
             cfg = FactoryConfig(worlds=w, task=args.task, episodes=0, duration_s=dur, engine=args.engine,
                                 seed=args.seed, out=os.path.join(tmp, "run"), progress=False, devices=str(d),
-                                writer_processes=wp)
+                                writer_processes=wp, overlap=ov)
             cfg.validate()
             run_dir = prepare_run_dir(cfg)
             fac = Factory(cfg, run_dir, log=lambda *a: None)
@@ -133,7 +141,7 @@ def main() -> int:
         fac_sps = steady_ctrl * scene.N_SUBSTEPS / steady_wall
         trans = stored_steps / steady_wall
         if d == 1:
-            base[(w_per, wp)] = trans
+            base.setdefault((w_per, wp), trans)
         mem = [dev.memory_stats() or {} for dev in jax.local_devices()[:d]]
         dev_bytes = sum(m.get("peak_bytes_in_use", 0) for m in mem)
         row = {"worlds": w, "devices": d, "worlds_per_device": w_per,
@@ -141,6 +149,7 @@ def main() -> int:
                "factory_physics_steps_per_s": round(fac_sps, 1),
                "factory_over_raw": None if raw is None else round(fac_sps / raw, 4), "first_tick_s": round(first, 2),
                "steady_loop_s": round(steady_wall, 2), "writer_processes": cfg.writer_process_count,
+               "overlap": s["overlap"], "episode_buffer": s["episode_buffer"],
                "validated_transitions_per_s_per_device": round(trans / d, 1),
                "scaling_efficiency": round(trans / d / base[(w_per, wp)], 3) if base.get((w_per, wp)) else None,
                "device_peak_bytes_per_world": round(dev_bytes / w) if dev_bytes else None,

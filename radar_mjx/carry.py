@@ -99,7 +99,10 @@ class GroupState:
 
     c: the device Carry; sim: the engine's physics state; fsm: FsmState [W]; buf: the episode buffer
     (episode_buffer.Chunks [W, C, ...]: the last C ticks' records and physics states, on the device for
-    `mjx`); chunk: ticks so far (the next tick writes slot chunk % C). blow [W] bool: physics failure
+    `mjx`); chunk: ticks dispatched so far (the next one writes slot chunk % C). seen, seen_sim: the
+    carry and physics the host round reads, of the last tick (lag 0) or of the one before it (lag 1:
+    the loop dispatches the next tick before routing the last; the worlds an event names are idle in
+    the tick in flight). blow [W] bool: physics failure
     seen this round; pending [W]: the recording in progress (or None); fwd_done: world -> (finished
     forward, end chunk) parked until its reverse decides D or E; fwd_start_chunk: world -> chunk its
     forward plan started at (anchor clouds); plans [W]: the world's plan; rejects, fail_streak [W] int:
@@ -116,6 +119,9 @@ class GroupState:
     fail_streak: np.ndarray
     buf: Any = None
     chunk: int = 0
+    lag: int = 0
+    seen: Carry | None = None
+    seen_sim: Any = None
     blow: np.ndarray | None = None
     fwd_done: dict = dataclasses.field(default_factory=dict)
     fwd_start_chunk: dict = dataclasses.field(default_factory=dict)
@@ -125,8 +131,13 @@ class GroupState:
 
     @property
     def capacity(self) -> int:
-        """Chunks the episode buffer holds per world."""
-        return self.buf.sd.shape[1]
+        """Chunks of the episode buffer a recording can span (with lag 1, one slot holds the tick in flight)."""
+        return self.buf.sd.shape[1] - self.lag
+
+    @property
+    def routed_chunk(self) -> int:
+        """Ticks the host round has seen: a recording that ends in this round ends before this chunk."""
+        return self.chunk - self.lag
 
     def set_pending(self, wi: int, p: "Pending | None") -> None:
         self.pending[wi] = p

@@ -13,6 +13,10 @@ then runs one host round over all groups:
                                                    storage: a stored world's rows gathered
                                                    from the buffer -> datasets.RunWriter
 
+With `--overlap on` the loop dispatches tick k + 1 before the host round of tick k, so the device
+steps while the host gathers requests and runs the planner round; the worlds an event names are idle
+in the tick in flight and begin their next subtask one tick later (GroupState.seen / lag).
+
 Worlds that wait for the VLM hold their pose (masked), the others keep stepping. The FSM's rules
 (storage, failure streaks, respawns, path letters) are fsm.py's; the per-world state is
 carry.Carry (device) and carry.GroupState (host); episodes are assembled by episodes.py and
@@ -82,6 +86,7 @@ class Factory:
             chains = [(t.forward, t.reverse) for g in self.groups for t in g.registry.values()]
             self.buffer_chunks = episode_buffer.capacity_chunks(chains, self.library, H, scene_lib.CTRL_DT_S,
                                                                 SUBTASK_SLACK_S, HOME_STEPS)
+        self.overlap = cfg.overlap == "on"
         kw = {}
         if cfg.vlm == "scene-oracle":
             kw = dict(seed=cfg.seed, false_positive=cfg.vqa_false_positive, false_negative=cfg.vqa_false_negative)
@@ -121,7 +126,8 @@ class Factory:
             sim, c = g.start()
             state.append(GroupState(c=c, sim=sim, fsm=g.place(fsm_lib.init(g.w)), pending=[None] * g.w,
                                     plans=[None] * g.w, rejects=np.zeros(g.w, int), fail_streak=np.zeros(g.w, int),
-                                    buf=g.new_buffer(c, sim, self.buffer_chunks)))
+                                    buf=g.new_buffer(c, sim, self.buffer_chunks + self.overlap),
+                                    lag=int(self.overlap), seen=c, seen_sim=sim))
         bar = None
         if cfg.progress:
             from tqdm import tqdm
@@ -143,8 +149,13 @@ class Factory:
                 t0 = time.perf_counter()
                 for g, s in zip(self.groups, state):   # every group's tick is dispatched (async on mjx) before
                     key, k = jax.random.split(key)     # the host round reads any of them
+                    before = (s.c, s.sim)
                     s.c, s.sim, s.buf = g.tick(s.c, s.sim, s.buf, s.chunk, k)
                     s.chunk += 1
+                    # With overlap the host round reads the tick before this one (done, or next in the
+                    # device's queue) while this one runs; routing writes into this one's carry.
+                    s.seen, s.seen_sim = before if self.overlap else (s.c, s.sim)
+                jax.block_until_ready([s.seen.ended for s in state])
                 self.control_steps += H
                 dt = time.perf_counter() - t0
                 if first:
@@ -201,25 +212,25 @@ class Factory:
         t0 = time.perf_counter()
         checks, plan_states, owners_v, owners_p = [], [], [], []
         for gi, (g, s) in enumerate(zip(self.groups, state)):
-            c = s.c
+            c = s.seen
             ended = np.asarray(c.ended)
             phase = np.asarray(s.fsm.phase)
             ro = g._readout(c.sd)
-            s.blow = blow = g.blown_up(s.sim, ro)
+            s.blow = blow = g.blown_up(s.seen_sim, ro)
             need_v = np.nonzero(ended & (phase > 0) & ~blow)[0]
             if len(need_v):
                 steps = [g.plan_steps[int(x)] for x in np.asarray(c.goal)[need_v]]
                 texts = [tasks_lib.subtask_text(g.task, st) for st in steps]
                 img = init_img = None
                 if self.planner.needs_images:
-                    img = g.render(s.sim, need_v).rgb
+                    img = g.render(s.seen_sim, need_v).rgb
                     init_img = np.stack([s.init_image.get(int(wi), np.zeros_like(img[0])) for wi in need_v])
                 checks += vqa_checks(g.info, ro, c.init_ro, g.world_ids[need_v].tolist(), texts,
                                      [(st,) for st in steps], rows=need_v.tolist(), images=img, init_images=init_img)
                 owners_v += [(gi, int(w)) for w in need_v]
             need_p = np.nonzero((phase == fsm_lib.A_PLAN) & ~blow)[0]
             if len(need_p):
-                fr = g.render(s.sim, need_p) if self.planner.needs_images else None
+                fr = g.render(s.seen_sim, need_p) if self.planner.needs_images else None
                 plan_states += world_states(g.info, ro, g.world_ids[need_p].tolist(), rows=need_p.tolist(),
                                             tasks=tuple(g.registry), images=None if fr is None else fr.rgb,
                                             marks=None if fr is None else fr.marks, registry=g.registry,
@@ -340,6 +351,7 @@ class Factory:
             "episodes_stored": self.counts["stored"], "dual_storage_D": self.counts["D"],
             "single_storage_E": self.counts["E"], "discarded_forward": self.counts["discarded_forward"],
             "gated": self.counts["gated"], "too_long": self.counts["too_long"], "respawns": self.counts["respawns"],
+            "overlap": self.overlap,
             "episode_buffer": {"chunks": self.buffer_chunks, "control_steps": self.buffer_chunks * H,
                                "bytes_per_world": sum(s.buf.nbytes // len(s.pending) for s in state) // len(state)},
             "respawn_causes": dict(self.counts["respawn_causes"]),

@@ -51,7 +51,7 @@ def route(fac: "Factory", g: TaskGroup, s: GroupState, verdicts, plans) -> None:
     ok = np.zeros(w, bool)
     got = np.zeros(w, bool)
     if verdicts:
-        c = s.c
+        c = s.seen   # the tick the verdicts are about (the one before the tick in flight, with overlap)
         truth = np.asarray(c.hold) >= predicates.HOLD_STEPS
         nsub_now = np.asarray(c.nsub)
         phase_v = np.asarray(s.fsm.phase)
@@ -124,7 +124,7 @@ def _outcomes(fac, g, s, done, ok, got, phase_before, sub_before, nf, nr) -> Non
 def _storage(fac, g, s, ev, phase, phase_before) -> None:
     """D / E storage and discards of this round's events; a finished forward is parked until its
     reverse decides D or E."""
-    chunk_now = s.chunk
+    chunk_now = s.routed_chunk   # a recording that ends now ends before this chunk (not in the tick in flight)
     for wi in np.nonzero(ev.store_forward | ev.store_reverse | ev.discard_forward)[0]:
         p = s.pending[wi]
         if ev.store_forward[wi] and s.fwd_done.get(wi) is not None:

@@ -51,6 +51,20 @@ class SimInit:
     ctrl: Array | None = None
 
 
+def import_mjx():
+    """`mujoco.mjx`, imported with its warp probe kept off stdout: mujoco-mjx prints "Failed to import
+    warp" there when the optional Warp backend is absent (this project runs MJX-JAX, impl="jax"), and
+    the CLI's commands end their stdout with a JSON line that scripts parse."""
+    import contextlib
+    import io
+    import sys
+
+    if "mujoco.mjx" not in sys.modules:
+        with contextlib.redirect_stdout(io.StringIO()):
+            import mujoco.mjx  # noqa: F401
+    return sys.modules["mujoco.mjx"]
+
+
 def sensor_slices(m: mujoco.MjModel) -> dict[str, slice]:
     """Sensor name -> slice into ``sensordata`` (from ``m.sensor_adr`` / ``m.sensor_dim``).
 

@@ -16,6 +16,7 @@ from radar_mjx.envs.engine_base import (
     _check_nworld,
     _engine_model,
     _resolve_init,
+    import_mjx,
 )
 
 _ST = mujoco.mjtSensor
@@ -100,7 +101,7 @@ class MjxEngine:
         Raises:
           NotImplementedError: a sensor type or model feature MJX-JAX does not support (named).
         """
-        from mujoco import mjx  # deferred: importing mjx is slow and chatty (warp probe)
+        mjx = import_mjx()  # deferred: importing mjx is slow
 
         self.model = _engine_model(model)
         self.nworld = _check_nworld(nworld)

@@ -193,7 +193,9 @@ def mjx_compatibility(xml: str, folder: str, object_bodies: tuple[str, ...]) -> 
                              "off (contype=\"0\" conaffinity=\"0\")")
         if int(m.geom_type[g]) == int(mujoco.mjtGeom.mjGEOM_MESH) and (m.geom_margin[g] or m.geom_gap[g]):
             raise CheckError(f"geom {m.geom(g).name!r}: MJX-JAX does not implement margin/gap on mesh collisions")
-    from mujoco import mjx   # imports JAX: only here
+    from radar_mjx.envs.engine_base import import_mjx   # imports JAX: only here
+
+    mjx = import_mjx()
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -240,7 +242,10 @@ def rest_check(m: mujoco.MjModel, body: str, joint: str | None = None, seconds: 
 def mjx_rest_check(m: mujoco.MjModel, body: str, seconds: float = REST_SECONDS) -> RestReport:
     """The same measurement on MJX-JAX (free-joint objects only; jit-compiles, slow on CPU)."""
     import jax
-    from mujoco import mjx
+
+    from radar_mjx.envs.engine_base import import_mjx
+
+    mjx = import_mjx()
 
     mx = mjx.put_model(m)
     dx = mjx.make_data(m)

@@ -387,6 +387,15 @@ def test_cpu_rejects_bad_shapes_naming_the_field():
 # --------------------------------------------------------------------------- mjx engine
 
 
+def test_importing_mjx_keeps_stdout_for_the_commands_json():
+    """mujoco-mjx prints "Failed to import warp" on stdout when Warp is absent; our import keeps
+    stdout to what the program itself prints (the CLI's last stdout line is JSON)."""
+    code = "from radar_mjx.envs.engine_base import import_mjx; print(import_mjx().__name__)"
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert p.stdout == "mujoco.mjx\n"
+
+
 def test_mjx_refuses_unsupported_sensor_naming_it():
     """Building the mjx engine on a model with a sensor MJX cannot compute fails, naming it."""
     pytest.importorskip("mujoco.mjx")

@@ -41,6 +41,8 @@ class Carry:
       obj_id, dest_id [W] int32 (1-based object ids, dest 0 = back to initial); relevant [W, K]
       int32 ids of the cloud mask (0 = unused); anchor_pts [W, PD, 3] m, anchor_ok [W, PD] bool:
       the object's cloud at plan start (back-to-initial goals); init_ro: Readout [W, ...] at plan start.
+    What the host round reads, made by the tick itself (so that reading it starts no device work):
+      ro: Readout [W, ...] of sd; finite [W] bool: the physics state is finite (engine.is_finite).
     """
 
     sd: jax.Array
@@ -65,6 +67,8 @@ class Carry:
     anchor_pts: jax.Array
     anchor_ok: jax.Array
     init_ro: Readout
+    ro: Readout
+    finite: jax.Array
 
     def replace(self, **changes) -> "Carry":
         return dataclasses.replace(self, **changes)
@@ -167,7 +171,12 @@ def _pad_rows(idx: np.ndarray) -> np.ndarray:
     return np.concatenate([idx, np.full(n - len(idx), idx[0], idx.dtype)]).astype(np.int32)
 
 
-def _pad_vals(vals: np.ndarray, n: int) -> np.ndarray:
+def _pad_vals(vals, n: int, dtype):
+    """vals [k, ...] padded to n rows with repeats of the first, as `dtype`: numpy stays numpy (one
+    upload), a jax array stays on its device (nothing travels to the host)."""
+    if isinstance(vals, jax.Array):
+        return jnp.concatenate([vals, jnp.repeat(vals[:1], n - len(vals), 0)]).astype(dtype)
+    vals = np.asarray(vals, dtype)
     return np.concatenate([vals, np.repeat(vals[:1], n - len(vals), 0)])
 
 
@@ -178,10 +187,10 @@ def _scatter_fields(leaves: dict, idx: jax.Array, vals: dict) -> dict:
 
 def scatter_leaves(leaves: dict, idx: np.ndarray, vals: dict) -> dict:
     """{name: leaf [W, ...]} with rows idx [n] of each leaf set to vals[name] [n, ...] (cast to the
-    leaf's dtype), in one jitted scatter. n is padded to a power of two with repeats of the first
+    leaf's dtype; numpy or jax arrays), in one jitted scatter. n is padded to a power of two with repeats of the first
     row (as policy.rows.set_rows does), so a run compiles at most log2(W) shapes, not one per field and count."""
     pad = _pad_rows(idx)
-    padded = {k: jnp.asarray(_pad_vals(np.asarray(v, leaves[k].dtype), len(pad))) for k, v in vals.items()}
+    padded = {k: jnp.asarray(_pad_vals(v, len(pad), leaves[k].dtype)) for k, v in vals.items()}
     return _scatter_fields({k: leaves[k] for k in vals}, jnp.asarray(pad), padded)
 
 

@@ -103,11 +103,11 @@ class FactoryConfig:
     subtask at its timeout. A recording longer than the buffer is not stored (summary: too_long)."""
     overlap: Literal["on", "off"] = "off"
     """Route one tick behind the device: the next tick is dispatched before the host routes the last
-    one, so the accelerator steps while the host gathers verdict and plan requests and runs the
-    planner round. A world with an event then waits one more tick (0.16 s, holding its pose) before
-    its next subtask. Routing itself still waits for the tick in flight where it reads device results
-    (the FSM transition, read-outs). Off by default until measured on a GPU (benchmarks/factory.py
-    --overlap on,off); on `cpu`, whose physics runs on the host, it only shifts events."""
+    one, so the accelerator steps while the host plans, judges and stores (what the host reads comes
+    with the tick before; routing's writes queue behind the tick in flight). A world with an event
+    then waits one more tick (0.16 s, holding its pose) before its next subtask. Off by default until
+    measured on a GPU (benchmarks/factory.py --overlap on,off); on `cpu`, whose physics runs on the
+    host, it only shifts events."""
 
     def validate(self) -> None:
         if self.worlds <= 0:

@@ -14,11 +14,14 @@ library: the longest forward plus reverse chain with every subtask at its timeou
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from radar_mjx.policy.rows import first_matches
 
 SLACK_TICKS_PER_SUBTASK = 2   # the tick the verdict is routed in, and the one the next subtask begins at
 
@@ -116,6 +119,30 @@ def take(buf: Chunks, world: int, start: int, end: int) -> Chunks:
     for leaf in jax.tree.leaves(out):
         leaf.copy_to_host_async()
     return out
+
+
+@functools.partial(jax.jit, static_argnums=(5,))
+def _object_points(points, ids, worlds, slots, obj_ids, n: int):
+    pts, pid = points[worlds, slots], ids[worlds, slots]          # [k, P, 3] float16, [k, P]
+
+    def one(p, i, o):
+        m = i == o
+        ok = jnp.arange(n) < jnp.sum(m)
+        return jnp.where(ok[:, None], p[first_matches(m, n)].astype(jnp.float32), 0.0), ok
+
+    return jax.vmap(one)(pts, pid, obj_ids)
+
+
+def object_points(buf: Chunks, worlds: np.ndarray, chunks: np.ndarray, obj_ids: np.ndarray, n: int):
+    """For each (world, chunk, object id): the first n points of that object in the chunk's cloud, in
+    cloud order, float32 [k, n, 3] zero-filled past its count, and ok [k, n]. Device arrays, computed
+    where the buffer is (nothing is read back to the host); the chunks must still be in the buffer."""
+    k = len(worlds)
+    pad = (1 << (k - 1).bit_length()) - k             # a few compiled shapes, not one per count
+    idx = [np.concatenate([np.asarray(a), np.repeat(np.asarray(a)[:1], pad)]).astype(np.int32)
+           for a in (worlds, np.asarray(chunks) % buf.points.shape[1], obj_ids)]
+    pts, ok = _object_points(buf.points, buf.ids, *idx, n)
+    return pts[:k], ok[:k]
 
 
 def to_host(rows: Chunks, n: int) -> Chunks:

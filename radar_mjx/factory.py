@@ -13,9 +13,12 @@ then runs one host round over all groups:
                                                    storage: a stored world's rows gathered
                                                    from the buffer -> datasets.RunWriter
 
-With `--overlap on` the loop dispatches tick k + 1 before the host round of tick k, so the device
-steps while the host gathers requests and runs the planner round; the worlds an event names are idle
-in the tick in flight and begin their next subtask one tick later (GroupState.seen / lag).
+The host round reads only what a tick returned (its carry holds the read-outs and the finite
+flags) and the FSM, which lives on the host's CPU device; its writes (carry scatters, respawns,
+episode gathers) are device work queued behind the tick. So with `--overlap on` the loop can
+dispatch tick k + 1 before the host round of tick k and the device steps while the host routes; the
+worlds an event names are idle in the tick in flight and begin their next subtask one tick later
+(GroupState.seen / lag).
 
 Worlds that wait for the VLM hold their pose (masked), the others keep stepping. The FSM's rules
 (storage, failure streaks, respawns, path letters) are fsm.py's; the per-world state is
@@ -124,7 +127,10 @@ class Factory:
         state = []
         for g in self.groups:
             sim, c = g.start()
-            state.append(GroupState(c=c, sim=sim, fsm=g.place(fsm_lib.init(g.w)), pending=[None] * g.w,
+            # The FSM lives on the host's CPU device: only routing reads and writes it, every round, and
+            # on an accelerator each read would wait for the tick in the device's queue.
+            fsm = jax.device_put(fsm_lib.init(g.w), jax.devices("cpu")[0])
+            state.append(GroupState(c=c, sim=sim, fsm=fsm, pending=[None] * g.w,
                                     plans=[None] * g.w, rejects=np.zeros(g.w, int), fail_streak=np.zeros(g.w, int),
                                     buf=g.new_buffer(c, sim, self.buffer_chunks + self.overlap),
                                     lag=int(self.overlap), seen=c, seen_sim=sim))
@@ -215,8 +221,8 @@ class Factory:
             c = s.seen
             ended = np.asarray(c.ended)
             phase = np.asarray(s.fsm.phase)
-            ro = g._readout(c.sd)
-            s.blow = blow = g.blown_up(s.seen_sim, ro)
+            ro = c.ro
+            s.blow = blow = g.blown_up(c)
             need_v = np.nonzero(ended & (phase > 0) & ~blow)[0]
             if len(need_v):
                 steps = [g.plan_steps[int(x)] for x in np.asarray(c.goal)[need_v]]
@@ -291,7 +297,7 @@ class Factory:
         self.counts["stored"] += 1
         info, task, cfg = g.info, g.task, self.cfg
         xml, nstate_spec = g.xml, engines_lib.FULLPHYSICS
-        mpos, mquat = (np.asarray(a)[wi] for a in g.engine.mocap(s.sim))
+        mpos, mquat = (np.asarray(a)[wi] for a in g.engine.mocap(s.seen_sim))   # not the sim in flight
         fsm_path = list(p.fsm_path)
         task_id = p.task_id or task.id
         meta_common = {

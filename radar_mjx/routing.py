@@ -87,10 +87,9 @@ def route(fac: "Factory", g: TaskGroup, s: GroupState, verdicts, plans) -> None:
             s.rejects[wi] += 1
     phase_before = np.asarray(s.fsm.phase).copy()
     sub_before = np.asarray(s.fsm.subtask).copy()
-    s.fsm, ev = fsm_lib.transition(
-        s.fsm, plan_ready=jnp.asarray(ready), plan_rejected=jnp.asarray(rejected), n_forward=jnp.asarray(nf),
-        n_reverse=jnp.asarray(nr), subtask_done=jnp.asarray(done), verdict=jnp.asarray(ok),
-        verdict_received=jnp.asarray(got), blowup=jnp.asarray(s.blow))
+    s.fsm, ev = fsm_lib.transition(   # on the FSM's device (the host CPU): numpy in, no accelerator round trip
+        s.fsm, plan_ready=ready, plan_rejected=rejected, n_forward=nf, n_reverse=nr, subtask_done=done,
+        verdict=ok, verdict_received=got, blowup=s.blow)
     ev = jax.tree.map(np.asarray, ev)
     phase = np.asarray(s.fsm.phase)
     _outcomes(fac, g, s, done, ok, got, phase_before, sub_before, nf, nr)
@@ -179,9 +178,12 @@ def _begin_subtasks(fac, g, s, starts, done, phase, phase_before) -> list:
     n = len(starts)
     sub = np.asarray(s.fsm.subtask)
     loop = np.asarray(s.fsm.loop)
-    ro = g._readout(c.sd)
-    q_now = np.asarray(c.q_cmd)[starts]
-    ro_obj, init_obj = np.asarray(ro.obj_pos), np.asarray(c.init_ro.obj_pos)
+    # Read-outs of the tick routing is about (s.seen: the worlds that start now were idle since);
+    # nothing here waits for a tick in flight.
+    seen = s.seen
+    ro = seen.ro
+    q_now = np.asarray(seen.q_cmd)[starts]
+    ro_obj, init_obj = np.asarray(ro.obj_pos), np.asarray(seen.init_ro.obj_pos)
     names = [o.name for o in g.task.objects]
     rel = np.zeros((n, g.k), np.int32)
     obj_id, dest_id, goal, max_steps = (np.zeros(n, np.int64) for _ in range(4))
@@ -228,9 +230,7 @@ def _begin_subtasks(fac, g, s, starts, done, phase, phase_before) -> list:
     c = scatter_fields(c, starts, **rows)
     if homing_rows:
         hs = np.asarray(homing_rows)
-        lift = np.asarray(ee_pose(ro))[starts[hs]].copy()
-        for j in range(len(hs)):
-            lift[j, 2, 3] += HOME_LIFT_M
+        lift = ee_pose(ro)[jnp.asarray(starts[hs])].at[:, 2, 3].add(HOME_LIFT_M)   # on the device
         c = scatter_fields(c, starts[hs], homing=np.full(len(hs), HOME_STEPS), home_lift=lift)
     c = c.replace(ex=g.executor.set_context(c.ex, ex_rows))
     if new_forward:
@@ -238,29 +238,19 @@ def _begin_subtasks(fac, g, s, starts, done, phase, phase_before) -> list:
         nfw = np.zeros(g.w, bool)
         nfw[new_forward] = True
         c = c.replace(init_ro=where_worlds(jnp.asarray(nfw), ro, c.init_ro))
-    # Anchors for back-to-initial steps: the object's cloud at plan start, from the episode buffer.
-    a_rows, a_pts, a_ok = [], [], []
-    for j in np.nonzero(dest_id == 0)[0]:
-        cloud = _forward_start_cloud(s, starts[j])
-        if cloud is not None:
-            pts, ids = cloud
-            sel = np.nonzero(ids == obj_id[j])[0][:PD]
-            a_rows.append(starts[j])
-            a_pts.append(np.zeros((PD, 3), np.float32))
-            a_pts[-1][:len(sel)] = pts[sel]
-            a_ok.append(np.arange(PD) < len(sel))
-    if a_rows:
-        a_rows = np.asarray(a_rows)
-        c = scatter_fields(c, a_rows, anchor_pts=np.stack(a_pts), anchor_ok=np.stack(a_ok))
+    # Anchors for back-to-initial steps: the object's cloud at plan start, from the episode buffer
+    # (selected and scattered on the device).
+    back = [j for j in np.nonzero(dest_id == 0)[0] if _forward_start_held(s, starts[j])]
+    if back:
+        rows_ = starts[np.asarray(back)]
+        pts, ok = episode_buffer.object_points(s.buf, rows_, np.asarray([s.fwd_start_chunk[w] for w in rows_]),
+                                               obj_id[np.asarray(back)], PD)
+        c = scatter_fields(c, rows_, anchor_pts=pts, anchor_ok=ok)
     s.c = g.place(c)
     return new_forward
 
 
-def _forward_start_cloud(s: GroupState, wi: int):
-    """(points [P, 3] float32, ids [P]) of world wi's cloud when its forward plan started, while the
-    episode buffer still holds that chunk."""
+def _forward_start_held(s: GroupState, wi: int) -> bool:
+    """Whether world wi's forward plan has a start chunk the episode buffer still holds."""
     c0 = s.fwd_start_chunk.get(wi)
-    if c0 is None or not 1 <= s.chunk - c0 <= s.capacity:   # not yet written, or overwritten
-        return None
-    rows = episode_buffer.to_host(episode_buffer.take(s.buf, wi, c0 + 1, c0 + 1), 1)
-    return rows.points[0].astype(np.float32), rows.ids[0]
+    return c0 is not None and 1 <= s.chunk - c0 <= s.capacity   # written, and not yet overwritten

@@ -96,17 +96,21 @@ class TaskGroup:
     def spawn_init(self, rows: np.ndarray) -> engines_lib.SimInit:
         """A SimInit for all W worlds where `rows` get fresh seeded layouts (others: copies).
 
-        World w's layout key is fold_in(fold_in(PRNGKey(seed), world id), its respawn count)."""
-        keys = jax.vmap(lambda w, r: jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(self.seed), w), r))(
-            jnp.asarray(self.world_ids, jnp.uint32), jnp.asarray(self.resets, jnp.uint32))
-        return spawn.seeded_init(self.task, self.info, keys)
+        World w's layout key is fold_in(fold_in(PRNGKey(seed), world id), its respawn count). Layouts
+        are drawn on the host's CPU device: the host reads them at once, and on an accelerator that
+        read would wait for the tick in its queue (the same layouts on any machine, too)."""
+        with jax.default_device(jax.devices("cpu")[0]):
+            keys = jax.vmap(lambda w, r: jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(self.seed), w), r))(
+                jnp.asarray(self.world_ids, jnp.uint32), jnp.asarray(self.resets, jnp.uint32))
+            return spawn.seeded_init(self.task, self.info, keys)
 
     def start(self) -> tuple[object, Carry]:
         """Spawn every world, let it settle (spawn.reset_settled) at home, and place it:
         (sim, carry). cpu physics stays on the host; mjx physics and the carry go on the mesh."""
         sim = spawn.reset_settled(self.engine, self.spawn_init(np.arange(self.w)))
         sim = self.place(sim) if self.engine_name == "mjx" else sim
-        return sim, self.place(self.initial_carry(jnp.asarray(self.engine.sensordata(sim))))
+        c = self.initial_carry(jnp.asarray(self.engine.sensordata(sim)))
+        return sim, self.place(c.replace(finite=jnp.asarray(self.engine.is_finite(sim))))
 
     def respawn(self, sim, c: Carry, mask: np.ndarray) -> tuple[object, Carry]:
         """Fresh seeded layouts for the worlds in mask [W] (their respawn count goes up by one);
@@ -118,15 +122,18 @@ class TaskGroup:
         if self.engine_name == "mjx":
             sim = self.place(sim)
         home = jnp.asarray(mask)
-        c = c.replace(sd=jnp.asarray(self.engine.sensordata(sim)),
+        sd = jnp.asarray(self.engine.sensordata(sim))
+        c = c.replace(sd=sd, ro=self._readout(sd), finite=jnp.asarray(self.engine.is_finite(sim)),
                       q_cmd=jnp.where(home[:, None], jnp.asarray(scene_lib.Q_HOME, c.q_cmd.dtype), c.q_cmd),
                       grip=jnp.where(home, 1.0, c.grip), homing=jnp.where(home, 0, c.homing))
         return sim, c
 
-    def blown_up(self, sim, ro) -> np.ndarray:
-        """[W] bool: non-finite physics, or an object farther than OUT_OF_BOUNDS_M (m, in xy) from the base."""
-        return ~np.asarray(self.engine.is_finite(sim)) | np.any(
-            np.linalg.norm(np.asarray(ro.obj_pos)[..., :2], axis=-1) > OUT_OF_BOUNDS_M, -1)
+    @staticmethod
+    def blown_up(c: Carry) -> np.ndarray:
+        """[W] bool: non-finite physics, or an object farther than OUT_OF_BOUNDS_M (m, in xy) from the
+        base, after the tick that made carry c (read from what the tick returned)."""
+        return ~np.asarray(c.finite) | np.any(
+            np.linalg.norm(np.asarray(c.ro.obj_pos)[..., :2], axis=-1) > OUT_OF_BOUNDS_M, -1)
 
     def render(self, sim, rows):
         """Camera images of worlds `rows` now (only for backends that need images): envs.render.Frames."""
@@ -205,7 +212,7 @@ class TaskGroup:
             settle = jnp.where(working & c.exec_done, c.settle + 1, c.settle)
             nsub = jnp.where(working, c.nsub + 1, c.nsub)
             ended = working & ((settle >= SETTLE_STEPS) | (nsub >= c.max_steps))
-            return c.replace(sd=sd, hold=hold, settle=settle, nsub=nsub, ended=c.ended | ended,
+            return c.replace(sd=sd, ro=ro, hold=hold, settle=settle, nsub=nsub, ended=c.ended | ended,
                         active=working & ~ended)
 
         self._chunk_begin = jax.jit(chunk_begin)
@@ -231,6 +238,7 @@ class TaskGroup:
                     return (c, sim), (sim.sensordata, ctrl)
 
                 (c, sim), (sds, ctrls) = jax.lax.scan(body, (c, sim), jnp.arange(H))
+                c = c.replace(finite=engine.is_finite(sim))
                 state = jnp.concatenate([sim.time[:, None], sim.qpos, sim.qvel, sim.act], axis=1)
                 rec = episode_buffer.Chunks(sd=jnp.moveaxis(sds, 0, 1), ctrl=jnp.moveaxis(ctrls, 0, 1), target=tg,
                                             grip=gr, points=full.points.astype(jnp.float16),
@@ -252,7 +260,8 @@ class TaskGroup:
                      homing=z, home_from=jnp.tile(jnp.asarray(scene_lib.Q_HOME), (w, 1)),
                      home_lift=jnp.tile(jnp.eye(4), (w, 1, 1)),
                      obj_id=z, dest_id=z, relevant=jnp.zeros((w, self.k), jnp.int32),
-                     anchor_pts=jnp.zeros((w, PD, 3)), anchor_ok=jnp.zeros((w, PD), bool), init_ro=ro)
+                     anchor_pts=jnp.zeros((w, PD, 3)), anchor_ok=jnp.zeros((w, PD), bool), init_ro=ro, ro=ro,
+                     finite=jnp.ones(w, bool))
 
     def new_buffer(self, c: Carry, sim, capacity: int) -> episode_buffer.Chunks:
         """A zeroed episode buffer [W, capacity, ...] for this group's records (episode_buffer.py): on
@@ -288,6 +297,7 @@ class TaskGroup:
             c = self._post(c, jnp.asarray(sd))
             sds.append(sd.copy())   # the engine may reuse its sensordata array
             ctrls.append(ctrl_np)
+        c = c.replace(finite=self.place(jnp.asarray(self.engine.is_finite(sim))))   # sharded like the carry
         rec = episode_buffer.Chunks(sd=np.stack(sds, 1), ctrl=np.stack(ctrls, 1), target=tg, grip=gr,
                                     points=np.asarray(full.points, np.float16),
                                     ids=np.asarray(full.object_id, np.int16), state=self.engine.full_state(sim))

@@ -1,15 +1,18 @@
 """`generate --overlap on`: the loop dispatches the next tick before it routes the last one (on the
 cpu engine, whose physics runs on the host, that changes nothing but the timing of events).
 A world with an event waits one tick more, so its later recordings are shifted in time, not in
-content: the same outcomes and lengths as the reference run, the first forwards byte for byte
-(no event precedes them), and every episode still replays exactly."""
+content: the same outcomes and lengths as the reference run, the same trajectories for the first
+forwards (no event precedes them), and every episode still replays exactly."""
 
 import json
 import os
 
+import numpy as np
+
 from factory_common import ARGS, manifest
 
 from radar_mjx import cli
+from radar_mjx.datasets.episode import read_episode
 
 OUTCOME = ("task", "world", "kind", "fsm_path", "verdict", "ground_truth", "num_steps", "skills")
 
@@ -22,8 +25,14 @@ def test_routing_one_tick_behind_keeps_outcomes_and_exact_replays(run_a, tmp_pat
     rows, ref = manifest(out), manifest(run_a)
     assert rows and [{k: r[k] for k in OUTCOME} for r in rows] == [{k: r[k] for k in OUTCOME} for r in ref]
     first_forwards = [(r, a) for r, a in zip(rows, ref) if r["kind"] == "forward" and r["loop_index"] == 0]
-    assert first_forwards and all(r["sha256"] == a["sha256"] for r, a in first_forwards)
-    assert any(r["sha256"] != a["sha256"] for r, a in zip(rows, ref) if r["kind"] == "reverse")   # shifted: not a no-op
+    assert first_forwards
+    for r, a in first_forwards:   # the same trajectories (the plan-start reference is read a tick earlier)
+        x, y = read_episode(os.path.join(out, r["file"])), read_episode(os.path.join(run_a, a["file"]))
+        assert np.array_equal(x.replay.states, y.replay.states) and np.array_equal(x.replay.ctrl, y.replay.ctrl)
+    reverses = [(r, a) for r, a in zip(rows, ref) if r["kind"] == "reverse"]
+    assert any(not np.array_equal(read_episode(os.path.join(out, r["file"])).replay.ctrl,
+                                  read_episode(os.path.join(run_a, a["file"])).replay.ctrl)
+               for r, a in reverses)   # shifted by the one-tick wait: overlap is not a no-op
     capsys.readouterr()
     assert cli.main(["replay", out, "--fraction", "1"]) == 0
     s = json.loads(capsys.readouterr().out.splitlines()[-1])

@@ -40,3 +40,13 @@ def test_scatter_leaves_sets_only_the_given_rows_in_each_leaf_dtype():
     assert a.dtype == np.int32 and a.tolist() == [8, 10, 9, 30, 7, 50]
     assert b.dtype == bool and b.tolist() == [[False, True], [False, False], [True, True], [False, False],
                                               [True, False], [False, False]]
+
+
+def test_scatter_leaves_takes_device_values_as_they_are():
+    """Values already on the device (a pose computed there) are scattered without a trip to the host."""
+    leaves = {"pose": jnp.zeros((5, 2, 2))}
+    vals = jnp.arange(8.0).reshape(2, 2, 2)
+    out = np.asarray(scatter_leaves(leaves, np.array([3, 1]), {"pose": vals})["pose"])
+    np.testing.assert_array_equal(out[3], [[0, 1], [2, 3]])
+    np.testing.assert_array_equal(out[1], [[4, 5], [6, 7]])
+    assert not out[[0, 2, 4]].any()

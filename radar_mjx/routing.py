@@ -4,19 +4,20 @@
 
   1. verdicts: label-quality counts, each recording's per-subtask verdict and held predicate;
   2. plans: accepted plans set the chain lengths, rejected ones count towards a respawn;
-  3. `fsm.transition` (device) -> events; chain outcomes feed the planner's statistics and the
+  3. `fsm.transition` (jitted, on the host CPU device where the FSM lives) -> events; chain outcomes feed the planner's statistics and the
      failure streaks (fsm.chain_ends, fsm.fail_streak_after);
   4. storage: D stores the parked forward and the reverse, E the forward only (fsm.path_end);
      a discarded forward is dropped;
   5. respawn (fsm.respawn_causes): fresh seeded scenes, the arm at home;
   6. new subtasks: the executor of those worlds is configured (demo retrieval, mask, timeout,
-     homing before a forward that starts away from home, anchors for back-to-initial goals);
+     homing before a forward that starts away from home, anchors for back-to-initial goals).
 
 Events, not sweeps: every step touches only the worlds an event names (a verdict, a plan, a
 storage or discard, a respawn, a subtask start), with numpy masks and index arrays; a group
-with no event this round returns at once. The carry is updated on the device by scattering
-the rows of the worlds that begin a subtask (`carry.scatter_fields`, one jitted scatter); nothing of it travels to the
-host and back for the others.
+with no event this round returns at once. What routing reads comes from the tick it routes
+(`GroupState.seen`: its carry holds the read-outs); what it writes goes to the carry of the tick
+after, on the device, by scattering the rows of the worlds that begin a subtask
+(`carry.scatter_fields`); nothing of the carry travels to the host and back.
 """
 
 from __future__ import annotations

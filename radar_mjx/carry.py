@@ -97,6 +97,9 @@ class Pending:
     task_id: str = ""              # the plan's task (a composed chain's id in an open-proposal scene)
 
 
+NO_CHUNK = -1   # GroupState.fwd_start_chunk of a world with no forward plan
+
+
 @dataclasses.dataclass
 class GroupState:
     """Host state of one task group between ticks (W worlds).
@@ -108,8 +111,8 @@ class GroupState:
     the loop dispatches the next tick before routing the last; the worlds an event names are idle in
     the tick in flight). blow [W] bool: physics failure
     seen this round; pending [W]: the recording in progress (or None); fwd_done: world -> (finished
-    forward, end chunk) parked until its reverse decides D or E; fwd_start_chunk: world -> chunk its
-    forward plan started at (anchor clouds); plans [W]: the world's plan; rejects, fail_streak [W] int:
+    forward, end chunk) parked until its reverse decides D or E; fwd_start_chunk [W] int64: the chunk
+    its forward plan started at (anchor clouds; NO_CHUNK where none); plans [W]: the world's plan; rejects, fail_streak [W] int:
     consecutive rejected plan rounds / failed forwards; fwd_ok, rev_ok: outcomes of finished forwards
     / reverses; init_image: world -> camera image at plan start (VQA).
     """
@@ -128,7 +131,7 @@ class GroupState:
     seen_sim: Any = None
     blow: np.ndarray | None = None
     fwd_done: dict = dataclasses.field(default_factory=dict)
-    fwd_start_chunk: dict = dataclasses.field(default_factory=dict)
+    fwd_start_chunk: np.ndarray | None = None
     fwd_ok: list = dataclasses.field(default_factory=list)
     rev_ok: list = dataclasses.field(default_factory=list)
     init_image: dict = dataclasses.field(default_factory=dict)
@@ -153,11 +156,13 @@ class GroupState:
     def unpark_forward(self, wi: int):
         return self.fwd_done.pop(wi, None)
 
-    def set_forward_start(self, wi: int, chunk: int | None) -> None:
-        if chunk is None:
-            self.fwd_start_chunk.pop(wi, None)
-        else:
-            self.fwd_start_chunk[wi] = chunk
+    def __post_init__(self):
+        if self.fwd_start_chunk is None:
+            self.fwd_start_chunk = np.full(len(self.pending), NO_CHUNK, np.int64)
+
+    def set_forward_start(self, rows, chunk: int | None) -> None:
+        """Worlds `rows` (an index or index array) began a forward plan at `chunk` (None: they have none)."""
+        self.fwd_start_chunk[rows] = NO_CHUNK if chunk is None else chunk
 
 
 def where_worlds(mask: jax.Array, new, old):

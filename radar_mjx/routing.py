@@ -30,7 +30,7 @@ import numpy as np
 
 from radar_mjx import fsm as fsm_lib
 from radar_mjx import episode_buffer
-from radar_mjx.carry import PD, GroupState, Pending, scatter_fields, where_worlds
+from radar_mjx.carry import NO_CHUNK, PD, GroupState, Pending, scatter_fields, where_worlds
 from radar_mjx.envs import predicates, scene as scene_lib, shapes
 from radar_mjx.envs.tasks import INITIAL
 from radar_mjx.planner.oracle import dest_kind
@@ -145,8 +145,7 @@ def _storage(fac, g, s, ev, phase, phase_before) -> None:
             fac.writer.discard("forward")
             s.set_pending(wi, None)
             s.unpark_forward(wi)
-    for wi in [wi for wi in s.fwd_start_chunk if phase[wi] == fsm_lib.A_PLAN]:   # back in A: no plan start
-        s.set_forward_start(wi, None)
+    s.set_forward_start(phase == fsm_lib.A_PLAN, None)   # back in A: no plan start
     for wi in np.nonzero((phase_before == fsm_lib.B_FORWARD) & (phase == fsm_lib.C_REVERSE))[0]:
         s.park_forward(wi, (s.pending[wi], chunk_now))
         s.set_pending(wi, None)
@@ -244,7 +243,7 @@ def _begin_subtasks(fac, g, s, starts, done, phase, phase_before) -> list:
     back = [j for j in np.nonzero(dest_id == 0)[0] if _forward_start_held(s, starts[j])]
     if back:
         rows_ = starts[np.asarray(back)]
-        pts, ok = episode_buffer.object_points(s.buf, rows_, np.asarray([s.fwd_start_chunk[w] for w in rows_]),
+        pts, ok = episode_buffer.object_points(s.buf, rows_, s.fwd_start_chunk[rows_],
                                                obj_id[np.asarray(back)], PD)
         c = scatter_fields(c, rows_, anchor_pts=pts, anchor_ok=ok)
     s.c = g.place(c)
@@ -253,5 +252,5 @@ def _begin_subtasks(fac, g, s, starts, done, phase, phase_before) -> list:
 
 def _forward_start_held(s: GroupState, wi: int) -> bool:
     """Whether world wi's forward plan has a start chunk the episode buffer still holds."""
-    c0 = s.fwd_start_chunk.get(wi)
-    return c0 is not None and 1 <= s.chunk - c0 <= s.capacity   # written, and not yet overwritten
+    c0 = int(s.fwd_start_chunk[wi])
+    return c0 != NO_CHUNK and 1 <= s.chunk - c0 <= s.capacity   # written, and not yet overwritten

@@ -61,6 +61,15 @@ def update_rows(fn: Callable[..., Any], mask: jax.Array, inputs: tuple, current:
     return out
 
 
+def pad_pow2(idx) -> np.ndarray:
+    """idx [n] (n >= 1) padded to the next power of two with repeats of its first entry, int32: a jitted
+    gather or scatter over it compiles for log2 of the sizes it meets, not once per count (a repeated
+    entry reads, or writes, the same row)."""
+    idx = np.asarray(idx)
+    n = 1 << (len(idx) - 1).bit_length()
+    return np.concatenate([idx, np.full(n - len(idx), idx[0], idx.dtype)]).astype(np.int32)
+
+
 def set_rows(tree: Any, rows: dict[int, Any]) -> Any:
     """tree (a pytree of [W, ...] leaves) with row w replaced by rows[w] (one world's pytree of the
     same structure, numpy or JAX leaves) for every w in rows, updated on the device.
@@ -69,9 +78,7 @@ def set_rows(tree: Any, rows: dict[int, Any]) -> Any:
     worlds), too much to copy to the host and back whenever a few worlds begin a subtask. The
     row count is padded to a power of two (repeating the first row) so that a run compiles at most
     log2(W) scatter shapes."""
-    idx = np.fromiter(rows, dtype=np.int32, count=len(rows))
-    n = 1 << (len(idx) - 1).bit_length()
-    pad = np.concatenate([idx, np.full(n - len(idx), idx[0], np.int32)])
+    pad = pad_pow2(np.fromiter(rows, dtype=np.int32, count=len(rows)))
     leaves, treedef = jax.tree.flatten(tree)
     per_row = [jax.tree.leaves(rows[int(w)]) for w in pad]
     out = [a.at[jnp.asarray(pad)].set(jnp.asarray(np.stack([np.asarray(r[i]) for r in per_row]).astype(a.dtype)))

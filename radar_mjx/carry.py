@@ -18,6 +18,7 @@ import numpy as np
 
 from radar_mjx.envs.predicates import Readout
 from radar_mjx.fsm import FsmState
+from radar_mjx.policy.rows import pad_pow2
 from radar_mjx.policy.retarget_executor import PD  # noqa: F401  (demo/anchor points per object)
 
 
@@ -170,12 +171,6 @@ def where_worlds(mask: jax.Array, new, old):
     return jax.tree.map(lambda a, b: jnp.where(mask.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), new, old)
 
 
-def _pad_rows(idx: np.ndarray) -> np.ndarray:
-    """idx [n] padded to a power of two with repeats of its first entry (duplicates write the same row)."""
-    n = 1 << (len(idx) - 1).bit_length()
-    return np.concatenate([idx, np.full(n - len(idx), idx[0], idx.dtype)]).astype(np.int32)
-
-
 def _pad_vals(vals, n: int, dtype):
     """vals [k, ...] padded to n rows with repeats of the first, as `dtype`: numpy stays numpy (one
     upload), a jax array stays on its device (nothing travels to the host)."""
@@ -194,7 +189,7 @@ def scatter_leaves(leaves: dict, idx: np.ndarray, vals: dict) -> dict:
     """{name: leaf [W, ...]} with rows idx [n] of each leaf set to vals[name] [n, ...] (cast to the
     leaf's dtype; numpy or jax arrays), in one jitted scatter. n is padded to a power of two with repeats of the first
     row (as policy.rows.set_rows does), so a run compiles at most log2(W) shapes, not one per field and count."""
-    pad = _pad_rows(idx)
+    pad = pad_pow2(idx)
     padded = {k: jnp.asarray(_pad_vals(v, len(pad), leaves[k].dtype)) for k, v in vals.items()}
     return _scatter_fields({k: leaves[k] for k in vals}, jnp.asarray(pad), padded)
 

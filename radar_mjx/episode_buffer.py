@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from radar_mjx.policy.rows import first_matches
+from radar_mjx.policy.rows import first_matches, pad_pow2
 
 SLACK_TICKS_PER_SUBTASK = 2   # the tick the verdict is routed in, and the one the next subtask begins at
 
@@ -114,16 +114,15 @@ def take(buf: Chunks, world: int, start: int, end: int) -> Chunks:
     slots = np.arange(start - 1, end) % capacity
     if isinstance(buf.sd, np.ndarray):
         return jax.tree.map(lambda a: a[world, slots], buf)
-    padded = np.concatenate([slots, np.full((1 << (n - 1).bit_length()) - n, slots[0])]).astype(np.int32)
-    out = _gather(buf, jnp.int32(world), jnp.asarray(padded))
+    out = _gather(buf, jnp.int32(world), jnp.asarray(pad_pow2(slots)))
     for leaf in jax.tree.leaves(out):
         leaf.copy_to_host_async()
     return out
 
 
-@functools.partial(jax.jit, static_argnums=(5,))
-def _object_points(points, ids, worlds, slots, obj_ids, n: int):
-    pts, pid = points[worlds, slots], ids[worlds, slots]          # [k, P, 3] float16, [k, P]
+@functools.partial(jax.jit, static_argnums=(3,))
+def _object_points(pts, pid, obj_ids, n: int):
+    """pts [k, P, 3] float16, pid [k, P], obj_ids [k] -> (points [k, n, 3] float32, ok [k, n])."""
 
     def one(p, i, o):
         m = i == o
@@ -135,13 +134,20 @@ def _object_points(points, ids, worlds, slots, obj_ids, n: int):
 
 def object_points(buf: Chunks, worlds: np.ndarray, chunks: np.ndarray, obj_ids: np.ndarray, n: int):
     """For each (world, chunk, object id): the first n points of that object in the chunk's cloud, in
-    cloud order, float32 [k, n, 3] zero-filled past its count, and ok [k, n]. Device arrays, computed
-    where the buffer is (nothing is read back to the host); the chunks must still be in the buffer."""
+    cloud order, float32 [k, n, 3] zero-filled past its count, and ok [k, n]. Device arrays; the rows
+    are gathered where the buffer is (only those k rows move; nothing is read back from a device
+    buffer); the chunks must still be in the buffer."""
     k = len(worlds)
-    pad = (1 << (k - 1).bit_length()) - k             # a few compiled shapes, not one per count
-    idx = [np.concatenate([np.asarray(a), np.repeat(np.asarray(a)[:1], pad)]).astype(np.int32)
-           for a in (worlds, np.asarray(chunks) % buf.points.shape[1], obj_ids)]
-    pts, ok = _object_points(buf.points, buf.ids, *idx, n)
+    order = pad_pow2(np.arange(k))                    # a few compiled shapes, not one per count
+    w = np.asarray(worlds)[order]
+    slots = (np.asarray(chunks) % buf.points.shape[1])[order]
+    obj = np.asarray(obj_ids)[order].astype(np.int32)
+    if isinstance(buf.points, np.ndarray):
+        pts, pid = buf.points[w, slots], buf.ids[w, slots]
+    else:
+        w, slots = jnp.asarray(w), jnp.asarray(slots)
+        pts, pid = buf.points[w, slots], buf.ids[w, slots]
+    pts, ok = _object_points(pts, pid, obj, n)
     return pts[:k], ok[:k]
 
 

@@ -27,7 +27,9 @@ import numpy as np
 import trimesh
 
 from radar_mjx.envs import catalog, mjx_checks, shape_descriptor
-from radar_mjx.envs.mesh_import import MAX_PART_VERTICES, MeshImportError, _export_obj, file_sha256, surface_samples
+from radar_mjx.envs.mesh_decompose import MAX_PART_VERTICES, surface_samples
+from radar_mjx.envs.mesh_import import export_obj, file_sha256
+from radar_mjx.envs.mesh_repair import MeshImportError
 
 REFUSED_SECTIONS = ("actuator", "equality", "tendon", "contact", "keyframe", "extension")
 DROPPED_SECTIONS = ("option", "size", "visual", "statistic", "sensor", "custom")
@@ -315,7 +317,7 @@ def fill_entry(result: MjcfResult):
             f.write(result.xml)
         for dst, src in result.copies.items():
             shutil.copyfile(src, os.path.join(folder, dst))
-        _export_obj(result.visual, os.path.join(folder, result.entry.visual_mesh))
+        export_obj(result.visual, os.path.join(folder, result.entry.visual_mesh))
         np.save(os.path.join(folder, result.entry.samples), result.samples)
     return fill
 

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from radar_mjx.envs import catalog, mesh_import as mi, mjx_checks, shape_descriptor
+from radar_mjx.envs import catalog, mesh_analysis as ma, mesh_decompose as md, mesh_import as mi, mesh_repair as mr
+from radar_mjx.envs import mjx_checks, shape_descriptor
 
 BOX_MM = (40.0, 60.0, 50.0)        # file units (mm): after yaw alignment 60 x 40 x 50 mm
 
@@ -85,14 +86,14 @@ def test_parts_are_convex_and_within_the_mjx_vertex_limit(box):
     result, folder, _ = box
     for name in result.entry.collision_meshes:
         part = trimesh.load(os.path.join(folder, name), force="mesh")
-        assert part.is_convex and len(part.vertices) <= mi.MAX_PART_VERTICES
+        assert part.is_convex and len(part.vertices) <= md.MAX_PART_VERTICES
 
 
 def test_foot_sits_inside_the_bottom_and_the_box_rests(box):
     """A foot inside the 6 x 4 cm bottom; MuJoCo C leaves it at rest; MJX put_model accepts it."""
     result, folder, checks = box
     hx, hy, hz = result.entry.foot_half_m
-    assert mi.FOOT_MIN_HALF_M <= hx <= 0.03 and mi.FOOT_MIN_HALF_M <= hy <= 0.02 and hz == mi.FOOT_HALF_Z_M
+    assert ma.FOOT_MIN_HALF_M <= hx <= 0.03 and ma.FOOT_MIN_HALF_M <= hy <= 0.02 and hz == ma.FOOT_HALF_Z_M
     assert 'name="box_foot" type="box"' in open(os.path.join(folder, "preview.xml")).read()
     assert checks["mjx_put_model"] == "ok"
     assert checks["rest"]["at_rest"] and checks["rest"]["speed_mps"] <= mjx_checks.REST_MAX_SPEED_MPS
@@ -116,8 +117,8 @@ def test_hollow_cup_becomes_a_container(tmp_path):
     assert c.floor_z_m == pytest.approx(0.005 + mi.FOOT_GAP_M, abs=1e-3)
     assert c.rim_z_m == pytest.approx(0.07 + mi.FOOT_GAP_M, abs=1e-3)
     assert 0.01 <= min(c.inner_half_m) and np.hypot(*c.inner_half_m) <= 0.026     # inside the inner wall
-    assert 1 < len(e.collision_meshes) <= mi.MAX_PARTS
-    assert all(v <= mi.MAX_PART_VERTICES for v in result.report["parts"]["vertices"])
+    assert 1 < len(e.collision_meshes) <= md.MAX_PARTS
+    assert all(v <= md.MAX_PART_VERTICES for v in result.report["parts"]["vertices"])
     assert checks["rest"]["at_rest"]
 
 
@@ -127,14 +128,14 @@ def test_small_hole_is_filled_large_hole_refused():
     m = trimesh.creation.box((0.04, 0.05, 0.06))
     for n_missing in (1, 2):
         holed = trimesh.Trimesh(m.vertices, m.faces[:-n_missing], process=False)
-        fixed, rep = mi.repair(holed, "box.obj")
+        fixed, rep = mr.repair(holed, "box.obj")
         assert fixed.is_watertight and rep.filled_holes == 1 and fixed.volume == pytest.approx(0.04 * 0.05 * 0.06)
     tube = trimesh.creation.cylinder(radius=0.03, height=0.08, sections=24)
     top = tube.face_normals[:, 2] > 0.99
     open_top = trimesh.Trimesh(tube.vertices, tube.faces[~top], process=False)
-    with pytest.raises(mi.MeshImportError, match=r"tube.obj: not watertight: 24 open edges in 1 holes"):
-        mi.repair(open_top, "tube.obj")
-    fixed, rep = mi.repair(open_top, "tube.obj", fill_holes="all")
+    with pytest.raises(mr.MeshImportError, match=r"tube.obj: not watertight: 24 open edges in 1 holes"):
+        mr.repair(open_top, "tube.obj")
+    fixed, rep = mr.repair(open_top, "tube.obj", fill_holes="all")
     assert fixed.is_watertight and rep.filled_edges == 24
 
 
@@ -142,7 +143,7 @@ def test_inside_out_mesh_is_turned_outward():
     """Inverted winding is fixed: positive volume, outward normals."""
     m = trimesh.creation.box((0.04, 0.05, 0.06))
     m.invert()
-    fixed, _ = mi.repair(m, "inv.obj")
+    fixed, _ = mr.repair(m, "inv.obj")
     assert fixed.volume == pytest.approx(0.04 * 0.05 * 0.06)
 
 
@@ -152,21 +153,21 @@ def test_non_manifold_edge_is_refused():
     a, b = m.edges_unique[0]
     v = np.vstack([m.vertices, [[0.1, 0.1, 0.1]]])
     bad = trimesh.Trimesh(v, np.vstack([m.faces, [[a, b, len(v) - 1]]]), process=False)
-    with pytest.raises(mi.MeshImportError, match="fin.obj: non-manifold: 1 edges"):
-        mi.repair(bad, "fin.obj")
+    with pytest.raises(mr.MeshImportError, match="fin.obj: non-manifold: 1 edges"):
+        mr.repair(bad, "fin.obj")
 
 
 @pytest.mark.parametrize("extents,path,unit", [((40, 60, 50), "a.stl", "mm"), ((4, 6, 5), "a.obj", "cm"),
                                                ((0.04, 0.06, 0.05), "a.obj", "m"), ((0.2, 0.1, 0.1), "a.glb", "m")])
 def test_unit_guess(extents, path, unit):
     """auto picks the unit that makes the object a tabletop size; glTF is metres."""
-    assert mi.choose_unit(path, np.array(extents), "auto", 1.0).unit == unit
+    assert mr.choose_unit(path, np.array(extents), "auto", 1.0).unit == unit
 
 
 def test_y_up_file_is_turned_z_up():
     """--up y: the file's y extent becomes the height."""
     m = trimesh.creation.box((0.03, 0.09, 0.04))
-    out, _ = mi.orient(m, "y", yaw_align=False)
+    out, _ = mr.orient(m, "y", yaw_align=False)
     np.testing.assert_allclose(out.extents, (0.03, 0.04, 0.09), atol=1e-9)
 
 
@@ -177,7 +178,7 @@ def test_glb_scene_is_concatenated(tmp_path):
     scene.add_geometry(a, node_name="a")
     scene.add_geometry(a.copy(), node_name="b", transform=trimesh.transformations.translation_matrix([0.05, 0, 0]))
     scene.export(tmp_path / "two.glb")
-    m = mi.load_mesh(str(tmp_path / "two.glb"))
+    m = mr.load_mesh(str(tmp_path / "two.glb"))
     m.merge_vertices()
     assert m.body_count == 2 and m.extents[0] == pytest.approx(0.07)
 
@@ -189,9 +190,9 @@ def test_glb_scene_is_concatenated(tmp_path):
 ])
 def test_sizes_the_panda_cannot_handle_are_refused(extents, tags, words):
     """The message names the size and the flags that fix it."""
-    unit = mi.UnitChoice("m", 1.0, False, ())
-    with pytest.raises(mi.MeshImportError, match=words):
-        mi.check_size("x.obj", np.array(extents), unit, tags)
+    unit = mr.UnitChoice("m", 1.0, False, ())
+    with pytest.raises(mr.MeshImportError, match=words):
+        mr.check_size("x.obj", np.array(extents), unit, tags)
 
 
 def test_write_entry_leaves_nothing_when_a_check_fails(tmp_path, box):
@@ -235,11 +236,11 @@ _EXAMPLES = os.path.join(os.path.dirname(__file__), "..", "..", "examples", "obj
 def test_example_meshes_are_read_as_their_shapes(file, shape, container):
     """The shipped examples: watertight, guessed as the shape they are, containers measured (floor, rim)."""
     path = os.path.join(_EXAMPLES, file)
-    raw = mi.load_mesh(path)
+    raw = mr.load_mesh(path)
     assert os.path.getsize(path) < 200_000
-    body, _ = mi.to_body_frame(mi.orient(mi.repair(raw, path)[0], "z", True)[0])
-    an = mi.analyse(body)
-    assert mi.guess_shape(tuple(body.extents), an, mi.surface_samples(body, 2048, 0))[0] == shape
+    body, _ = mr.to_body_frame(mr.orient(mr.repair(raw, path)[0], "z", True)[0])
+    an = ma.analyse(body)
+    assert ma.guess_shape(tuple(body.extents), an, md.surface_samples(body, 2048, 0))[0] == shape
     assert (an.container is not None) == container
     if container:
         assert an.container.rim_z_m == pytest.approx(body.bounds[1, 2], abs=1e-3)   # both rims are level
@@ -250,7 +251,7 @@ def test_a_part_over_the_vertex_limit_is_cut_down():
     """A 64-sided cylinder hull (128 vertices, 64-gon caps) becomes <= 32 vertices with no facet
     over 20, still convex and keeping most of its volume."""
     hull = trimesh.creation.cylinder(radius=0.03, height=0.05, sections=64).convex_hull
-    out, cut = mi.limit_vertices(hull, mi.MAX_PART_VERTICES, mi.MAX_FACET_VERTICES)
-    assert cut and len(out.vertices) <= mi.MAX_PART_VERTICES and out.is_convex
-    assert max(len(np.unique(out.faces[f])) for f in out.facets) <= mi.MAX_FACET_VERTICES
+    out, cut = md.limit_vertices(hull, md.MAX_PART_VERTICES, md.MAX_FACET_VERTICES)
+    assert cut and len(out.vertices) <= md.MAX_PART_VERTICES and out.is_convex
+    assert max(len(np.unique(out.faces[f])) for f in out.facets) <= md.MAX_FACET_VERTICES
     assert 0.85 * hull.volume <= out.volume <= hull.volume

@@ -34,8 +34,7 @@ from radar_mjx.carry import NO_CHUNK, PD, GroupState, Pending, scatter_fields, w
 from radar_mjx.envs import predicates, scene as scene_lib, shapes
 from radar_mjx.envs.tasks import INITIAL
 from radar_mjx.planner.oracle import dest_kind
-from radar_mjx.task_group import (H, HOME_LIFT_M, HOME_STEPS, HOME_TOL_RAD, SUBTASK_SLACK_S, TaskGroup,
-                                  ee_pose)
+from radar_mjx.task_group import H, HOME_LIFT_M, HOME_STEPS, HOME_TOL_RAD, SubtaskStart, TaskGroup, ee_pose
 
 if TYPE_CHECKING:
     from radar_mjx.factory import Factory
@@ -175,7 +174,6 @@ def _begin_subtasks(fac, g, s, starts, done, phase, phase_before) -> list:
     if not len(starts):
         s.c = g.place(c)
         return []
-    n = len(starts)
     sub = np.asarray(s.fsm.subtask)
     loop = np.asarray(s.fsm.loop)
     # Read-outs of the tick routing is about (s.seen: the worlds that start now were idle since);
@@ -184,24 +182,14 @@ def _begin_subtasks(fac, g, s, starts, done, phase, phase_before) -> list:
     ro = seen.ro
     q_now = np.asarray(seen.q_cmd)[starts]
     ro_obj, init_obj = np.asarray(ro.obj_pos), np.asarray(seen.init_ro.obj_pos)
-    names = [o.name for o in g.task.objects]
-    rel = np.zeros((n, g.k), np.int32)
-    obj_id, dest_id, goal, max_steps = (np.zeros(n, np.int64) for _ in range(4))
-    ex_rows, homing_rows, new_forward = {}, [], []
+    todo, steps_of, homing_rows, new_forward = [], [], [], []
     for j, wi in enumerate(starts):
         plan = s.plans[wi]
-        steps = plan.forward if phase[wi] == fsm_lib.B_FORWARD else plan.reverse
-        step = steps[int(sub[wi])]
+        step = (plan.forward if phase[wi] == fsm_lib.B_FORWARD else plan.reverse)[int(sub[wi])]
         st = step.subtask
-        obj_id[j] = names.index(st.obj) + 1
-        dest_id[j] = 0 if st.dest in (INITIAL, "") else names.index(st.dest) + 1
-        goal[j] = list(g.plan_steps).index(st) if st in g.plan_steps else 0
-        ranked = list(step.demo_ids) or [d.id for d in fac.library.nearest(
-            st.skill, dest_kind(g.task.objects, st), shapes.object_descriptor(g.task.object(st.obj)), k=8)]
-        ex_rows[wi] = g.executor.context(fac.library, tuple(ranked), g.task, st)
-        mask = list(step.mask) or [int(obj_id[j])] + ([int(dest_id[j])] if dest_id[j] else [])
-        rel[j, :len(mask)] = mask
-        max_steps[j] = int((fac.library.duration_s(ranked[0]) + SUBTASK_SLACK_S) / scene_lib.CTRL_DT_S)
+        ranked = tuple(step.demo_ids) or tuple(d.id for d in fac.library.nearest(
+            st.skill, dest_kind(g.task.objects, st), shapes.object_descriptor(g.task.object(st.obj)), k=8))
+        extra = 0
         kind = "forward" if phase[wi] == fsm_lib.B_FORWARD else "reverse"
         if int(sub[wi]) == 0:
             if kind == "forward":
@@ -212,27 +200,26 @@ def _begin_subtasks(fac, g, s, starts, done, phase, phase_before) -> list:
                 # container_block, 0.84 -> 0.95 on container_laptop with homing).
                 if np.max(np.abs(q_now[j] - np.asarray(scene_lib.Q_HOME))) > HOME_TOL_RAD:
                     homing_rows.append(j)
-                    max_steps[j] += HOME_STEPS
+                    extra = HOME_STEPS
             ref = ro_obj if kind == "forward" else init_obj   # 'back to initial' goals refer to the plan start
             s.set_pending(wi, Pending(kind=kind, start_chunk=s.chunk,
                                       fsm_path=fsm_lib.path_begin(kind, from_plan=phase_before[wi] == fsm_lib.A_PLAN),
                                       loop=int(loop[wi]), plan_ref=ref[wi].tolist(), task_id=plan.task_id))
+        todo.append(SubtaskStart(subtask=st, demo_ids=ranked, mask=tuple(step.mask), extra_steps=extra))
+        steps_of.append(step)
+    c, begun = g.begin_subtasks(c, starts, todo, fac.library)
+    for j, wi in enumerate(starts):
         p = s.pending[wi]
-        gs = g.plan_steps[int(goal[j])]
-        p.spans.append({"goal_index": int(goal[j]), "skill": gs.skill, "obj": gs.obj, "dest": gs.dest,
+        gs = g.plan_steps[int(begun.goal[j])]
+        p.spans.append({"goal_index": int(begun.goal[j]), "skill": gs.skill, "obj": gs.obj, "dest": gs.dest,
                         "start_step": (s.chunk - p.start_chunk) * H})
-        p.texts.append(step.text)
-        p.skills.append(st.skill)
-        p.relevant |= set(int(x) for x in mask)
-    zeros, ones = np.zeros(n, np.int64), np.ones(n, bool)
-    rows = {"relevant": rel, "obj_id": obj_id, "dest_id": dest_id, "goal": goal, "active": ones, "begin": ones,
-            "exec_done": ~ones, "settle": zeros, "hold": zeros, "nsub": zeros, "max_steps": max_steps}
-    c = scatter_fields(c, starts, **rows)
+        p.texts.append(steps_of[j].text)
+        p.skills.append(todo[j].subtask.skill)
+        p.relevant |= set(int(x) for x in begun.masks[j])
     if homing_rows:
         hs = np.asarray(homing_rows)
         lift = ee_pose(ro)[jnp.asarray(starts[hs])].at[:, 2, 3].add(HOME_LIFT_M)   # on the device
         c = scatter_fields(c, starts[hs], homing=np.full(len(hs), HOME_STEPS), home_lift=lift)
-    c = c.replace(ex=g.executor.set_context(c.ex, ex_rows))
     if new_forward:
         # Plan start: goals 'back to initial' refer to this state; anchors are the object clouds now.
         nfw = np.zeros(g.w, bool)
@@ -240,11 +227,11 @@ def _begin_subtasks(fac, g, s, starts, done, phase, phase_before) -> list:
         c = c.replace(init_ro=where_worlds(jnp.asarray(nfw), ro, c.init_ro))
     # Anchors for back-to-initial steps: the object's cloud at plan start, from the episode buffer
     # (selected and scattered on the device).
-    back = [j for j in np.nonzero(dest_id == 0)[0] if _forward_start_held(s, starts[j])]
+    back = [j for j in np.nonzero(begun.dest_id == 0)[0] if _forward_start_held(s, starts[j])]
     if back:
         rows_ = starts[np.asarray(back)]
         pts, ok = episode_buffer.object_points(s.buf, rows_, s.fwd_start_chunk[rows_],
-                                               obj_id[np.asarray(back)], PD)
+                                               begun.obj_id[np.asarray(back)], PD)
         c = scatter_fields(c, rows_, anchor_pts=pts, anchor_ok=ok)
     s.c = g.place(c)
     return new_forward

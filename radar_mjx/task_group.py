@@ -18,15 +18,19 @@ joint move home; part of the episode): `control` carries it out, routing decides
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Sequence
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from radar_mjx import episode_buffer, sharding
-from radar_mjx.carry import PD, Carry
+from radar_mjx.carry import PD, Carry, scatter_fields
 from radar_mjx.envs import engines as engines_lib
 from radar_mjx.envs import compose, ik, kinematics, observation, predicates, scene as scene_lib, spawn, tasks as tasks_lib
 from radar_mjx.envs.math import make_pose, min_jerk, quat_to_mat
+from radar_mjx.envs.tasks import INITIAL, Subtask
 from radar_mjx.policy import protocol
 from radar_mjx.policy.protocol import ExecObs
 
@@ -47,16 +51,50 @@ def ee_pose(ro) -> jax.Array:
     return make_pose(quat_to_mat(ro.tcp_quat), ro.tcp_pos)
 
 
+@dataclasses.dataclass(frozen=True)
+class SubtaskStart:
+    """One world's next subtask, as the factory's routing (a plan step) or evaluation (a task's plan)
+    gives it to `TaskGroup.begin_subtasks`.
+
+    demo_ids: ranked library demos, best first (the retargeting executor follows the first, the
+    GNN's context takes its demos from the front). mask: the 1-based object ids the cloud is masked
+    to (empty: the subtask's object and destination). max_steps: the subtask's timeout in control
+    steps, settling included (None: its first demo's duration + SUBTASK_SLACK_S); extra_steps are
+    added to it (a homing motion before the subtask)."""
+
+    subtask: Subtask
+    demo_ids: tuple[str, ...]
+    mask: tuple[int, ...] = ()
+    max_steps: int | None = None
+    extra_steps: int = 0
+
+
+@dataclasses.dataclass(frozen=True)
+class Begun:
+    """What `TaskGroup.begin_subtasks` set, per started world ([n] int64 numpy): obj_id, dest_id
+    (1-based; dest 0 = back to initial), goal (index into plan_steps), max_steps (control steps);
+    masks: the cloud mask's ids per world."""
+
+    obj_id: np.ndarray
+    dest_id: np.ndarray
+    goal: np.ndarray
+    max_steps: np.ndarray
+    masks: list
+
+
 class TaskGroup:
     """All worlds of one task: its scene, engine and jit-compiled device functions."""
 
     def __init__(self, task: tasks_lib.TaskSpec, world_ids: np.ndarray, engine: str, seed: int, mesh=None,
-                 policy=None, proposals: tuple[tasks_lib.TaskSpec, ...] = (), scene_text: str = ""):
+                 policy=None, proposals: tuple[tasks_lib.TaskSpec, ...] = (), scene_text: str = "",
+                 mask_objects: bool = True):
         """task: the group's task, or (with `proposals`) a scene's base spec (objects and spawn rules):
         then the worlds run the composed tasks the planner proposes, and the hold counter evaluates
         every goal they can have (envs.compose.goal_table). policy: a policy.executor.GNNPolicy (the
         graph-diffusion executor), or None (retargeting). scene_text: the scene file the group comes
-        from ('' for a registry task), carried in the episodes' metadata."""
+        from ('' for a registry task), carried in the episodes' metadata. mask_objects=False is the
+        masking ablation of evaluation: the executor sees every object of the scene as its reference
+        (no segmentation), demo contexts included."""
         self.mesh = mesh          # jax.sharding.Mesh over the world axis, or None (one device)
         self.task = task
         self.world_ids = np.asarray(world_ids)
@@ -65,6 +103,7 @@ class TaskGroup:
         self.open_tasks = bool(proposals)
         self.registry = {t.id: t for t in proposals} if proposals else {task.id: task}
         self.scene_text = scene_text
+        self.mask_objects = mask_objects
         # Scene-file groups may meet objects of shapes no demo was recorded on: their executor adapts
         # (retarget.Adapt). The registry tasks keep the plain executor graph (their demos match).
         self.adapt = bool(scene_text) and policy is None
@@ -167,6 +206,7 @@ class TaskGroup:
             return jax.vmap(one)(cloud, ids, jax.random.split(jax.random.PRNGKey(0), w))
 
         executor = self.executor
+        mask_objects = self.mask_objects
 
         def chunk_begin(c, key, params=None):
             """Observation + executor begin/act at the start of a chunk -> (carry, targets, grips, run, cloud).
@@ -175,8 +215,12 @@ class TaskGroup:
             ro = predicates.readout(info, c.sd)
             full = observe(c.sd, key)
             seen = select(full, c.relevant)
-            obs = ExecObs(points=seen.points, object_id=seen.object_id, valid=seen.valid, ee=ee_pose(ro),
-                          grip=c.grip, obj_id=c.obj_id, dest_id=c.dest_id, anchor_pts=c.anchor_pts,
+            obj_id, dest_id, seen_ids = c.obj_id, c.dest_id, seen.object_id
+            if not mask_objects:   # the ablation: every valid point is the reference, no object is named
+                obj_id, dest_id = jnp.full_like(obj_id, -1), jnp.full_like(dest_id, -1)
+                seen_ids = jnp.where(seen.valid, -1, 0).astype(seen_ids.dtype)
+            obs = ExecObs(points=seen.points, object_id=seen_ids, valid=seen.valid, ee=ee_pose(ro),
+                          grip=c.grip, obj_id=obj_id, dest_id=dest_id, anchor_pts=c.anchor_pts,
                           anchor_ok=c.anchor_ok)
             ready = c.homing == 0
             ex = executor.begin(params, c.ex, c.begin & ready, obs)
@@ -247,6 +291,37 @@ class TaskGroup:
 
             # The buffer is donated: XLA writes the tick's slot in place instead of copying [W, C, ...].
             self._fused = jax.jit(fused, donate_argnums=(2,))
+
+    def begin_subtasks(self, c: Carry, rows: np.ndarray, starts: Sequence[SubtaskStart], library) -> tuple[Carry, Begun]:
+        """Carry c with worlds rows [n] set to begin starts[j] at the next tick: their executor
+        context (the demos, from `library`), cloud mask, goal and timeout, scattered on the device
+        (carry.scatter_fields); their hold, settle and step counters restart. The one way a subtask
+        begins, in the factory (routing) and in evaluation (evaluate.run_executor)."""
+        n = len(rows)
+        names = [o.name for o in self.task.objects]
+        rel = np.zeros((n, self.k), np.int32)
+        obj_id, dest_id, goal, max_steps = (np.zeros(n, np.int64) for _ in range(4))
+        ex_rows, masks = {}, []
+        for j, (wi, st) in enumerate(zip(rows, starts)):
+            sub = st.subtask
+            obj_id[j] = names.index(sub.obj) + 1
+            dest_id[j] = 0 if sub.dest in (INITIAL, "") else names.index(sub.dest) + 1
+            goal[j] = list(self.plan_steps).index(sub) if sub in self.plan_steps else 0
+            ex_rows[int(wi)] = self.executor.context(library, tuple(st.demo_ids), self.task, sub,
+                                                     mask=self.mask_objects)
+            mask = list(st.mask) or [int(obj_id[j])] + ([int(dest_id[j])] if dest_id[j] else [])
+            if not self.mask_objects:
+                mask = list(range(1, self.k + 1))
+            rel[j, :len(mask)] = mask
+            masks.append(mask)
+            steps = st.max_steps if st.max_steps is not None else int(
+                (library.duration_s(st.demo_ids[0]) + SUBTASK_SLACK_S) / scene_lib.CTRL_DT_S)
+            max_steps[j] = steps + st.extra_steps
+        zeros, ones = np.zeros(n, np.int64), np.ones(n, bool)
+        c = scatter_fields(c, np.asarray(rows), relevant=rel, obj_id=obj_id, dest_id=dest_id, goal=goal, active=ones,
+                           begin=ones, exec_done=~ones, settle=zeros, hold=zeros, nsub=zeros, max_steps=max_steps)
+        c = c.replace(ex=self.executor.set_context(c.ex, ex_rows))
+        return c, Begun(obj_id=obj_id, dest_id=dest_id, goal=goal, max_steps=max_steps, masks=masks)
 
     def initial_carry(self, sd) -> Carry:
         """The carry of worlds at rest after spawning (sd [W, ns]): nothing active, home commands."""

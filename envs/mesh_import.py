@@ -3,15 +3,8 @@
 Each step is a function with a typed result; `import_mesh` runs them in this order and
 `write_entry` publishes the folder (layout and body frame: envs/catalog.py):
 
-  load_mesh      trimesh, forced to one mesh (a .glb/.gltf scene is concatenated with its node transforms)
-  choose_unit    file units -> metres: --unit, or guessed from the bounding box; times --scale
-  orient         --up y turns a y-up file z-up (auto: y for glTF, z otherwise); --yaw-align turns the
-                 footprint's narrowest width onto y and its length onto x
-  repair         merge vertices, drop degenerate and duplicate faces, fill holes, fix winding and
-                 normals; refuses what stays open or non-manifold, naming the count
-  check_size     refuses what the Panda cannot handle (any extent < 1 cm, footprint or height > 40 cm,
-                 a graspable object wider than the 8 cm gripper across its narrow side)
-  to_body_frame  origin at the bottom-face centre of the bounding box, z up, metres
+  load_mesh .. to_body_frame   load (one mesh), units -> metres, z up, repair, size check, body
+                 frame: envs/mesh_repair.py's docstring lists each
   mass_props     mass, centre of mass, inertia (diagonal in the body frame) from density or --mass-kg
   analyse        top-down / bottom-up heightmaps: cavity (container), flat top (surface), bottom patch
   plan_foot      the resting foot (the cup lesson: a convex mesh resting on a plane chattered on MJX,

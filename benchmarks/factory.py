@@ -14,7 +14,8 @@ For each world count W:
    excluded: steady physics steps/s = W * 4 * control steps after the first tick / loop time.
    The writer's queue is bounded, so a writer that cannot keep up slows the loop itself.
 Reports both rates and their ratio, validated episodes and transitions (control steps of stored
-episodes) per second, time by phase (physics+control, planner, host routing, writing), host RSS
+episodes) per second, time by phase (physics+control, planner, host routing, writing; on `cpu` also
+the physics alone, `physics_in_loop_steps_per_s`: what the factory's contacts cost against raw), host RSS
 and, where the backend reports it, device memory per world (the episode buffer's share: the row's
 `episode_buffer.bytes_per_world`). `--overlap on,off` runs the factory both ways at each W.
 
@@ -148,6 +149,10 @@ def main() -> int:
                "raw_physics_steps_per_s": None if raw is None else round(raw, 1),
                "factory_physics_steps_per_s": round(fac_sps, 1),
                "factory_over_raw": None if raw is None else round(fac_sps / raw, 4), "first_tick_s": round(first, 2),
+               # cpu: the loop's physics alone (engine.step inside the ticks, the first tick included),
+               # against the raw rate of the same W: what the factory's own contacts cost.
+               "physics_in_loop_steps_per_s": round(s["control_steps_per_world"] * w * scene.N_SUBSTEPS
+                                                    / s["physics_only_s"], 1) if s.get("physics_only_s") else None,
                "steady_loop_s": round(steady_wall, 2), "writer_processes": cfg.writer_process_count,
                "overlap": s["overlap"], "episode_buffer": s["episode_buffer"],
                "validated_transitions_per_s_per_device": round(trans / d, 1),

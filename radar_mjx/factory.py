@@ -342,6 +342,13 @@ class Factory:
         held = rows.nbytes * (n_chunks + 1) // rows.sd.shape[0]
         self.writer.add(build, nbytes=held)
 
+    def _physics_only_s(self) -> float | None:
+        """Seconds the ticks spent stepping the physics (part of physics_and_control; first tick
+        included): `cpu` only, where MuJoCo C steps between the jitted control calls; None on `mjx`."""
+        if self.engine != "cpu":
+            return None
+        return round(sum(g.physics_s for g in self.groups), 2)
+
     def _summary(self, state: list[GroupState], wall: float, interrupted: bool) -> dict:
         fsms = [s.fsm for s in state]
         failures = np.concatenate([np.asarray(f.failures) for f in fsms]).sum(0)
@@ -371,6 +378,7 @@ class Factory:
             "time_by_phase_s": {k: round(v, 2) for k, v in self.timing.items()} | {"writing": round(self.writer.write_s, 2),
                                                                                "encoding": round(self.writer.encode_s, 2),
                                                                                "writer_wait": round(self.writer.wait_s, 2)},
+            "physics_only_s": self._physics_only_s(),
             "planner": self.planner.summary() if hasattr(self.planner, "summary") else {},
             "vqa_checks": self.counts["vqa_checks"], "plan_requests": self.counts["plan_requests"],
             "verdict_confusion": self.confusion,

@@ -19,6 +19,7 @@ joint move home; part of the episode): `control` carries it out, routing decides
 from __future__ import annotations
 
 import dataclasses
+import time
 from collections.abc import Sequence
 
 import jax
@@ -122,6 +123,7 @@ class TaskGroup:
         self.seed = seed
         self.resets = np.zeros(self.w, np.int64)
         self.renderer = None          # envs.render.WorldRenderer, made when a backend needs images
+        self.physics_s = 0.0          # cpu: seconds spent in engine.step by tick (mjx: physics is fused, not timed)
         self._build_functions()
 
     def place(self, tree):
@@ -367,7 +369,9 @@ class TaskGroup:
         for j in range(H):
             c, ctrl = self._control(c, tg[:, j], gr[:, j], run)
             ctrl_np = np.asarray(ctrl, np.float64)
+            t0 = time.perf_counter()
             sim = self.engine.step(sim, ctrl_np, scene_lib.N_SUBSTEPS)
+            self.physics_s += time.perf_counter() - t0
             sd = np.asarray(self.engine.sensordata(sim))
             c = self._post(c, jnp.asarray(sd))
             sds.append(sd.copy())   # the engine may reuse its sensordata array

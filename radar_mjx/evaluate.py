@@ -39,7 +39,7 @@ class EvalResult:
     subtasks: np.ndarray         # [W, S] bool: forward subtasks
     demos: list
     wall_s: float
-    trace: list = dataclasses.field(default_factory=list)   # (subtask, sensordata [W, ns]) per control step if record
+    trace: list = dataclasses.field(default_factory=list)   # record: (subtask, sd [W, ns], target [W, 4, 4], grip [W]) per step
     reverse: np.ndarray | None = None           # [W] bool: the LIFO reverse, run after the forward (reverse=True)
     reverse_subtasks: np.ndarray | None = None  # [W, S] bool
 

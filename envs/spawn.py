@@ -78,12 +78,16 @@ def _candidate(task: TaskSpec, key: jax.Array):
     diff = pos[:, None, :] - pos[None, :, :]
     dmat = jnp.sqrt(jnp.sum(diff**2, -1) + 1e-12)
     need = radius[:, None] + radius[None, :] + task.spawn_gap
-    off_diag = ~np.eye(len(order), dtype=bool)
-    ok = jnp.all(jnp.where(off_diag, dmat >= need, True))
-    is_rel = rel >= 0
+    # Masks are applied by static indexing, not jnp.where(mask, x, True): under vmap over W worlds and
+    # N_TRY candidates a constant branch becomes a [W, N_TRY, K] constant that XLA constant-folds at
+    # compile time (17.6 s of a 16,384-world spawn compile on the CPU; the same rules, same layouts).
+    a_idx, b_idx = np.nonzero(~np.eye(len(order), dtype=bool))
+    ok = jnp.all((dmat >= need)[a_idx, b_idx]) if len(a_idx) else jnp.bool_(True)
+    rel_idx = np.nonzero(rel >= 0)[0]
     in_x = (pos[:, 0] >= REL_BOUNDS_X[0]) & (pos[:, 0] <= REL_BOUNDS_X[1])
     in_y = (pos[:, 1] >= REL_BOUNDS_Y[0]) & (pos[:, 1] <= REL_BOUNDS_Y[1])
-    ok &= jnp.all(jnp.where(is_rel, in_x & in_y, True))
+    if len(rel_idx):
+        ok &= jnp.all((in_x & in_y)[rel_idx])
     for a, b in paths:
         d = pos[b] - pos[a]
         n = d / (jnp.linalg.norm(d) + 1e-9)
@@ -91,15 +95,18 @@ def _candidate(task: TaskSpec, key: jax.Array):
         seg = pos[b] - start
         t = jnp.clip(jnp.sum((pos - start) * seg, -1) / jnp.sum(seg * seg), 0.0, 1.0)
         gap = jnp.linalg.norm(pos - (start + t[:, None] * seg), axis=-1)
-        others = np.ones(len(order), bool)
-        others[[a, b]] = False
-        ok &= jnp.all(jnp.where(others, gap >= radius + CORRIDOR_CLEAR, True))
+        others = np.array([i for i in range(len(order)) if i not in (a, b)], np.int32)
+        if len(others):
+            ok &= jnp.all((gap >= radius + CORRIDOR_CLEAR)[others])
     return pos, yaw, ok
 
 
 def sample_layout(task: TaskSpec, key: jax.Array) -> Layout:
     """One world's layout: first valid of N_TRY candidates (ok=False if none was valid)."""
     pos, yaw, ok = jax.vmap(lambda k: _candidate(task, k))(jax.random.split(key, N_TRY))
+    _, _, _, rel, _, _, paths = _tables(task)
+    if len(rel) < 2 and not len(paths):   # one object, nothing to check: candidate 0 (argmax of all True),
+        return Layout(pos=pos[0], yaw=yaw[0], ok=ok[0])   # without an argmax XLA would constant-fold
     first = jnp.argmax(ok)
     return Layout(pos=pos[first], yaw=yaw[first], ok=ok[first])
 

@@ -10,6 +10,7 @@ carries the subtask's cross-shape settings (policy/cross_shape.py, retarget.Adap
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -25,6 +26,21 @@ from radar_mjx.policy.rows import set_rows
 
 L = 16                     # demo waypoints
 PD = 128                   # demo / observed points per reference object
+
+
+@functools.lru_cache(maxsize=None)
+def _blank(n: int) -> tuple[DemoContext, RetargetState]:
+    """One idle world's empty demo context (n points per object) and its begun run state, [1, ...]
+    leaves. Jitted once per process: run eagerly (op by op) the registration took ~9 s on 2 CPU
+    cores for every task group the factory or evaluation made."""
+    ctx = DemoContext(T=jnp.tile(jnp.eye(4), (1, L, 1, 1)), grip=jnp.ones((1, L)),
+                      t=jnp.arange(L, dtype=jnp.float32)[None], ref=jnp.zeros((1, L), jnp.int32),
+                      reest=jnp.zeros((1, L), bool), obj_pts=jnp.zeros((1, L, n, 3)),
+                      obj_ok=jnp.zeros((1, L, n), bool), dest_pts=jnp.zeros((1, L, n, 3)),
+                      dest_ok=jnp.zeros((1, L, n), bool))
+    run = jax.jit(jax.vmap(_world_begin))(ctx, jnp.eye(4)[None], ctx.obj_pts[:, 0], ctx.obj_ok[:, 0],
+                                          ctx.dest_pts[:, 0], ctx.dest_ok[:, 0])
+    return ctx, run
 
 
 @dataclasses.dataclass(frozen=True)
@@ -58,14 +74,11 @@ class RetargetExecutor:
 
     # host ----------------------------------------------------------------------------------
     def init(self, num_worlds: int) -> RetargetRun:
+        """W idle worlds: an empty demo context and the run state `begin` gives it (every world's is
+        the same, computed once for one world and broadcast)."""
         w = num_worlds
-        ctx = DemoContext(T=jnp.tile(jnp.eye(4), (w, L, 1, 1)), grip=jnp.ones((w, L)),
-                          t=jnp.tile(jnp.arange(L, dtype=jnp.float32), (w, 1)), ref=jnp.zeros((w, L), jnp.int32),
-                          reest=jnp.zeros((w, L), bool), obj_pts=jnp.zeros((w, L, self.n, 3)),
-                          obj_ok=jnp.zeros((w, L, self.n), bool), dest_pts=jnp.zeros((w, L, self.n, 3)),
-                          dest_ok=jnp.zeros((w, L, self.n), bool))
-        run = jax.vmap(_world_begin)(ctx, jnp.tile(jnp.eye(4), (w, 1, 1)), ctx.obj_pts[:, 0], ctx.obj_ok[:, 0],
-                                     ctx.dest_pts[:, 0], ctx.dest_ok[:, 0])
+        ctx1, run1 = _blank(self.n)
+        ctx, run = (jax.tree.map(lambda a: jnp.broadcast_to(a, (w,) + a.shape[1:]), t) for t in (ctx1, run1))
         return RetargetRun(ctx=ctx, run=run, adapt=Adapt.none(w) if self.adapt else None)
 
     def context(self, library, demo_ids, task, subtask, *, mask: bool = True) -> dict:

@@ -14,17 +14,16 @@ def lib():
     return Library.load()
 
 
-@pytest.fixture(scope="module")
-def started():
-    """Three container_block worlds at rest after spawning (cpu)."""
-    g = TaskGroup(tasks.get_task("container_block"), np.arange(3), "cpu", seed=0)
-    return g, g.start()[1]
+def group(worlds: int, **kw):
+    """A container_block group (cpu) and its initial carry (no physics needed: begin only writes rows)."""
+    g = TaskGroup(tasks.get_task("container_block"), np.arange(worlds), "cpu", seed=0, **kw)
+    return g, g.initial_carry(np.zeros((worlds, g.m.nsensordata)))
 
 
-def test_begin_sets_the_started_rows_and_leaves_the_others(lib, started):
+def test_begin_sets_the_started_rows_and_leaves_the_others(lib):
     """Forward (block into container) on world 2, reverse (block back to initial) on world 0: ids,
     goal index, mask, timeout and fresh counters land in those rows only."""
-    g, c0 = started
+    g, c0 = group(3)
     t = g.task
     fwd, rev = t.forward[0], t.reverse[0]
     demo_f, demo_r = evaluate.pick_demo(lib, t, fwd), evaluate.pick_demo(lib, t, rev)
@@ -48,8 +47,7 @@ def test_begin_sets_the_started_rows_and_leaves_the_others(lib, started):
 
 def test_the_masking_ablation_masks_to_every_object(lib):
     """mask_objects=False (evaluation's ablation): every object id is relevant, whatever the plan says."""
-    g = TaskGroup(tasks.get_task("container_block"), np.arange(1), "cpu", seed=0, mask_objects=False)
-    c0 = g.initial_carry(np.zeros((1, g.m.nsensordata)))
+    g, c0 = group(1, mask_objects=False)
     sub = g.task.forward[0]
     c, begun = g.begin_subtasks(c0, np.array([0]), [SubtaskStart(sub, (evaluate.pick_demo(lib, g.task, sub),),
                                                                  mask=(1,))], lib)

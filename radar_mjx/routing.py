@@ -32,7 +32,6 @@ from radar_mjx import fsm as fsm_lib
 from radar_mjx import episode_buffer
 from radar_mjx.carry import NO_CHUNK, PD, GroupState, Pending, scatter_fields, where_worlds
 from radar_mjx.envs import predicates, scene as scene_lib, shapes
-from radar_mjx.envs.tasks import INITIAL
 from radar_mjx.planner.oracle import dest_kind
 from radar_mjx.task_group import H, HOME_LIFT_M, HOME_STEPS, HOME_TOL_RAD, SubtaskStart, TaskGroup, ee_pose
 

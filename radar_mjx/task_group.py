@@ -73,13 +73,12 @@ class SubtaskStart:
 @dataclasses.dataclass(frozen=True)
 class Begun:
     """What `TaskGroup.begin_subtasks` set, per started world ([n] int64 numpy): obj_id, dest_id
-    (1-based; dest 0 = back to initial), goal (index into plan_steps), max_steps (control steps);
-    masks: the cloud mask's ids per world."""
+    (1-based; dest 0 = back to initial), goal (index into plan_steps); masks: the cloud mask's ids
+    per world."""
 
     obj_id: np.ndarray
     dest_id: np.ndarray
     goal: np.ndarray
-    max_steps: np.ndarray
     masks: list
 
 
@@ -323,7 +322,7 @@ class TaskGroup:
         c = scatter_fields(c, np.asarray(rows), relevant=rel, obj_id=obj_id, dest_id=dest_id, goal=goal, active=ones,
                            begin=ones, exec_done=~ones, settle=zeros, hold=zeros, nsub=zeros, max_steps=max_steps)
         c = c.replace(ex=self.executor.set_context(c.ex, ex_rows))
-        return c, Begun(obj_id=obj_id, dest_id=dest_id, goal=goal, max_steps=max_steps, masks=masks)
+        return c, Begun(obj_id=obj_id, dest_id=dest_id, goal=goal, masks=masks)
 
     def initial_carry(self, sd) -> Carry:
         """The carry of worlds at rest after spawning (sd [W, ns]): nothing active, home commands."""

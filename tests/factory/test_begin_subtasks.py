@@ -34,7 +34,7 @@ def test_begin_sets_the_started_rows_and_leaves_the_others(lib):
     assert begun.dest_id.tolist() == [names.index(fwd.dest) + 1, 0]          # reverse: back to initial
     assert begun.goal.tolist() == [0, len(t.forward)]                         # index into forward + reverse
     timeout = int((lib.duration_s(demo_f) + SUBTASK_SLACK_S) / scene_lib.CTRL_DT_S)
-    assert begun.max_steps.tolist() == [timeout + 80, 40]
+    assert np.asarray(c.max_steps)[[2, 0]].tolist() == [timeout + 80, 40]
     assert begun.masks == [[begun.obj_id[0], begun.dest_id[0]], [begun.obj_id[1]]]
     active, begin, goal = (np.asarray(getattr(c, f)) for f in ("active", "begin", "goal"))
     assert active.tolist() == [True, False, True] and begin.tolist() == [True, False, True]

@@ -80,7 +80,7 @@ def _candidate(task: TaskSpec, key: jax.Array):
     need = radius[:, None] + radius[None, :] + task.spawn_gap
     # Masks are applied by static indexing, not jnp.where(mask, x, True): under vmap over W worlds and
     # N_TRY candidates a constant branch becomes a [W, N_TRY, K] constant that XLA constant-folds at
-    # compile time (17.6 s of a 16,384-world spawn compile on the CPU; the same rules, same layouts).
+    # compile time, for seconds at 16,384 worlds (benchmarks/RESULTS.md, 2026-12-19).
     a_idx, b_idx = np.nonzero(~np.eye(len(order), dtype=bool))
     ok = jnp.all((dmat >= need)[a_idx, b_idx]) if len(a_idx) else jnp.bool_(True)
     rel_idx = np.nonzero(rel >= 0)[0]

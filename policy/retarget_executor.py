@@ -31,8 +31,8 @@ PD = 128                   # demo / observed points per reference object
 @functools.lru_cache(maxsize=None)
 def _blank(n: int) -> tuple[DemoContext, RetargetState]:
     """One idle world's empty demo context (n points per object) and its begun run state, [1, ...]
-    leaves. Jitted once per process: run eagerly (op by op) the registration took ~9 s on 2 CPU
-    cores for every task group the factory or evaluation made."""
+    leaves. Jitted, once per process: run eagerly (op by op, vmapped over W) the registration took
+    seconds for every task group the factory or evaluation made."""
     ctx = DemoContext(T=jnp.tile(jnp.eye(4), (1, L, 1, 1)), grip=jnp.ones((1, L)),
                       t=jnp.arange(L, dtype=jnp.float32)[None], ref=jnp.zeros((1, L), jnp.int32),
                       reest=jnp.zeros((1, L), bool), obj_pts=jnp.zeros((1, L, n, 3)),

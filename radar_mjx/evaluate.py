@@ -83,8 +83,8 @@ def run_executor(task: TaskSpec, *, worlds: int, seed: int = 0, mask: bool = Tru
     timeout, the demo's duration + SUBTASK_SLACK_S). record: trace holds (subtask index,
     sensordata [W, ns], EE target [W, 4, 4], grip [W]) per control step."""
     lib = library or Library.load()
-    g = TaskGroup(task, np.arange(worlds), engine, seed, policy=policy, mask_objects=mask)
     rows = np.arange(worlds)
+    g = TaskGroup(task, rows, engine, seed, policy=policy, mask_objects=mask)
     t0 = time.perf_counter()
     sim, c = g.start()
     buf = g.new_buffer(c, sim, 2)

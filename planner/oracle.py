@@ -28,6 +28,7 @@ import functools
 import json
 from collections.abc import Sequence
 
+import jax
 import numpy as np
 
 from radar_mjx.envs import predicates, shapes
@@ -72,9 +73,23 @@ def _groups(keys: Sequence) -> dict:
     return out
 
 
+HOLDS_ROWS = 64   # worlds per predicate call: one shape, so its ops compile once, not once per group size
+
+
 def _holds(info, sub: Subtask, ro: Readout, init: Readout) -> np.ndarray:
-    """[G] bool: subtask goal holds, batched over a stacked group."""
-    return np.asarray(predicates.subtask_holds(scene_spec(info.objects), info, sub, ro, init), bool)
+    """[G] bool: subtask goal holds, batched over a stacked group (numpy Readouts [G, ...]), in
+    batches of HOLDS_ROWS worlds (the last padded with repeats of its last world)."""
+    spec, g = scene_spec(info.objects), len(ro.finger)
+    out = []
+    for start in range(0, g, HOLDS_ROWS):
+        def part(r: Readout) -> Readout:
+            def rows(a):
+                a = np.asarray(a)[start:start + HOLDS_ROWS]
+                return np.pad(a, [(0, HOLDS_ROWS - len(a))] + [(0, 0)] * (a.ndim - 1), mode="edge")
+            return jax.tree.map(rows, r)
+        h = np.asarray(predicates.subtask_holds(spec, info, sub, part(ro), part(init)), bool)
+        out.append(np.broadcast_to(h, (HOLDS_ROWS,)))
+    return np.concatenate(out)[:g]
 
 
 def truth(infos, goals: Sequence[tuple[Subtask, ...]], ros: Sequence[Readout],

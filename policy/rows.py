@@ -61,26 +61,53 @@ def update_rows(fn: Callable[..., Any], mask: jax.Array, inputs: tuple, current:
     return out
 
 
-def pad_pow2(idx) -> np.ndarray:
-    """idx [n] (n >= 1) padded to the next power of two with repeats of its first entry, int32: a jitted
-    gather or scatter over it compiles for log2 of the sizes it meets, not once per count (a repeated
-    entry reads, or writes, the same row)."""
+def write_rows(num_worlds: int) -> int:
+    """Rows per host write batch (`write_batches`) for W worlds: W up to 64, then W / 16 (few calls on a GPU)."""
+    return max(1, min(num_worlds, max(64, num_worlds // 16)))
+
+
+def write_batches(idx, num_worlds: int):
+    """World indices idx [n] in batches of exactly R = write_rows(W) entries: yields (positions, dst) with
+    positions a slice of idx and dst int32 [R] its worlds, padded with W (out of range: a
+    ``mode="drop"`` scatter writes nothing there, a gather reads the last world and its value is dropped).
+
+    Every host-side write of a few worlds' rows goes through these: one compiled shape per call site for
+    the whole run, whatever the number of worlds an event names. (Padding to powers of two compiled log2(W)
+    shapes per site, each compiled when first met inside the loop.)"""
     idx = np.asarray(idx)
-    n = 1 << (len(idx) - 1).bit_length()
-    return np.concatenate([idx, np.full(n - len(idx), idx[0], idx.dtype)]).astype(np.int32)
+    r = write_rows(num_worlds)
+    for start in range(0, len(idx), r):
+        part = idx[start:start + r]
+        dst = np.full(r, num_worlds, np.int32)
+        dst[:len(part)] = part
+        yield slice(start, start + len(part)), dst
+
+
+def pad_rows(vals: np.ndarray, n: int) -> np.ndarray:
+    """vals [k, ...] (k >= 1) padded to n rows with repeats of its first (the rows a dropped index would write)."""
+    return np.concatenate([vals, np.repeat(vals[:1], n - len(vals), 0)]) if n > len(vals) else vals
+
+
+@jax.jit
+def _set_leaves(leaves: list, dst: jax.Array, vals: list) -> list:
+    return [a.at[dst].set(v, mode="drop") for a, v in zip(leaves, vals)]
 
 
 def set_rows(tree: Any, rows: dict[int, Any]) -> Any:
     """tree (a pytree of [W, ...] leaves) with row w replaced by rows[w] (one world's pytree of the
-    same structure, numpy or JAX leaves) for every w in rows, updated on the device.
+    same structure, numpy or JAX leaves, cast to the leaf's dtype) for every w in rows, updated on the device.
 
     Only the new rows travel: the per-world demo context is ~50 KB a world (200 MB at 4,096
-    worlds), too much to copy to the host and back whenever a few worlds begin a subtask. The
-    row count is padded to a power of two (repeating the first row) so that a run compiles at most
-    log2(W) scatter shapes."""
-    pad = pad_pow2(np.fromiter(rows, dtype=np.int32, count=len(rows)))
+    worlds), too much to copy to the host and back whenever a few worlds begin a subtask. One jitted
+    scatter per `write_batches` batch (one compiled shape per run)."""
+    worlds = np.fromiter(rows, dtype=np.int64, count=len(rows))
     leaves, treedef = jax.tree.flatten(tree)
-    per_row = [jax.tree.leaves(rows[int(w)]) for w in pad]
-    out = [a.at[jnp.asarray(pad)].set(jnp.asarray(np.stack([np.asarray(r[i]) for r in per_row]).astype(a.dtype)))
-           for i, a in enumerate(leaves)]
-    return jax.tree.unflatten(treedef, out)
+    if not len(worlds):
+        return tree
+    w = leaves[0].shape[0]
+    for pos, dst in write_batches(worlds, w):
+        per_row = [jax.tree.leaves(rows[int(x)]) for x in worlds[pos]]
+        vals = [pad_rows(np.stack([np.asarray(r[i]) for r in per_row]).astype(a.dtype), len(dst))
+                for i, a in enumerate(leaves)]
+        leaves = _set_leaves(leaves, jnp.asarray(dst), vals)
+    return jax.tree.unflatten(treedef, leaves)

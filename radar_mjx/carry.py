@@ -18,7 +18,7 @@ import numpy as np
 
 from radar_mjx.envs.predicates import Readout
 from radar_mjx.fsm import FsmState
-from radar_mjx.policy.rows import pad_pow2
+from radar_mjx.policy.rows import pad_rows, write_batches
 from radar_mjx.policy.retarget_executor import PD  # noqa: F401  (demo/anchor points per object)
 
 
@@ -166,34 +166,52 @@ class GroupState:
         self.fwd_start_chunk[rows] = NO_CHUNK if chunk is None else chunk
 
 
+@jax.jit
 def where_worlds(mask: jax.Array, new, old):
-    """Per world: `new` where mask [W] is set, else `old` (pytrees of [W, ...] leaves)."""
+    """Per world: `new` where mask [W] is set, else `old` (pytrees of [W, ...] leaves; one jitted call)."""
     return jax.tree.map(lambda a, b: jnp.where(mask.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), new, old)
 
 
-def _pad_vals(vals, n: int, dtype):
-    """vals [k, ...] padded to n rows with repeats of the first, as `dtype`: numpy stays numpy (one
-    upload), a jax array stays on its device (nothing travels to the host)."""
-    if isinstance(vals, jax.Array):
-        return jnp.concatenate([vals, jnp.repeat(vals[:1], n - len(vals), 0)]).astype(dtype)
-    vals = np.asarray(vals, dtype)
-    return np.concatenate([vals, np.repeat(vals[:1], n - len(vals), 0)])
+@jax.jit
+def _scatter_fields(leaves: dict, dst: jax.Array, vals: dict) -> dict:
+    return {k: leaves[k].at[dst].set(vals[k], mode="drop") for k in leaves}
 
 
 @jax.jit
-def _scatter_fields(leaves: dict, idx: jax.Array, vals: dict) -> dict:
-    return {k: leaves[k].at[idx].set(vals[k]) for k in leaves}
+def _copy_fields(leaves: dict, dst: jax.Array, sources: dict) -> dict:
+    src = jnp.minimum(dst, sources[next(iter(sources))].shape[0] - 1)   # a padding entry reads a row it drops
+    return {k: leaves[k].at[dst].set(sources[k][src].astype(leaves[k].dtype), mode="drop") for k in leaves}
 
 
 def scatter_leaves(leaves: dict, idx: np.ndarray, vals: dict) -> dict:
-    """{name: leaf [W, ...]} with rows idx [n] of each leaf set to vals[name] [n, ...] (cast to the
-    leaf's dtype; numpy or jax arrays), in one jitted scatter. n is padded to a power of two with repeats of the first
-    row (as policy.rows.set_rows does), so a run compiles at most log2(W) shapes, not one per field and count."""
-    pad = pad_pow2(idx)
-    padded = {k: jnp.asarray(_pad_vals(v, len(pad), leaves[k].dtype)) for k, v in vals.items()}
-    return _scatter_fields({k: leaves[k] for k in vals}, jnp.asarray(pad), padded)
+    """{name: leaf [W, ...]} with rows idx [n] of each leaf set to vals[name] [n, ...] (numpy, cast to the
+    leaf's dtype), one jitted scatter per `policy.rows.write_batches` batch: one compiled shape per field
+    set for the whole run, whatever n is. Values computed on the device go through `copy_rows`."""
+    idx = np.asarray(idx)
+    w = next(iter(leaves.values())).shape[0]
+    out = {k: leaves[k] for k in vals}
+    vals = {k: np.asarray(v, out[k].dtype) for k, v in vals.items()}
+    for pos, dst in write_batches(idx, w):
+        out = _scatter_fields(out, jnp.asarray(dst), {k: pad_rows(v[pos], len(dst)) for k, v in vals.items()})
+    return out
 
 
 def scatter_fields(c: Carry, idx: np.ndarray, **vals: np.ndarray) -> Carry:
-    """c with rows idx [n] of the named [W, ...] fields set to vals (scatter_leaves on the device)."""
+    """c with rows idx [n] of the named [W, ...] fields set to vals [n, ...] (numpy; scatter_leaves on the device)."""
     return c.replace(**scatter_leaves({k: getattr(c, k) for k in vals}, idx, vals))
+
+
+def copy_leaves(leaves: dict, idx: np.ndarray, sources: dict) -> dict:
+    """{name: leaf [W, ...]} with rows idx [n] of each leaf taken from the same rows of sources[name]
+    [W, ...] (device arrays computed for every world, e.g. inside a jitted function): nothing travels to
+    the host, and the shapes are fixed (write_batches), so it compiles once per field set."""
+    idx = np.asarray(idx)
+    out = {k: leaves[k] for k in sources}
+    for _, dst in write_batches(idx, next(iter(out.values())).shape[0]):
+        out = _copy_fields(out, jnp.asarray(dst), sources)
+    return out
+
+
+def copy_rows(c: Carry, idx: np.ndarray, **sources: jax.Array) -> Carry:
+    """c with rows idx [n] of the named [W, ...] fields taken from sources [W, ...] (copy_leaves)."""
+    return c.replace(**copy_leaves({k: getattr(c, k) for k in sources}, idx, sources))

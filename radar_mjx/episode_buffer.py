@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from radar_mjx.policy.rows import first_matches, pad_pow2
+from radar_mjx.policy.rows import first_matches
 
 SLACK_TICKS_PER_SUBTASK = 2   # the tick the verdict is routed in, and the one the next subtask begins at
 
@@ -105,8 +105,9 @@ def fits(start: int, end: int, capacity: int) -> bool:
 def take(buf: Chunks, world: int, start: int, end: int) -> Chunks:
     """World `world`'s chunks start - 1 .. end - 1, [end - start + 1, ...] (the first row: the chunk
     before the recording, whose `state` is the recording's initial state). numpy copies on the host for
-    a numpy buffer; for a device buffer, device arrays whose copies to the host have started (the slot
-    count is padded to a power of two, so a run compiles the gather for a few lengths only)."""
+    a numpy buffer; for a device buffer, device arrays [C, ...] whose copies to the host have started
+    (the slots padded to the capacity C with repeats of the first: one compiled gather per run; `to_host`
+    keeps the first end - start + 1 rows)."""
     capacity = buf.sd.shape[1]
     if not fits(start, end, capacity):
         raise ValueError(f"chunks [{start}, {end}) no longer fit the episode buffer of {capacity} chunks")
@@ -114,7 +115,7 @@ def take(buf: Chunks, world: int, start: int, end: int) -> Chunks:
     slots = np.arange(start - 1, end) % capacity
     if isinstance(buf.sd, np.ndarray):
         return jax.tree.map(lambda a: a[world, slots], buf)
-    out = _gather(buf, jnp.int32(world), jnp.asarray(pad_pow2(slots)))
+    out = _gather(buf, jnp.int32(world), jnp.asarray(np.concatenate([slots, np.full(capacity - n, slots[0])]), jnp.int32))
     for leaf in jax.tree.leaves(out):
         leaf.copy_to_host_async()
     return out
@@ -132,23 +133,25 @@ def _object_points(pts, pid, obj_ids, n: int):
     return jax.vmap(one)(pts, pid, obj_ids)
 
 
-def object_points(buf: Chunks, worlds: np.ndarray, chunks: np.ndarray, obj_ids: np.ndarray, n: int):
-    """For each (world, chunk, object id): the first n points of that object in the chunk's cloud, in
-    cloud order, float32 [k, n, 3] zero-filled past its count, and ok [k, n]. Device arrays; the rows
-    are gathered where the buffer is (only those k rows move; nothing is read back from a device
-    buffer); the chunks must still be in the buffer."""
-    k = len(worlds)
-    order = pad_pow2(np.arange(k))                    # a few compiled shapes, not one per count
-    w = np.asarray(worlds)[order]
-    slots = (np.asarray(chunks) % buf.points.shape[1])[order]
-    obj = np.asarray(obj_ids)[order].astype(np.int32)
+@functools.partial(jax.jit, static_argnums=(4,))
+def _object_points_at(points, ids, slots, obj_ids, n: int):
+    """A device buffer's points [W, C, P, 3] / ids [W, C, P] at slots [W] -> _object_points of every world."""
+    w = jnp.arange(points.shape[0])
+    return _object_points(points[w, slots], ids[w, slots], obj_ids, n)
+
+
+def object_points(buf: Chunks, chunks: np.ndarray, obj_ids: np.ndarray, n: int):
+    """For every world w: the first n points of object obj_ids[w] in the cloud of its chunk chunks[w]
+    ([W] each), in cloud order, float32 [W, n, 3] zero-filled past its count, and ok [W, n]. Device
+    arrays, computed where the buffer is (nothing is read back from a device buffer; one compiled
+    shape per run); the chunks of the worlds whose rows are used must still be in the buffer, the
+    others' rows are don't-cares (callers copy the rows they need: carry.copy_rows)."""
+    slots = (np.asarray(chunks) % buf.points.shape[1]).astype(np.int32)
+    obj = np.asarray(obj_ids).astype(np.int32)
     if isinstance(buf.points, np.ndarray):
-        pts, pid = buf.points[w, slots], buf.ids[w, slots]
-    else:
-        w, slots = jnp.asarray(w), jnp.asarray(slots)
-        pts, pid = buf.points[w, slots], buf.ids[w, slots]
-    pts, ok = _object_points(pts, pid, obj, n)
-    return pts[:k], ok[:k]
+        w = np.arange(buf.points.shape[0])
+        return _object_points(buf.points[w, slots], buf.ids[w, slots], obj, n)
+    return _object_points_at(buf.points, buf.ids, jnp.asarray(slots), jnp.asarray(obj), n)
 
 
 def to_host(rows: Chunks, n: int) -> Chunks:

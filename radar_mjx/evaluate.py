@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from radar_mjx import episode_buffer
-from radar_mjx.carry import PD, scatter_fields
+from radar_mjx.carry import PD, copy_rows
 from radar_mjx.datasets.library import Library
 from radar_mjx.envs import predicates
 from radar_mjx.envs.tasks import INITIAL, Subtask, TaskSpec
@@ -104,11 +104,11 @@ def run_executor(task: TaskSpec, *, worlds: int, seed: int = 0, mask: bool = Tru
         c, begun = g.begin_subtasks(c, rows, [start] * worlds, lib)
         if begun.dest_id[0] == 0 and anchors is not None:   # back to initial: the object's plan-start cloud
             pts, pok = anchors
-            c = scatter_fields(c, rows, anchor_pts=pts[begun.obj_id[0] - 1], anchor_ok=pok[begun.obj_id[0] - 1])
+            c = copy_rows(c, rows, anchor_pts=pts[begun.obj_id[0] - 1], anchor_ok=pok[begun.obj_id[0] - 1])
         while bool(np.asarray(c.active).any()):
             c, sim, buf = g.tick(c, sim, buf, chunk, jax.random.fold_in(key, chunk))
             if anchors is None:   # the first tick's cloud is the plan start's (recorded at its start)
-                per_obj = [episode_buffer.object_points(buf, rows, np.full(worlds, chunk), np.full(worlds, k), PD)
+                per_obj = [episode_buffer.object_points(buf, np.full(worlds, chunk), np.full(worlds, k), PD)
                            for k in range(1, g.k + 1)]
                 anchors = (jnp.stack([p for p, _ in per_obj]), jnp.stack([o for _, o in per_obj]))
             if record:

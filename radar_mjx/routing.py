@@ -30,7 +30,7 @@ import numpy as np
 
 from radar_mjx import fsm as fsm_lib
 from radar_mjx import episode_buffer
-from radar_mjx.carry import NO_CHUNK, PD, GroupState, Pending, scatter_fields, where_worlds
+from radar_mjx.carry import NO_CHUNK, PD, GroupState, Pending, copy_rows, scatter_fields, where_worlds
 from radar_mjx.envs import predicates, scene as scene_lib, shapes
 from radar_mjx.planner.oracle import dest_kind
 from radar_mjx.task_group import H, HOME_LIFT_M, HOME_STEPS, HOME_TOL_RAD, SubtaskStart, TaskGroup, ee_pose
@@ -216,9 +216,9 @@ def _begin_subtasks(fac, g, s, starts, done, phase, phase_before) -> list:
         p.skills.append(todo[j].subtask.skill)
         p.relevant |= set(int(x) for x in begun.masks[j])
     if homing_rows:
-        hs = np.asarray(homing_rows)
-        lift = ee_pose(ro)[jnp.asarray(starts[hs])].at[:, 2, 3].add(HOME_LIFT_M)   # on the device
-        c = scatter_fields(c, starts[hs], homing=np.full(len(hs), HOME_STEPS), home_lift=lift)
+        hs = starts[np.asarray(homing_rows)]
+        lift = ee_pose(ro).at[:, 2, 3].add(HOME_LIFT_M)   # every world's, on the device (fixed shapes); hs's are used
+        c = copy_rows(scatter_fields(c, hs, homing=np.full(len(hs), HOME_STEPS)), hs, home_lift=lift)
     if new_forward:
         # Plan start: goals 'back to initial' refer to this state; anchors are the object clouds now.
         nfw = np.zeros(g.w, bool)
@@ -229,9 +229,10 @@ def _begin_subtasks(fac, g, s, starts, done, phase, phase_before) -> list:
     back = [j for j in np.nonzero(begun.dest_id == 0)[0] if _forward_start_held(s, starts[j])]
     if back:
         rows_ = starts[np.asarray(back)]
-        pts, ok = episode_buffer.object_points(s.buf, rows_, s.fwd_start_chunk[rows_],
-                                               begun.obj_id[np.asarray(back)], PD)
-        c = scatter_fields(c, rows_, anchor_pts=pts, anchor_ok=ok)
+        chunks, obj = np.zeros(g.w, np.int64), np.zeros(g.w, np.int64)
+        chunks[rows_], obj[rows_] = s.fwd_start_chunk[rows_], begun.obj_id[np.asarray(back)]
+        pts, ok = episode_buffer.object_points(s.buf, chunks, obj, PD)
+        c = copy_rows(c, rows_, anchor_pts=pts, anchor_ok=ok)
     s.c = g.place(c)
     return new_forward
 

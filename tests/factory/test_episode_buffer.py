@@ -112,15 +112,15 @@ def test_a_recording_longer_than_the_buffer_is_counted_not_stored(tmp_path, caps
 
 
 def test_object_points_are_the_first_points_of_the_object_in_cloud_order():
-    """The anchor cloud of a back-to-initial subtask: the first n points of one object in one chunk's
-    cloud (as np.nonzero(ids == obj)[:n]), zero-filled past its count, computed where the buffer is."""
+    """The anchor cloud of a back-to-initial subtask: per world, the first n points of one object in one
+    chunk's cloud (as np.nonzero(ids == obj)[:n]), zero-filled past its count, computed where the buffer is."""
     rng = np.random.default_rng(0)
     buf = eb.allocate(_spec(), CAP, on_device=True)
     pts = rng.normal(size=(W, P, 3)).astype(np.float16)
     ids = np.array([[1, 2, 1, 0, 2, 1], [2, 2, 2, 2, 1, 0], [0, 0, 0, 0, 0, 0]], np.int16)
     rec = dataclasses.replace(_one_tick(5), points=pts, ids=ids)
     buf = eb.write(buf, jnp.int32(5 % CAP), jax.tree.map(jnp.asarray, rec))
-    got_pts, got_ok = eb.object_points(buf, np.array([0, 1, 2]), np.array([5, 5, 5]), np.array([1, 2, 1]), 4)
+    got_pts, got_ok = eb.object_points(buf, np.array([5, 5, 5]), np.array([1, 2, 1]), 4)
     assert got_pts.shape == (3, 4, 3) and got_pts.dtype == jnp.float32 and isinstance(got_pts, jax.Array)
     for k, (w, o) in enumerate([(0, 1), (1, 2), (2, 1)]):
         sel = np.nonzero(ids[w] == o)[0][:4]

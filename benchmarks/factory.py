@@ -7,7 +7,8 @@
 
 For each world count W:
 1. raw physics: the scene's engine steps W worlds holding a pose (4 substeps per control step),
-   after a warm-up, clock read after `block_until_ready`;
+   after a warm-up, clock read after `block_until_ready`; on `cpu` measured before and after each
+   factory run and averaged (a shared CPU's rate drifts; the row keeps both), on `mjx` once per W;
 2. the factory (`radar-mjx generate` machinery: scene-oracle VLM, retargeting executor, MCAP
    writer) runs for `--duration` s on the same scene, W and engine. Setup (spawn and warm-up
    compile), the first tick (which compiles) and the final drain of the writer queue are
@@ -115,9 +116,9 @@ def main() -> int:
     for w_per, dur, d, wp, ov in [(x, t, d, p, o) for x, t in zip(worlds, durations) for d in counts for p in procs
                                   for o in overlaps]:
         w = w_per * d
-        if d == 1 and w not in raws:
+        if d == 1 and (w not in raws or args.engine == "cpu"):
             raws[w] = raw_physics(args.task, args.engine, w, 100, args.seed)
-        raw = raws.get(w) if d == 1 else None
+        raw_before = raws.get(w) if d == 1 else None
         with tempfile.TemporaryDirectory() as tmp:
             cfg = FactoryConfig(worlds=w, task=args.task, episodes=0, duration_s=dur, engine=args.engine,
                                 seed=args.seed, out=os.path.join(tmp, "run"), progress=False, devices=str(d),
@@ -132,6 +133,11 @@ def main() -> int:
             if os.path.exists(manifest):   # written with the first stored episode
                 with open(manifest) as f:
                     stored_steps = sum(json.loads(line)["num_steps"] for line in f if line.strip())
+        raw, raw_after = raw_before, None
+        if raw_before is not None and args.engine == "cpu":
+            # A shared CPU's rate drifts within minutes: bracket the factory run with raw physics.
+            raw_after = raw_physics(args.task, args.engine, w, 100, args.seed)
+            raw = (raw_before + raw_after) / 2
         ph = s["time_by_phase_s"]
         first = ph["compile_first_tick"]
         # The loop after its first tick: setup (warm-up compile), the first tick and the final drain of
@@ -147,6 +153,8 @@ def main() -> int:
         dev_bytes = sum(m.get("peak_bytes_in_use", 0) for m in mem)
         row = {"worlds": w, "devices": d, "worlds_per_device": w_per,
                "raw_physics_steps_per_s": None if raw is None else round(raw, 1),
+               "raw_physics_steps_per_s_before_after": None if raw_after is None
+               else [round(raw_before, 1), round(raw_after, 1)],
                "factory_physics_steps_per_s": round(fac_sps, 1),
                "factory_over_raw": None if raw is None else round(fac_sps / raw, 4), "first_tick_s": round(first, 2),
                # cpu: the loop's physics alone (engine.step inside the ticks, the first tick included),

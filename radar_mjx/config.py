@@ -93,7 +93,8 @@ class FactoryConfig:
     where matplotlib is not installed (`pip install "radar-mjx[report]"`)."""
     writer_processes: int = -1
     """Processes that encode MCAP episodes (-1: auto = min(8, max(1, CPUs - 2)), 0 on a one-CPU
-    machine; 0 = encode in the writer thread). Files are identical either way."""
+    machine; 0 = encode in the writer thread). Files are identical either way. The processes run at a
+    lower CPU priority than the loop (`datasets.encoder.ENCODER_NICE`)."""
     mcap_encoding: Literal["protobuf", "json"] = "protobuf"
     """Message encoding of the episode MCAP files, both with Foxglove's schemas: `protobuf` (binary,
     measured faster to encode and smaller: benchmarks/RESULTS.md) or `json`. The reader reads both."""

@@ -1,5 +1,5 @@
 """Encoder processes of the factory's writer: they outlive neither their parent nor a Ctrl-C
-decision of the parent (the SIGINT side is in test_generate.py)."""
+decision of the parent (the SIGINT side is in test_generate.py), and they yield the CPU to the loop."""
 
 import subprocess
 import sys
@@ -31,3 +31,20 @@ def test_worker_exits_when_its_parent_is_killed():
     while _alive(worker) and time.time() < deadline:
         time.sleep(0.2)
     assert not _alive(worker), f"encoder process {worker} outlived its killed parent"
+
+
+NICE_SCRIPT = """
+import concurrent.futures, multiprocessing, os
+from radar_mjx.datasets import encoder
+with concurrent.futures.ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
+                                            initializer=encoder.init_worker) as pool:
+    print(os.nice(0), pool.submit(os.nice, 0).result(), encoder.ENCODER_NICE)
+"""
+
+
+def test_worker_runs_at_a_lower_cpu_priority_than_its_parent():
+    p = subprocess.run([sys.executable, "-c", NICE_SCRIPT], capture_output=True, text=True, timeout=30)
+    assert p.returncode == 0, p.stderr[-2000:]
+    parent, worker, step = map(int, p.stdout.split())
+    assert step > 0
+    assert worker == min(19, parent + step)

@@ -105,9 +105,10 @@ def fits(start: int, end: int, capacity: int) -> bool:
 def take(buf: Chunks, world: int, start: int, end: int) -> Chunks:
     """World `world`'s chunks start - 1 .. end - 1, [end - start + 1, ...] (the first row: the chunk
     before the recording, whose `state` is the recording's initial state). numpy copies on the host for
-    a numpy buffer; for a device buffer, device arrays [C, ...] whose copies to the host have started
-    (the slots padded to the capacity C with repeats of the first: one compiled gather per run; `to_host`
-    keeps the first end - start + 1 rows)."""
+    a numpy buffer; for a device buffer, device arrays whose copies to the host have started, their slot
+    count padded to a power of two (at most C) with repeats of the first: at most log2(C) + 1 compiled
+    gathers per run, and at most twice the rows travel (padding to C would move a short forward's
+    rows several times over); `to_host` keeps the first end - start + 1 rows."""
     capacity = buf.sd.shape[1]
     if not fits(start, end, capacity):
         raise ValueError(f"chunks [{start}, {end}) no longer fit the episode buffer of {capacity} chunks")
@@ -115,7 +116,8 @@ def take(buf: Chunks, world: int, start: int, end: int) -> Chunks:
     slots = np.arange(start - 1, end) % capacity
     if isinstance(buf.sd, np.ndarray):
         return jax.tree.map(lambda a: a[world, slots], buf)
-    out = _gather(buf, jnp.int32(world), jnp.asarray(np.concatenate([slots, np.full(capacity - n, slots[0])]), jnp.int32))
+    padded = min(capacity, 1 << (n - 1).bit_length())
+    out = _gather(buf, jnp.int32(world), jnp.asarray(np.concatenate([slots, np.full(padded - n, slots[0])]), jnp.int32))
     for leaf in jax.tree.leaves(out):
         leaf.copy_to_host_async()
     return out

@@ -11,11 +11,14 @@ of the current subtask as the frame's task, and per episode the factory's outcom
 storage, VQA verdict, held ground truth; columns `radar/*` of meta/episodes). Layout and
 features: radar_mjx.datasets.lerobot.
 
-`--cameras front,wrist` re-simulates each episode from its replay record (MuJoCo C, as
+`--cameras front,wrist` re-simulates each episode once from its replay record (MuJoCo C, as
 `radar-mjx replay` does) and renders every control step: `front` is the scene camera, `wrist` a
 camera added on the hand looking along the fingers, `front_left` the scene's second camera. An
 image shows the state at the end of its control step; observation.state and the poses come from
 the sensors, which MuJoCo evaluates at the start of the step's last physics substep (5 ms earlier).
+Episodes are rendered by `--render-workers` processes (default: one per CPU), each reusing one
+renderer for all its episodes and cameras; `--render-quality fast` (default) sizes the shadow map
+to the image and skips the table's faint reflections (radar_mjx.commands.export_cameras).
 Episodes of the `mjx` engine are rendered from their MuJoCo C re-simulation, which drifts from the
 recorded trajectory by what `radar-mjx replay` reports for them (cpu episodes replay exactly).
 Videos are mp4 (libsvtav1 by default, as LeRobot encodes them). `--points` adds the segmented
@@ -39,13 +42,8 @@ import tyro
 
 from radar_mjx.errors import EnvironmentProblem, UsageError
 
-# --cameras name -> the MJCF camera rendered ("wrist" is added to the hand body at export).
-CAMERAS = {"front": "scene", "wrist": "wrist", "front_left": "front_left"}
-# The wrist camera in the hand frame: 8 cm off the hand's x axis, looking along the fingers
-# (hand +z; a MuJoCo camera looks along its -z, hence the half turn about x), wide angle.
-WRIST_POS_M = (0.08, 0.0, 0.0)
-WRIST_QUAT = (0.0, 1.0, 0.0, 0.0)
-WRIST_FOVY_DEG = 80.0
+from radar_mjx.commands.export_cameras import CAMERAS, QUALITIES, RenderSettings
+
 EXPORT_FORMAT_VERSION = 1      # of radar_mjx's export (meta/radar_export.json); bump when its content changes
 
 
@@ -67,8 +65,15 @@ class ExportConfig:
     image_size: int = 128
     """Height and width of the rendered images, pixels (even, 64..1024)."""
     render_effects: bool = True
-    """Render shadows and reflections (as the scene camera does for the VLM); off is ~10x faster
-    with software OpenGL (no GPU), measured at 64-224 px."""
+    """Render shadows (and with `--render-quality full` reflections, as the scene camera does for the
+    VLM); off: a flatter, brighter look, ~3x less CPU again than `fast` with software OpenGL."""
+    render_quality: Literal["fast", "full"] = "fast"
+    """With effects: `fast` sizes the shadow map and the round geoms' slices to the image and leaves
+    out the table's reflections (~3.5x less CPU with software OpenGL at 128 px; under 1 of 255 from
+    `full`, below the codec's error); `full` renders exactly what the scene camera shows the VLM."""
+    render_workers: int = -1
+    """Processes rendering episodes in parallel (-1: one per CPU, at most one per episode; 0: in this
+    process). The dataset is the same for any number."""
     video_codec: Literal["libsvtav1", "h264", "hevc"] = "libsvtav1"
     """mp4 codec of the camera streams (LeRobot's default is libsvtav1)."""
     points: bool = False
@@ -100,10 +105,16 @@ class ExportConfig:
             raise UsageError(f"--cameras: {self.cameras!r} names a camera twice")
         if not names:
             defaults = ExportConfig(format=self.format, run=self.run)
-            given = [f"--{n.replace('_', '-')}" for n in ("image_size", "video_codec", "render_effects")
+            given = [f"--{n.replace('_', '-')}" for n in ("image_size", "video_codec", "render_effects",
+                                                           "render_quality", "render_workers")
                      if getattr(self, n) != getattr(defaults, n)]
             if given:
                 raise UsageError(f"{', '.join(given)} only apply with --cameras")
+        if self.render_quality not in QUALITIES:
+            raise UsageError(f"--render-quality must be one of {', '.join(QUALITIES)}, got {self.render_quality!r}")
+        if self.render_workers < -1:
+            raise UsageError(f"--render-workers must be -1 (one per CPU), 0 (this process) or more, "
+                             f"got {self.render_workers}")
         if not (64 <= self.image_size <= 1024 and self.image_size % 2 == 0):
             raise UsageError(f"--image-size must be an even number of pixels in 64..1024, got {self.image_size}")
         out = self.out_dir()
@@ -135,45 +146,40 @@ def select_rows(run: str, where: str) -> tuple[list[dict], int]:
 def request(cfg: ExportConfig, run: str, rows: list[dict]) -> dict:
     """What an export is made of: the source episodes (by sha256) and every option that changes its content."""
     digest = hashlib.sha256("\n".join(f"{r['file']} {r.get('sha256', '')}" for r in rows).encode()).hexdigest()
-    return {"format": "lerobot", "export_version": EXPORT_FORMAT_VERSION, "run": run, "episodes": len(rows),
-            "episodes_sha256": digest, "cameras": list(cfg.camera_names()),
-            "image_size": cfg.image_size if cfg.cameras else None,
-            "render_effects": cfg.render_effects if cfg.cameras else None,
-            "video_codec": cfg.video_codec if cfg.cameras else None, "points": cfg.points}
-
-
-def _render_model(ep, cameras: tuple[str, ...]):
-    """The episode's scene MjModel for rendering, with the wrist camera added when asked for."""
-    import mujoco
-
-    spec = mujoco.MjSpec.from_string(ep.scene_xml)
-    if "wrist" in cameras:
-        spec.body("hand").add_camera(name=CAMERAS["wrist"], pos=list(WRIST_POS_M), quat=list(WRIST_QUAT),
-                                     fovy=WRIST_FOVY_DEG)
-    return spec.compile()
+    req = {"format": "lerobot", "export_version": EXPORT_FORMAT_VERSION, "run": run, "episodes": len(rows),
+           "episodes_sha256": digest, "cameras": list(cfg.camera_names()),
+           "image_size": cfg.image_size if cfg.cameras else None,
+           "render_effects": cfg.render_effects if cfg.cameras else None,
+           "video_codec": cfg.video_codec if cfg.cameras else None, "points": cfg.points}
+    if cfg.cameras and cfg.render_effects:      # only then does the preset change the frames
+        req["render_quality"] = cfg.render_quality
+    return req
 
 
 def render_episode(ep, cameras: tuple[str, ...], size: int, effects: bool = True) -> dict:
-    """camera name -> [T, size, size, 3] uint8: frame t shows the re-simulated state after control step t."""
+    """camera name -> [T, size, size, 3] uint8: frame t shows the re-simulated state after control step t.
+
+    The reference renderer (what the export did before export_cameras): a WorldRenderer per camera,
+    made for this episode, with the scene camera's effects (`full`). Tests compare the export with it."""
     import mujoco
     import numpy as np
 
-    from radar_mjx.commands.replay import resimulate
-    from radar_mjx.envs import engines, render, tasks
+    from radar_mjx.commands.export_cameras import render_model, replay_states
+    from radar_mjx.commands.replay import episode_objects
+    from radar_mjx.envs import engines, render
 
-    if ep.replay is None or not ep.scene_xml:
-        raise ValueError("no replay record or scene.xml attachment (nothing to render from)")
-    _, states, m = resimulate(ep, state_every_k=1)            # states [T + 1, nstate]: before step 0 .. after T-1
+    states = replay_states(ep)                                 # [T, nstate]: after steps 0 .. T-1
+    m = mujoco.MjModel.from_xml_string(ep.scene_xml)
     d = mujoco.MjData(m)
-    qpos = np.empty((len(states) - 1, m.nq))
-    for t, s in enumerate(states[1:]):
+    qpos = np.empty((len(states), m.nq))
+    for t, s in enumerate(states):
         mujoco.mj_setState(m, d, s, engines.FULLPHYSICS)
         qpos[t] = d.qpos
     T = len(qpos)
     mpos = np.broadcast_to(ep.replay.mocap_pos, (T, *ep.replay.mocap_pos.shape))
     mquat = np.broadcast_to(ep.replay.mocap_quat, (T, *ep.replay.mocap_quat.shape))
-    rm = _render_model(ep, cameras)
-    objects = tasks.get_task(ep.meta["task"]).objects
+    rm = render_model(ep.scene_xml, cameras)
+    objects = episode_objects(ep)
     out = {}
     for name in cameras:
         with render.WorldRenderer(rm, objects, height=size, width=size, camera=CAMERAS[name],
@@ -184,7 +190,6 @@ def render_episode(ep, cameras: tuple[str, ...], size: int, effects: bool = True
 
 def run(cfg: ExportConfig) -> dict:
     from radar_mjx.datasets import lerobot as lr
-    from radar_mjx.datasets.episode import EpisodeFormatError, read_episode
 
     run_dir = os.path.abspath(cfg.run)
     out = cfg.out_dir()
@@ -203,18 +208,43 @@ def run(cfg: ExportConfig) -> dict:
             what = "an export of other episodes or options" if prov is not None else "not a radar-mjx export"
             raise UsageError(f"--out {out!r} exists ({what}); pass --overwrite to replace it")
 
-    cams = tuple(cfg.camera_names())
     bar = None
     if cfg.progress:
         from tqdm import tqdm
 
         bar = tqdm(total=len(rows), desc="export lerobot", unit="ep", file=sys.stderr)
+    try:
+        summary = _write(cfg, run_dir, out, rows, req, bar)
+    finally:
+        if bar is not None:
+            bar.close()
+    return {**summary, "run": run_dir, "selected": len(rows), "of": total, "skipped": False}
+
+
+def _frames(cfg: ExportConfig, run_dir: str, rows: list[dict]):
+    """The camera frames of each row's episode, in row order (an iterator of dicts; None: no cameras)."""
+    from radar_mjx.commands import export_cameras
+
+    cams = cfg.camera_names()
+    if not cams:
+        return None
+    settings = RenderSettings(cams, cfg.image_size, cfg.render_effects, cfg.render_quality)
+    workers = export_cameras.default_workers(len(rows)) if cfg.render_workers < 0 else cfg.render_workers
+    return export_cameras.render_episodes([os.path.join(run_dir, r["file"]) for r in rows], settings, workers)
+
+
+def _write(cfg: ExportConfig, run_dir: str, out: str, rows: list[dict], req: dict, bar) -> dict:
+    """Write every row's episode into `out` (atomically: see the module docstring); the writer's summary."""
+    from radar_mjx.datasets import lerobot as lr
+    from radar_mjx.datasets.episode import EpisodeFormatError, read_episode
+
+    cams = cfg.camera_names()
     writer = None
+    frames = _frames(cfg, run_dir, rows)
     try:
         for r in rows:
-            path = os.path.join(run_dir, r["file"])
             try:
-                ep = read_episode(path)
+                ep = read_episode(os.path.join(run_dir, r["file"]))
             except (EpisodeFormatError, OSError) as e:
                 raise UsageError(f"RUN: cannot read {r['file']}: {e} (check the run with `radar-mjx runs check`)")
             try:
@@ -222,7 +252,7 @@ def run(cfg: ExportConfig) -> dict:
                     schema = lr.Schema.for_episode(ep, points=cfg.points, cameras=tuple(
                         lr.Camera(c, cfg.image_size, cfg.image_size) for c in cams))
                     writer = lr.LeRobotWriter(out, schema, video=lr.VideoOptions(codec=cfg.video_codec))
-                images = render_episode(ep, cams, cfg.image_size, cfg.render_effects) if cams else {}
+                images = next(frames) if frames is not None else {}
                 writer.add_episode(lr.episode_columns(ep, writer.schema), lr.frame_tasks(ep), images,
                                    lr.episode_record(ep, r))
             except ValueError as e:
@@ -230,16 +260,14 @@ def run(cfg: ExportConfig) -> dict:
             if bar is not None:
                 bar.update(1)
         prov = {"request": req, "source_episode_indices": [r["episode_index"] for r in rows]}
-        summary = writer.finalize(prov | {"summary": {"episodes": len(rows), "frames": writer.frames}},
-                                  replace=True)
+        return writer.finalize(prov | {"summary": {"episodes": len(rows), "frames": writer.frames}}, replace=True)
     except BaseException:
         if writer is not None:
             writer.discard()
         raise
     finally:
-        if bar is not None:
-            bar.close()
-    return {**summary, "run": run_dir, "selected": len(rows), "of": total, "skipped": False}
+        if frames is not None:
+            frames.close()          # ends the render workers (at once if episodes are still in flight)
 
 
 def export_run(run_dir: str, out: str = "", *, replace_stale: bool = True) -> dict:

@@ -170,6 +170,8 @@ def test_rerun_skips_a_complete_export_and_overwrite_rewrites(run, tmp_path, cap
     (["--cameras", "front,front"], ["--cameras", "twice"]),
     (["--cameras", "front", "--image-size", "65"], ["--image-size"]),
     (["--image-size", "96"], ["--image-size", "only apply with --cameras"]),
+    (["--render-workers", "2"], ["--render-workers", "only apply with --cameras"]),
+    (["--cameras", "front", "--render-workers", "-2"], ["--render-workers"]),
 ])
 def test_bad_flags_exit_2_and_write_nothing(run, tmp_path, capsys, args, words):
     """Misuse exits 2 with a message naming the flag; no dataset and no temporary folder appear."""
@@ -246,7 +248,8 @@ def test_cameras_encode_the_rendered_frames(run, tmp_path):
     av = pytest.importorskip("av")
     out = str(tmp_path / "ds")
     assert cli.main(["export", "lerobot", run, "--out", out, "--where", "episode_index=0|1", "--cameras",
-                     "front,wrist", "--image-size", "64", "--no-render-effects", *QUIET]) == 0
+                     "front,wrist", "--image-size", "64", "--no-render-effects", "--render-workers", "0",
+                     *QUIET]) == 0
     rows, eps = _episodes(run)
     ex = read_export(out)
     f = ex["info"]["features"]["observation.images.wrist"]

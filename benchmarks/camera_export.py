@@ -196,8 +196,8 @@ def main() -> None:
     if not modes or any(m not in MODES for m in modes):
         ap.error(f"--modes: give some of {', '.join(MODES)}")
 
-    from radar_mjx.commands.export import select_rows
-    from radar_mjx.commands.export_cameras import default_workers
+    from radar_mjx.commands import export
+    from radar_mjx.commands.export import render_workers, select_rows
     from radar_mjx.envs import headless
 
     headless.prefer_headless()
@@ -209,7 +209,9 @@ def main() -> None:
         gl = gl_info()
         kind = "gpu" if "llvmpipe" not in gl["renderer"] and "softpipe" not in gl["renderer"] else "cpu"
         out_json = args.out or f"benchmarks/results/camera_export_{kind}.json"
-        workers = default_workers(len(rows)) if args.render_workers < 0 else args.render_workers
+        workers = render_workers(export.ExportConfig(format="lerobot", run=run, cameras=",".join(CAMS),
+                                                     image_size=args.image_size,
+                                                     render_workers=args.render_workers), rows)
         result = {"environment": environment(), "gl": gl, "mujoco_gl": os.environ.get("MUJOCO_GL", ""),
                   "run": run, "episodes": len(rows), "frames": sum(r["num_steps"] for r in rows),
                   "cameras": list(CAMS), "image_size": args.image_size, "render_workers": workers, "rows": []}

@@ -218,7 +218,18 @@ def run(cfg: ExportConfig) -> dict:
     finally:
         if bar is not None:
             bar.close()
-    return {**summary, "run": run_dir, "selected": len(rows), "of": total, "skipped": False}
+    workers = {"render_workers": render_workers(cfg, rows)} if cfg.cameras else {}
+    return {**summary, **workers, "run": run_dir, "selected": len(rows), "of": total, "skipped": False}
+
+
+def render_workers(cfg: ExportConfig, rows: list[dict]) -> int:
+    """The render worker processes of an export of `rows` (0: none, rendered in this process)."""
+    from radar_mjx.commands import export_cameras
+
+    if cfg.render_workers >= 0:
+        return cfg.render_workers
+    steps = max((int(r.get("num_steps", 0)) for r in rows), default=0)
+    return export_cameras.default_workers(len(rows), steps * len(cfg.camera_names()) * cfg.image_size ** 2 * 3)
 
 
 def _frames(cfg: ExportConfig, run_dir: str, rows: list[dict]):
@@ -229,8 +240,8 @@ def _frames(cfg: ExportConfig, run_dir: str, rows: list[dict]):
     if not cams:
         return None
     settings = RenderSettings(cams, cfg.image_size, cfg.render_effects, cfg.render_quality)
-    workers = export_cameras.default_workers(len(rows)) if cfg.render_workers < 0 else cfg.render_workers
-    return export_cameras.render_episodes([os.path.join(run_dir, r["file"]) for r in rows], settings, workers)
+    return export_cameras.render_episodes([os.path.join(run_dir, r["file"]) for r in rows], settings,
+                                          render_workers(cfg, rows))
 
 
 def _write(cfg: ExportConfig, run_dir: str, out: str, rows: list[dict], req: dict, bar) -> dict:

@@ -10,15 +10,16 @@ and for all its cameras. `render_episodes` spreads whole episodes over spawned w
 number of workers.
 
 Render presets, with effects on (shadows): `full` renders what the scene camera renders for the
-VLM (the scene's shadow map, 2048 texels; table reflections; spheres, capsules and cylinders with
-the scene's 28 slices). `fast` sizes all three to the image: a shadow map of
-FAST_SHADOW_TEXELS_PER_PIXEL x the image side (at least FAST_SHADOW_MIN), no reflections (the
-table's reflectance is 0.05), one slice per FAST_PX_PER_SLICE image pixels (at least
-FAST_MIN_SLICES), each at most the scene's. With software OpenGL (llvmpipe) a frame's cost is the
-shadow map fill and the geometry of the three passes a shadowed light takes, so at 128 px `fast`
-takes ~3.5x less CPU than `full`, while differing from it by under 1 of 255 on average over a frame,
-below the mp4 codec's own error (1-3 of 255 at crf 30; benchmarks/RESULTS.md, 2026-12-22). The
-offscreen buffer is cut to the image size for every preset, which leaves the pixels unchanged.
+VLM (the scene's 2048-texel shadow map, table reflections, round geoms of 28 slices, the table plane
+drawn as 5 cm quads). `fast` sizes these to the image: a shadow map of FAST_SHADOW_TEXELS_PER_PIXEL
+x the image side (at least FAST_SHADOW_MIN), no reflections (the table's reflectance is 0.05), one
+slice per FAST_PX_PER_SLICE image pixels (at least FAST_MIN_SLICES), each at most the scene's, and,
+when every light is directional (so only the specular term interpolates across a plane), planes
+drawn as FAST_PLANE_QUAD_M quads. With software OpenGL (llvmpipe) a frame's cost is the shadow map
+fill and the vertices of the three passes a shadowed light takes, so at 128 px `fast` takes ~3.7x
+less CPU than `full`, while differing from it by under 1 of 255 on average over a frame, below the
+mp4 codec's own error (1-3 of 255 at crf 30; benchmarks/RESULTS.md, 2026-12-22). The offscreen
+buffer is cut to the image size for every preset, which leaves the pixels unchanged.
 """
 
 from __future__ import annotations
@@ -41,7 +42,9 @@ FAST_SHADOW_TEXELS_PER_PIXEL = 4     # `fast`: shadow map side = this x image si
 FAST_SHADOW_MIN = 512                #   at least this: below it the error grows faster than the cost falls
 FAST_PX_PER_SLICE = 8                # `fast`: slices of round geoms = image side / this (silhouette error
 FAST_MIN_SLICES = 12                 #   ~0.1 px for a 12-px-wide link at 128 px), at least this
-SCENES_CACHED = 4                    # renderers kept per process (one per distinct scene.xml)
+FAST_PLANE_QUAD_M = 0.2              # `fast`: side of the quads a plane is drawn with (the scene's: 5 cm)
+SCENES_CACHED = 12                   # renderers kept per process (one per distinct scene.xml: the ten tasks fit)
+MEMORY_SHARE = 0.25                  # default workers: the frames in flight stay within this share of RAM
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,6 +85,7 @@ class _Scene:
 
     def __init__(self, scene_xml: str, settings: RenderSettings):
         import mujoco
+        import numpy as np
 
         from radar_mjx.envs import headless
 
@@ -92,6 +96,9 @@ class _Scene:
             q.shadowsize = min(int(q.shadowsize), max(FAST_SHADOW_MIN, FAST_SHADOW_TEXELS_PER_PIXEL * settings.size))
             f = min(1.0, max(FAST_MIN_SLICES, settings.size // FAST_PX_PER_SLICE) / q.numslices)
             q.numslices, q.numstacks = round(q.numslices * f), max(2, round(q.numstacks * f))
+            if (m.light_type == mujoco.mjtLightType.mjLIGHT_DIRECTIONAL).all():   # (the headlight is too)
+                planes = m.geom_type == mujoco.mjtGeom.mjGEOM_PLANE
+                m.geom_size[planes, 2] = np.maximum(m.geom_size[planes, 2], FAST_PLANE_QUAD_M)
         self.model, self.data = m, mujoco.MjData(m)
         self.cam_ids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, CAMERAS[c]) for c in settings.cameras]
         missing = [c for c, i in zip(settings.cameras, self.cam_ids) if i < 0]
@@ -161,10 +168,18 @@ class CameraRenderer:
         self.close()
 
 
-def default_workers(episodes: int) -> int:
-    """Render worker processes by default: one per CPU this process may use, at most one per episode."""
+def default_workers(episodes: int, episode_bytes: int = 0) -> int:
+    """Render worker processes by default: one per CPU this process may use, at most one per episode, and
+    few enough that the frames of the workers + 1 episodes in flight (episode_bytes each) fit in
+    MEMORY_SHARE of the RAM; 0 (this process) for a single episode."""
+    if episodes <= 1:
+        return 0
     cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    return max(1, min(cpus, episodes))
+    n = min(cpus, episodes)
+    if episode_bytes > 0 and hasattr(os, "sysconf"):
+        ram = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+        n = min(n, int(MEMORY_SHARE * ram // episode_bytes) - 1)
+    return max(1, n)
 
 
 def worker_env(workers: int) -> dict[str, str]:
@@ -202,8 +217,8 @@ def _render_file(path: str) -> dict:
 def render_episodes(paths: list[str], settings: RenderSettings, workers: int) -> Iterator[dict]:
     """The frames (as CameraRenderer.render) of each episode file in `paths`, in that order.
 
-    workers 0: rendered in this process; N > 0: by N spawned processes, at most 2N episodes ahead of
-    the one the caller takes next (memory: their frames). Errors of an episode (ValueError,
+    workers 0: rendered in this process; N > 0: by N spawned processes, at most N + 1 episodes ahead
+    of the one the caller takes next (memory: their frames). Errors of an episode (ValueError,
     EnvironmentProblem) are raised when its turn comes; closing the iterator (or an error) ends the
     workers at once."""
     if workers <= 0:
@@ -222,7 +237,7 @@ def render_episodes(paths: list[str], settings: RenderSettings, workers: int) ->
     todo = collections.deque(paths)
     try:
         while todo or ahead:
-            while todo and len(ahead) < 2 * workers:
+            while todo and len(ahead) < workers + 1:
                 p = todo.popleft()
                 ahead.append((p, pool.submit(_render_file, p)))
             p, fut = ahead.popleft()

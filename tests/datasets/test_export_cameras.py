@@ -115,7 +115,6 @@ def test_camera_rerun_skips_and_other_render_options_are_refused(run, tmp_path, 
     assert "--overwrite" in capsys.readouterr().err and os.stat(info).st_mtime_ns == before and not _leftovers(out)
 
 
-@pytest.mark.slow
 def test_workers_write_the_same_dataset_as_one_process(run, tmp_path):
     """--render-workers 2 and 0: the same frames table, episode rows and decoded video frames, in manifest order."""
     av = pytest.importorskip("av")
@@ -135,7 +134,6 @@ def test_workers_write_the_same_dataset_as_one_process(run, tmp_path):
     assert not multiprocessing.active_children()
 
 
-@pytest.mark.slow
 def test_a_worker_error_exits_2_and_leaves_nothing(run, tmp_path, capsys):
     """An episode that cannot be rendered (no replay record) fails the export with exit 2 naming its file;
     no dataset, no temporary folder and no worker process is left."""

@@ -18,7 +18,8 @@ image shows the state at the end of its control step; observation.state and the 
 the sensors, which MuJoCo evaluates at the start of the step's last physics substep (5 ms earlier).
 Episodes are rendered by `--render-workers` processes (default: one per CPU), each reusing one
 renderer for all its episodes and cameras; `--render-quality fast` (default) sizes the shadow map
-to the image and skips the table's faint reflections (radar_mjx.commands.export_cameras).
+and the geometry's detail to the image and skips the table's faint reflections, `full` renders what
+the scene camera shows the VLM (radar_mjx.commands.export_cameras).
 Episodes of the `mjx` engine are rendered from their MuJoCo C re-simulation, which drifts from the
 recorded trajectory by what `radar-mjx replay` reports for them (cpu episodes replay exactly).
 Videos are mp4 (libsvtav1 by default, as LeRobot encodes them). `--points` adds the segmented
@@ -66,14 +67,15 @@ class ExportConfig:
     """Height and width of the rendered images, pixels (even, 64..1024)."""
     render_effects: bool = True
     """Render shadows (and with `--render-quality full` reflections, as the scene camera does for the
-    VLM); off: a flatter, brighter look, ~3x less CPU again than `fast` with software OpenGL."""
+    VLM); off: a flatter, brighter look, ~1.6x less CPU than `fast` with software OpenGL."""
     render_quality: Literal["fast", "full"] = "fast"
-    """With effects: `fast` sizes the shadow map and the round geoms' slices to the image and leaves
-    out the table's reflections (~3.5x less CPU with software OpenGL at 128 px; under 1 of 255 from
-    `full`, below the codec's error); `full` renders exactly what the scene camera shows the VLM."""
+    """With effects: `fast` sizes the shadow map, the round geoms' slices and the table's lighting quads
+    to the image and leaves out the table's reflections (~3.7x less CPU with software OpenGL at 128
+    px; under 1 of 255 from `full`, below the codec's error); `full` renders exactly what the scene
+    camera shows the VLM."""
     render_workers: int = -1
-    """Processes rendering episodes in parallel (-1: one per CPU, at most one per episode; 0: in this
-    process). The dataset is the same for any number."""
+    """Processes rendering episodes in parallel (-1: one per CPU, at most one per episode and as many
+    as a quarter of the RAM holds frames for; 0: in this process). The dataset is the same for any number."""
     video_codec: Literal["libsvtav1", "h264", "hevc"] = "libsvtav1"
     """mp4 codec of the camera streams (LeRobot's default is libsvtav1)."""
     points: bool = False

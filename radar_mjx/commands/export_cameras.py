@@ -71,7 +71,7 @@ def render_model(scene_xml: str, cameras: tuple[str, ...]):
 
 
 def replay_states(ep):
-    """(states [T, nstate] after each control step, mjSTATE_FULLPHYSICS), re-simulated from ep's replay record."""
+    """States [T, nstate] (mjSTATE_FULLPHYSICS) after each control step, re-simulated from ep's replay record."""
     from radar_mjx.commands.replay import resimulate
 
     if ep.replay is None or not ep.scene_xml:

@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from radar_mjx.envs import scene as scene_lib
-from radar_mjx.envs.tasks import TaskSpec
+from radar_mjx.envs.tasks import Placement, TaskSpec
 
 N_TRY = 128
 REL_BOUNDS_X = (0.38, 0.62)   # relative placements (push targets) must land here (m)
@@ -39,6 +39,11 @@ class Layout:
 jax.tree_util.register_dataclass(Layout, data_fields=["pos", "yaw", "ok"], meta_fields=[])
 
 
+def fixed(p: Placement) -> bool:
+    """A placement at one spot: x and y ranges of zero width, not relative to another object."""
+    return not p.relative_to and p.x[0] == p.x[1] and p.y[0] == p.y[1]
+
+
 @functools.lru_cache(maxsize=None)
 def _tables(task: TaskSpec):
     names = [o.name for o in task.objects]
@@ -50,10 +55,12 @@ def _tables(task: TaskSpec):
     hi = np.zeros((k, 5), np.float32)
     rel = -np.ones(k, np.int32)
     dist = np.zeros(k, np.float32)
+    pinned = np.zeros(k, bool)
     for p in task.placements:
         i = names.index(p.obj)
         lo[i] = [p.x[0], p.y[0], p.yaw[0], p.direction[0], 0]
         hi[i] = [p.x[1], p.y[1], p.yaw[1], p.direction[1], 0]
+        pinned[i] = fixed(p)
         if p.relative_to:
             j = names.index(p.relative_to)
             if order.index(j) > order.index(i):
@@ -61,50 +68,73 @@ def _tables(task: TaskSpec):
             rel[i], dist[i] = j, p.distance
     radius = np.array([o.footprint_radius for o in task.objects], np.float32)
     paths = np.array([(names.index(a), names.index(b)) for a, b in task.clear_paths], np.int32).reshape(-1, 2)
-    return tuple(order), lo, hi, rel, dist, radius, paths
+    # Two fixed placements never move apart: their real footprints are checked once, when the scene
+    # file is read (envs/scene_check.py), so the disc rule below leaves such pairs out.
+    pairs = tuple((a, b) for a in range(k) for b in range(a + 1, k) if not (pinned[a] and pinned[b]))
+    return tuple(order), lo, hi, rel, dist, radius, paths, pairs
+
+
+def constraints(task: TaskSpec, u, xp=jnp):
+    """Positions and the spawn constraints of candidate draws u [..., K, 5] (uniform in the tables'
+    ranges: x, y, yaw, direction, unused), with numpy or jax.numpy as `xp`.
+
+    Returns pos [..., K, 2] (m, world xy), yaw [..., K] (rad) and {key: ok [...] bool}, one entry
+    per constraint: ("apart", a, b) footprints of objects a, b apart by their radii plus the spawn
+    gap; ("inside", i) a relative placement inside REL_BOUNDS; ("clear", a, b, i) object i off the
+    push corridor a -> b. A candidate is valid when every entry holds (`_candidate`)."""
+    order, lo, hi, rel, dist, radius, paths, pairs = _tables(task)
+    pos = [None] * len(order)
+    for i in order:  # static loop over a handful of objects, in dependency order
+        if rel[i] >= 0:
+            d = xp.stack([xp.cos(u[..., i, 3]), xp.sin(u[..., i, 3])], -1)
+            pos[i] = pos[rel[i]] + dist[i] * d
+        else:
+            pos[i] = u[..., i, :2]
+    pos = xp.stack(pos, -2)
+    out = {}
+    for a, b in pairs:
+        gap = xp.sqrt(xp.sum((pos[..., a, :] - pos[..., b, :]) ** 2, -1) + 1e-12)
+        out[("apart", a, b)] = gap >= radius[a] + radius[b] + task.spawn_gap
+    for i in np.nonzero(rel >= 0)[0]:
+        x, y = pos[..., i, 0], pos[..., i, 1]
+        out[("inside", int(i))] = ((x >= REL_BOUNDS_X[0]) & (x <= REL_BOUNDS_X[1]) & (y >= REL_BOUNDS_Y[0])
+                                   & (y <= REL_BOUNDS_Y[1]))
+    for a, b in paths:
+        d = pos[..., b, :] - pos[..., a, :]
+        n = d / (xp.linalg.norm(d, axis=-1, keepdims=True) + 1e-9)
+        start = pos[..., a, :] - CORRIDOR_BEHIND * n
+        seg = pos[..., b, :] - start
+        for i in range(len(order)):
+            if i in (a, b):
+                continue
+            t = xp.clip(xp.sum((pos[..., i, :] - start) * seg, -1) / xp.sum(seg * seg, -1), 0.0, 1.0)
+            gap = xp.linalg.norm(pos[..., i, :] - (start + t[..., None] * seg), axis=-1)
+            out[("clear", int(a), int(b), i)] = gap >= radius[i] + CORRIDOR_CLEAR
+    return pos, u[..., 2], out
+
+
+def check_draws(task: TaskSpec, n: int, seed: int = 0) -> dict:
+    """The spawn constraints (`constraints`) of n seeded candidate draws, in numpy: {key: ok [n] bool}."""
+    _, lo, hi, *_ = _tables(task)
+    u = np.random.default_rng(seed).uniform(lo, hi, (n,) + lo.shape)
+    return constraints(task, u, np)[2]
 
 
 def _candidate(task: TaskSpec, key: jax.Array):
-    order, lo, hi, rel, dist, radius, paths = _tables(task)
+    _, lo, hi, *_ = _tables(task)
     u = jax.random.uniform(key, lo.shape, minval=lo, maxval=hi)
-    pos = jnp.zeros((len(order), 2))
-    for i in order:  # static loop over a handful of objects, in dependency order
-        if rel[i] >= 0:
-            d = jnp.stack([jnp.cos(u[i, 3]), jnp.sin(u[i, 3])])
-            pos = pos.at[i].set(pos[rel[i]] + dist[i] * d)
-        else:
-            pos = pos.at[i].set(u[i, :2])
-    yaw = u[:, 2]
-    diff = pos[:, None, :] - pos[None, :, :]
-    dmat = jnp.sqrt(jnp.sum(diff**2, -1) + 1e-12)
-    need = radius[:, None] + radius[None, :] + task.spawn_gap
-    # Masks are applied by static indexing, not jnp.where(mask, x, True): under vmap over W worlds and
-    # N_TRY candidates a constant branch becomes a [W, N_TRY, K] constant that XLA constant-folds at
-    # compile time, for seconds at 16,384 worlds (benchmarks/RESULTS.md, 2026-12-19).
-    a_idx, b_idx = np.nonzero(~np.eye(len(order), dtype=bool))
-    ok = jnp.all((dmat >= need)[a_idx, b_idx]) if len(a_idx) else jnp.bool_(True)
-    rel_idx = np.nonzero(rel >= 0)[0]
-    in_x = (pos[:, 0] >= REL_BOUNDS_X[0]) & (pos[:, 0] <= REL_BOUNDS_X[1])
-    in_y = (pos[:, 1] >= REL_BOUNDS_Y[0]) & (pos[:, 1] <= REL_BOUNDS_Y[1])
-    if len(rel_idx):
-        ok &= jnp.all((in_x & in_y)[rel_idx])
-    for a, b in paths:
-        d = pos[b] - pos[a]
-        n = d / (jnp.linalg.norm(d) + 1e-9)
-        start = pos[a] - CORRIDOR_BEHIND * n
-        seg = pos[b] - start
-        t = jnp.clip(jnp.sum((pos - start) * seg, -1) / jnp.sum(seg * seg), 0.0, 1.0)
-        gap = jnp.linalg.norm(pos - (start + t[:, None] * seg), axis=-1)
-        others = np.array([i for i in range(len(order)) if i not in (a, b)], np.int32)
-        if len(others):
-            ok &= jnp.all((gap >= radius + CORRIDOR_CLEAR)[others])
+    pos, yaw, checks = constraints(task, u, jnp)
+    # One boolean per constraint, combined by a static stack: under vmap over W worlds and N_TRY
+    # candidates a constant branch (jnp.where(mask, x, True)) becomes a [W, N_TRY, K] constant that XLA
+    # constant-folds at compile time, for seconds at 16,384 worlds (benchmarks/RESULTS.md, 2026-12-19).
+    ok = jnp.all(jnp.stack(list(checks.values()))) if checks else jnp.bool_(True)
     return pos, yaw, ok
 
 
 def sample_layout(task: TaskSpec, key: jax.Array) -> Layout:
     """One world's layout: first valid of N_TRY candidates (ok=False if none was valid)."""
     pos, yaw, ok = jax.vmap(lambda k: _candidate(task, k))(jax.random.split(key, N_TRY))
-    _, _, _, rel, _, _, paths = _tables(task)
+    _, _, _, rel, _, _, paths, _ = _tables(task)
     if len(rel) < 2 and not len(paths):   # one object, nothing to check: candidate 0 (argmax of all True),
         return Layout(pos=pos[0], yaw=yaw[0], ok=ok[0])   # without an argmax XLA would constant-fold
     first = jnp.argmax(ok)

@@ -40,10 +40,15 @@ class CatalogError(ValueError):
         super().__init__(f"{self.path}: {field}: {problem}" if field else f"{self.path}: {problem}")
 
 
+IN_ABOVE_FLOOR_M = 0.02   # "in" holds for an origin resting up to this far above a container's floor
+
+
 @dataclasses.dataclass(frozen=True)
 class Container:
     """Where "in" holds for a container (body frame, m): |x| <= inner_half[0], |y| <= inner_half[1],
-    floor_z <= z <= rim_z."""
+    floor_z <= z <= rim_z. inner_half is the clear cavity: the largest rectangle centred on the origin
+    that the inner wall does not cross from IN_ABOVE_FLOOR_M above the floor up to the rim
+    (envs/mesh_analysis.py, `inner_half`)."""
 
     inner_half_m: tuple[float, float]
     floor_z_m: float

@@ -28,6 +28,8 @@ DEFAULT_DENSITY = 700.0   # kg/m^3, between wood and plastic; used when neither 
 FOOT_HALF_Z_M = 0.001
 FOOT_MIN_HALF_M = 0.004
 CONTACT_BAND_M = 0.0015           # bottom patch: surface within this height of the lowest point
+CAVITY_LEVELS = 8                 # horizontal slices through a cavity that measure its inner wall
+TRAY_DEPTH_RATIO = 0.3            # a container whose cavity is at most this deep per narrow width is a tray
 
 
 @dataclasses.dataclass(frozen=True)
@@ -185,6 +187,66 @@ def _spill_height(top: np.ndarray, hit: np.ndarray, x: np.ndarray, y: np.ndarray
     return min(highs) if highs else float(np.nanmax(top))
 
 
+def _axis_clearance(a: np.ndarray, b: np.ndarray) -> tuple[float, float, int]:
+    """Of the slice segments a -> b [S, 2] (m, body frame): the distance from the origin to the nearest
+    segment along x (either way), along y, and how many segments the +x ray crosses (odd: the origin
+    is inside material)."""
+    out, crossings = [], 0
+    for ax in (0, 1):
+        u, v = a[:, ax], a[:, 1 - ax]                      # along the ray, across it
+        du, dv = b[:, ax] - u, b[:, 1 - ax] - v
+        cross = (v > 0) != (b[:, 1 - ax] > 0)
+        hit = u[cross] - v[cross] * du[cross] / dv[cross]   # where the segment meets the ray's line
+        if ax == 0:
+            crossings = int((hit > 0).sum())
+        out.append(float(np.abs(hit).min()) if len(hit) else math.inf)
+    return out[0], out[1], crossings
+
+
+def _chebyshev_reach(a: np.ndarray, b: np.ndarray, aspect: float) -> float:
+    """Largest s such that the rectangle |x| < s, |y| < aspect * s meets none of the segments a -> b
+    [S, 2]: min over segments of min_t max(|x(t)|, |y(t)| / aspect), exact (the function is the max of
+    four linear ones, so its minimum lies at an end or where two of them cross)."""
+    a = a / np.array([1.0, aspect])
+    d = b / np.array([1.0, aspect]) - a
+    ts = [np.zeros(len(a)), np.ones(len(a))]
+    for num, den in ((a[:, 0], d[:, 0]), (a[:, 1], d[:, 1]), (a[:, 0] - a[:, 1], d[:, 0] - d[:, 1]),
+                     (a[:, 0] + a[:, 1], d[:, 0] + d[:, 1])):
+        ok = np.abs(den) > 1e-15
+        ts.append(np.clip(np.where(ok, -num / np.where(ok, den, 1.0), 0.0), 0.0, 1.0))
+    t = np.stack(ts, 1)                                      # [S, 6] candidate parameters
+    p = a[:, None, :] + t[..., None] * d[:, None, :]
+    return float(np.abs(p).max(-1).min()) if len(a) else math.inf
+
+
+def inner_half(mesh: trimesh.Trimesh, floor_z: float, rim_z: float) -> tuple[float, float]:
+    """Half-sizes (m) of the cavity's clear inner region: the largest rectangle centred on the body
+    origin that no horizontal slice of the mesh crosses, at CAVITY_LEVELS heights from
+    catalog.IN_ABOVE_FLOOR_M above the floor (an object resting that high on a curved floor still
+    counts as in; at most half the depth) to 5 % under the rim; of the aspects tried (0.2-5, and the
+    clearance along y over that along x) the one of largest area. Exact to the mesh's triangles
+    (slices are line segments); (0, 0) when the origin is inside the material at some height."""
+    depth = rim_z - floor_z
+    low = min(catalog.IN_ABOVE_FLOOR_M, 0.5 * depth)
+    levels = []
+    for z in np.linspace(floor_z + low, rim_z - 0.05 * depth, CAVITY_LEVELS):
+        seg = trimesh.intersections.mesh_plane(mesh, (0.0, 0.0, 1.0), (0.0, 0.0, float(z)))
+        if not len(seg):
+            return 0.0, 0.0
+        a, b = seg[:, 0, :2], seg[:, 1, :2]
+        wx, wy, crossings = _axis_clearance(a, b)
+        if crossings % 2:
+            return 0.0, 0.0
+        levels.append((a, b, wx, wy))
+    wx, wy = min(lv[2] for lv in levels), min(lv[3] for lv in levels)
+    best = (0.0, 0.0)
+    for aspect in np.append(np.geomspace(0.2, 5.0, 41), wy / max(wx, 1e-9)):
+        s = min(_chebyshev_reach(a, b, aspect) for a, b, _, _ in levels)
+        if s * s * aspect > best[0] * best[1]:
+            best = (s, aspect * s)
+    return round(float(best[0]), 5), round(float(best[1]), 5)
+
+
 def analyse(mesh: trimesh.Trimesh) -> Analysis:
     """Cavity, flat top and bottom patch of a body-frame (unlifted) mesh."""
     hm = heightmaps(mesh)
@@ -211,8 +273,7 @@ def analyse(mesh: trimesh.Trimesh) -> Analysis:
             floor_z = float(np.percentile(top[comp], 2))          # the lowest inner surface (a bowl's bottom)
             rim_z = _spill_height(top, hit, hm.x, hm.y, cx, cy)
             offset = math.hypot(cx, cy)
-            ext = (np.ptp(gx[comp]), np.ptp(gy[comp]))
-            hx, hy = _centred_rect(comp, hm.x, hm.y, ext[1] / max(ext[0], 1e-9))
+            hx, hy = inner_half(mesh, floor_z, rim_z)
             if rim_z - floor_z >= depth_min * 0.8 and min(hx, hy) >= 0.01:
                 container = catalog.Container((round(float(hx), 5), round(float(hy), 5)), round(floor_z, 5), round(rim_z, 5))
 
@@ -277,8 +338,10 @@ def guess_shape(size_m, analysis: Analysis, samples: np.ndarray) -> tuple[str, s
     box_fill, foot_fill = d[shape_descriptor.BLOCKS["fill"]]
     prof = d[shape_descriptor.BLOCKS["profile"]]
     if analysis.container is not None:
-        if h < 0.25 * narrow:
-            return "tray", "container with a rim lower than a quarter of its width"
+        depth = analysis.container.rim_z_m - analysis.container.floor_z_m
+        if depth <= TRAY_DEPTH_RATIO * narrow:
+            return "tray", (f"container {depth * 100:.3g} cm deep, at most {TRAY_DEPTH_RATIO:g} x its "
+                            f"{narrow * 100:.3g} cm narrow width")
         if analysis.cavity_offset_m > 0.1 * wide:
             return "mug", f"container whose cavity sits {analysis.cavity_offset_m * 100:.2g} cm off centre (a handle)"
         if foot_fill > 0.9:

@@ -39,7 +39,7 @@ from radar_mjx.envs.mesh_decompose import MAX_PART_VERTICES, MAX_PARTS, decompos
 from radar_mjx.envs.mesh_repair import (MeshImportError, check_size, choose_unit, load_mesh, orient, repair,
                                        resolve_up, to_body_frame)
 
-IMPORTER_VERSION = 1
+IMPORTER_VERSION = 2               # 2: cavity from slices of the inner wall, tray by depth, unclear units refused
 MAX_MOVABLE_MASS_KG = 3.0         # the Panda's payload
 FOOT_GAP_M = 0.0005               # with a foot, the mesh and its parts are lifted this far (plan_foot)
 
@@ -152,7 +152,10 @@ def import_mesh(path: str, opt: ImportOptions) -> ImportResult:
     entry.check(f"{opt.name}/{catalog.ENTRY_FILE}")
     report = {
         "unit": {"unit": unit.unit, "guessed": unit.guessed, "also_plausible": list(unit.alternatives),
-                 "factor_to_m": unit.factor},
+                 "factor_to_m": unit.factor,
+                 "note": (f"guessed {unit.unit}: the only unit that makes it a plausible object "
+                          f"({size[0] * 100:.3g} x {size[1] * 100:.3g} x {size[2] * 100:.3g} cm); --unit overrides")
+                 if unit.guessed else f"{unit.unit} (--unit)"},
         "size_cm": [round(v * 100, 2) for v in size], "up": up, "yaw_deg": round(yaw_deg, 2),
         "repair": dataclasses.asdict(rep),
         "mass": {"kg": round(mp.mass_kg, 5), "volume_cm3": round(mp.volume_m3 * 1e6, 3), "density_kg_m3": round(mp.density, 2),

@@ -2,7 +2,8 @@
 `mesh_import.import_mesh`, and `MeshImportError`, the importer's one error type.
 
   load_mesh      trimesh, forced to one mesh (a .glb/.gltf scene is concatenated with its node transforms)
-  choose_unit    file units -> metres: --unit, or guessed from the bounding box; times --scale
+  choose_unit    file units -> metres: --unit, or guessed from the bounding box (refused when another
+                 unit fits too); times --scale
   orient         --up y turns a y-up file z-up (auto: y for glTF, z otherwise); --yaw-align turns the
                  footprint's narrowest width onto y and its length onto x
   repair         merge vertices, drop degenerate and duplicate faces, fill holes, fix winding and
@@ -37,6 +38,7 @@ MAX_FOOTPRINT_M = 0.40
 MAX_HEIGHT_M = 0.40
 GRIPPER_OPENING_M = 0.08
 PLAUSIBLE_EXTENT_M = (0.02, 0.40)  # largest extent of a tabletop object, for --unit auto
+OBJECT_EXTENT_M = (0.01, 3.0)     # largest extent of anything modelled as one object (a bead to a wardrobe)
 SMALL_HOLE_FRACTION = 0.25        # --fill-holes small: holes of <= 4 edges or spanning < this x the diagonal
 
 
@@ -91,9 +93,17 @@ def load_mesh(path: str) -> trimesh.Trimesh:
     return mesh
 
 
+def _size_text(extents_m: np.ndarray) -> str:
+    return (" x ".join(f"{x:.3g}" for x in extents_m) + " m") if extents_m.max() >= 1.0 else format_cm(extents_m)
+
+
 def choose_unit(path: str, extents: np.ndarray, unit: str, scale: float) -> UnitChoice:
     """File units -> metres. unit "auto": the units (m, cm, mm) under which the largest extent is a
-    plausible tabletop size (2-40 cm): metres for glTF (its spec), else the one nearest 10 cm."""
+    plausible tabletop size (2-40 cm): metres for glTF (its spec), else the one nearest 10 cm.
+    A guess that scales the file's numbers by 10x or more (cm, mm) is refused when another unit
+    would make the mesh a plausible object too (largest extent in OBJECT_EXTENT_M, 1 cm - 3 m):
+    a box of 2 x 2 x 2 could be 2 cm or 2 m, and only the user knows which (--unit)."""
+    extents = np.asarray(extents, np.float64)
     largest = float(np.max(extents))
     if unit != "auto":
         return UnitChoice(unit, UNITS[unit] * scale, False, ())
@@ -105,7 +115,14 @@ def choose_unit(path: str, extents: np.ndarray, unit: str, scale: float) -> Unit
         pick = "m"
     else:
         pick = min(ok, key=lambda u: abs(math.log(largest * UNITS[u] * scale / 0.1)))
-    return UnitChoice(pick, UNITS[pick] * scale, True, tuple(u for u in ok if u != pick))
+    others = tuple(u for u in UNITS if u != pick
+                   and OBJECT_EXTENT_M[0] <= largest * UNITS[u] * scale <= OBJECT_EXTENT_M[1])
+    if UNITS[pick] <= 0.1 and others:
+        alts = " or ".join(f"in {u} {_size_text(extents * UNITS[u] * scale)}" for u in others)
+        raise MeshImportError(path, f"UNIT UNCLEAR: --unit auto would read it in {pick} as "
+                                    f"{_size_text(extents * UNITS[pick] * scale)}, but {alts} is a plausible object "
+                                    f"too; say which: --unit {pick} or " + " or ".join(f"--unit {u}" for u in others))
+    return UnitChoice(pick, UNITS[pick] * scale, True, others)
 
 
 def resolve_up(path: str, up: str) -> str:

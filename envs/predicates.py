@@ -19,6 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from radar_mjx.envs import objects as objs
+from radar_mjx.envs.catalog import IN_ABOVE_FLOOR_M
 from radar_mjx.envs.scene import SceneInfo
 from radar_mjx.envs.tasks import Subtask, TaskSpec, relation
 
@@ -166,7 +167,7 @@ def subtask_holds(task: TaskSpec, info: SceneInfo, sub: Subtask, ro: Readout, in
     # in: body origin inside the container's floor area (shrunk by a margin), resting on the floor.
     half, floor = d.region()
     inside = jnp.all(jnp.abs(xy) <= half - PLACE_MARGIN, -1)
-    return inside & (z >= floor - 0.006) & (z <= floor + 0.02) & up
+    return inside & (z >= floor - 0.006) & (z <= floor + IN_ABOVE_FLOOR_M) & up
 
 
 def settled(info: SceneInfo, ro: Readout) -> jax.Array:

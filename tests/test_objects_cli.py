@@ -48,6 +48,8 @@ def _empty(path):
     ("tube.obj", _open_tube, ["--unit", "m"], "tube.obj: not watertight: 24 open edges in 1 holes"),
     ("huge.obj", lambda p: _box(p, (3.0, 3.0, 3.0)), ["--unit", "m"], "huge.obj: too large: 300 x 300 x 300 cm"),
     ("odd.obj", lambda p: _box(p, (4000.0, 300.0, 300.0)), [], "odd.obj: largest extent is 4000 file units"),
+    ("crate.obj", lambda p: _box(p, (2.0, 2.0, 2.0)), [], "crate.obj: UNIT UNCLEAR: --unit auto would read it in cm "
+     "as 2 x 2 x 2 cm, but in m 2 x 2 x 2 m is a plausible object too; say which: --unit cm or --unit m"),
     ("box.obj", _box, ["--tags", "graspable,edible"], "--tags: unknown affordance 'edible'"),
     ("box.obj", _box, ["--density", "500", "--mass-kg", "0.2"], "--density and --mass-kg: give one of them"),
     ("wide.obj", lambda p: _box(p, (0.12, 0.1, 0.05)), ["--unit", "m", "--tags", "graspable"],
@@ -56,8 +58,8 @@ def _empty(path):
      "--density: heavy.obj would weigh 30 kg"),
     ("box.obj", _box, ["--joint", "hinge"], "--joint is for articulated MJCF"),
     ("box.txt", lambda p: (p.write_text("x"), str(p))[1], [], "box.txt: unsupported file type '.txt'"),
-], ids=["unreadable", "empty", "open-shell", "absurd-scale", "no-plausible-unit", "unknown-tag", "density-and-mass",
-        "too-wide-to-grasp", "too-heavy", "joint-on-mesh", "not-a-mesh"])
+], ids=["unreadable", "empty", "open-shell", "absurd-scale", "no-plausible-unit", "unit-unclear", "unknown-tag",
+        "density-and-mass", "too-wide-to-grasp", "too-heavy", "joint-on-mesh", "not-a-mesh"])
 def test_bad_mesh_exits_2_with_one_line_and_writes_nothing(tmp_path, capsys, file, make, extra, words):
     """Each refusal: exit code 2, one line on stderr naming the file or flag, nothing in the catalog."""
     path = make(tmp_path / file)
@@ -104,7 +106,8 @@ def test_import_then_list_and_show(tmp_path, capsys, monkeypatch):
     cat = tmp_path / "catalog"
     monkeypatch.setenv("RADAR_MJX_OBJECTS", str(cat))
     rc, out, err = _run(capsys, "import", _box(tmp_path / "brick.stl", (40, 60, 50)), "--name", "brick", "--effort",
-                        "fast", "--label", "toy brick", "--tags", "graspable,pushable", "--shape", "cuboid")
+                        "fast", "--label", "toy brick", "--tags", "graspable,pushable", "--shape", "cuboid",
+                        "--unit", "mm")   # 40 x 60 x 50: 4 cm or 40 cm? auto refuses to guess
     assert rc == 0, err
     summary = json.loads(out.strip().splitlines()[-1])
     assert summary["folder"] == str(cat / "brick") and summary["guessed"] == []

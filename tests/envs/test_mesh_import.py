@@ -10,7 +10,7 @@ import trimesh
 from radar_mjx.envs import catalog, mesh_analysis as ma, mesh_decompose as md, mesh_import as mi, mesh_repair as mr
 from radar_mjx.envs import mjx_checks, shape_descriptor
 
-BOX_MM = (40.0, 60.0, 50.0)        # file units (mm): after yaw alignment 60 x 40 x 50 mm
+BOX_CM = (4.0, 6.0, 5.0)           # file units (cm, the only plausible unit): after yaw alignment 6 x 4 x 5 cm
 
 
 def _import(path, catalog_dir, **kw):
@@ -33,7 +33,7 @@ def _cup(sections=12) -> trimesh.Trimesh:
 @pytest.fixture(scope="module")
 def box(tmp_path_factory):
     d = tmp_path_factory.mktemp("box")
-    trimesh.creation.box(BOX_MM).export(d / "box.stl")
+    trimesh.creation.box(BOX_CM).export(d / "box.stl")
     result, folder, checks = _import(d / "box.stl", d / "catalog", name="box", density=1000.0)
     return result, folder, checks
 
@@ -47,15 +47,19 @@ def test_entry_loads_back_with_catalog_load(box):
 
 
 def test_units_are_guessed_and_the_narrow_side_turned_onto_y(box):
-    """40 x 60 x 50 file units read as mm; the 4 cm side ends on y; the foot lifts the mesh 0.5 mm."""
+    """4 x 6 x 5 file units read as cm (as mm or m no plausible object), and the summary says so; the 4 cm
+    side ends on y; the foot lifts the mesh 0.5 mm."""
     result, _, _ = box
-    assert result.report["unit"] == {"unit": "mm", "guessed": True, "also_plausible": [], "factor_to_m": 0.001}
+    unit = result.report["unit"]
+    assert {k: unit[k] for k in ("unit", "guessed", "also_plausible")} == {"unit": "cm", "guessed": True,
+                                                                       "also_plausible": []}
+    assert unit["factor_to_m"] == pytest.approx(0.01) and unit["note"].startswith("guessed cm: the only unit")
     np.testing.assert_allclose(result.entry.size_m, (0.06, 0.04, 0.05 + mi.FOOT_GAP_M), atol=1e-6)
     assert result.entry.grasp_width_m == pytest.approx(0.04, abs=1e-6)
 
 
 def test_mass_follows_density_within_one_percent(box):
-    """1000 kg/m^3 x 40 x 60 x 50 mm = 0.12 kg; the COM is the box centre; inertia is m(a^2+b^2)/12."""
+    """1000 kg/m^3 x 4 x 6 x 5 cm = 0.12 kg; the COM is the box centre; inertia is m(a^2+b^2)/12."""
     e = box[0].entry
     assert e.mass_kg == pytest.approx(0.12, rel=0.01)
     np.testing.assert_allclose(e.com_m, (0, 0, 0.025 + mi.FOOT_GAP_M), atol=1e-6)
@@ -157,11 +161,25 @@ def test_non_manifold_edge_is_refused():
         mr.repair(bad, "fin.obj")
 
 
-@pytest.mark.parametrize("extents,path,unit", [((40, 60, 50), "a.stl", "mm"), ((4, 6, 5), "a.obj", "cm"),
+@pytest.mark.parametrize("extents,path,unit", [((350, 200, 100), "a.stl", "mm"), ((4, 6, 5), "a.obj", "cm"),
                                                ((0.04, 0.06, 0.05), "a.obj", "m"), ((0.2, 0.1, 0.1), "a.glb", "m")])
 def test_unit_guess(extents, path, unit):
-    """auto picks the unit that makes the object a tabletop size; glTF is metres."""
+    """auto picks the unit that makes the object a tabletop size when no other unit makes it a plausible
+    object (1 cm - 3 m); glTF is metres."""
     assert mr.choose_unit(path, np.array(extents), "auto", 1.0).unit == unit
+
+
+@pytest.mark.parametrize("extents,guess,others", [((2, 2, 2), "cm", ["m"]), ((40, 60, 50), "mm", ["cm"]),
+                                                  ((15, 10, 8), "cm", ["mm"])])
+def test_a_unit_guess_that_another_unit_fits_too_is_refused(extents, guess, others):
+    """A box of 2 x 2 x 2 (2 cm or 2 m?), 40 x 60 x 50 (4 cm or 40 cm?), 15 x 10 x 8 (15 cm or 1.5 cm?):
+    one loud line with the guess and the alternatives, asking for --unit; --unit takes either."""
+    with pytest.raises(mr.MeshImportError, match="UNIT UNCLEAR") as e:
+        mr.choose_unit("box.obj", np.array(extents, float), "auto", 1.0)
+    msg = str(e.value)
+    assert f"--unit {guess}" in msg and all(f"--unit {u}" in msg for u in others) and "\n" not in msg
+    for u in [guess] + others:
+        assert mr.choose_unit("box.obj", np.array(extents, float), u, 1.0).factor == mr.UNITS[u]
 
 
 def test_y_up_file_is_turned_z_up():
@@ -255,3 +273,44 @@ def test_a_part_over_the_vertex_limit_is_cut_down():
     assert cut and len(out.vertices) <= md.MAX_PART_VERTICES and out.is_convex
     assert max(len(np.unique(out.faces[f])) for f in out.facets) <= md.MAX_FACET_VERTICES
     assert 0.85 * hull.volume <= out.volume <= hull.volume
+
+
+def _dish(outer=(0.16, 0.16), height=0.045, wall=0.005, floor=0.005) -> trimesh.Trimesh:
+    """A rectangular dish, one closed solid: outer footprint `outer`, `wall` thick walls, a `floor` thick
+    bottom, the cavity open at the top (inner footprint outer - 2 wall, depth height - floor)."""
+    ox, oy = outer[0] / 2, outer[1] / 2
+    ix, iy = ox - wall, oy - wall
+    ring = lambda hx, hy, z: [(-hx, -hy, z), (hx, -hy, z), (hx, hy, z), (-hx, hy, z)]  # noqa: E731
+    v = np.array(ring(ox, oy, 0) + ring(ox, oy, height) + ring(ix, iy, height) + ring(ix, iy, floor))
+    f = [(0, 2, 1), (0, 3, 2), (12, 13, 14), (12, 14, 15)]          # bottom (down), cavity floor (up)
+    for i in range(4):
+        j = (i + 1) % 4
+        f += [(i, j, 4 + j), (i, 4 + j, 4 + i), (4 + i, 4 + j, 8 + j), (4 + i, 8 + j, 8 + i),   # outer wall, rim
+              (8 + i, 8 + j, 12 + j), (8 + i, 12 + j, 12 + i)]                                 # inner wall
+    m = trimesh.Trimesh(v, np.array(f), process=False)
+    assert m.is_watertight and m.volume > 0
+    return m
+
+
+@pytest.mark.parametrize("outer,inner", [((0.16, 0.16), (0.075, 0.075)), ((0.20, 0.12), (0.095, 0.055))])
+def test_dish_cavity_is_measured_at_its_inner_wall(outer, inner):
+    """5 mm walls: the clear cavity's half-sizes are the inner wall's (7.5 cm, not a heightmap cell off)."""
+    an = ma.analyse(_dish(outer))
+    np.testing.assert_allclose(an.container.inner_half_m, inner, atol=0.002)
+    np.testing.assert_allclose(an.container.inner_half_m, inner, atol=1e-4)     # slices are exact
+    assert an.container.floor_z_m == pytest.approx(0.005) and an.container.rim_z_m == pytest.approx(0.045)
+
+
+def test_a_4_cm_deep_dish_imports_as_a_tray(tmp_path):
+    """The 16 x 16 cm dish, 4 cm deep (depth 0.25 x its width): a tray with its 7.5 cm inner half-width
+    in the entry (lifted with the foot); 10 cm deep, a bin."""
+    _dish().export(tmp_path / "dish.obj")
+    result = mi.import_mesh(str(tmp_path / "dish.obj"), mi.ImportOptions(name="dish", unit="m", effort="fast",
+                                                                          max_parts=4))
+    e = result.entry
+    assert "container" in e.tags and e.shape == "tray", result.report["shape"]
+    np.testing.assert_allclose(e.container.inner_half_m, (0.075, 0.075), atol=0.002)
+    assert e.container.floor_z_m == pytest.approx(0.005 + mi.FOOT_GAP_M, abs=1e-6)
+    deep = _dish(height=0.105)
+    an = ma.analyse(deep)
+    assert ma.guess_shape(tuple(deep.extents), an, md.surface_samples(deep, 512, 0))[0] == "bin"

@@ -24,11 +24,12 @@ import numpy as np
 import dataclasses
 import itertools
 
-from radar_mjx.envs.objects import ObjectSpec
+from radar_mjx.envs.objects import TRAY_INNER_HALF, ObjectSpec, tray_slot
 from radar_mjx.envs.tasks import INITIAL, LID_SKILLS, Placement, Subtask, TaskSpec, lifo_reverse, subtask_text
 
 MAX_STEPS = 3
 MAX_TASKS = 512          # enumeration cap per scene (chains are enumerated shortest first)
+CARRY_CLEAR_M = 0.01     # a carried object's bottom passes this far above its destination's top
 
 
 def _by_name(objects) -> dict[str, ObjectSpec]:
@@ -69,14 +70,32 @@ def step_problem(objects: tuple[ObjectSpec, ...], s: Subtask, *, reverse: bool =
         return f"stack needs a movable object with a flat top as destination; {d.name} is a {d.type_name}"
     if s.skill == "pick_place" and d.region() is None and not (not d.movable and d.top() is not None):
         return f"pick_place needs a container or a fixed flat surface as destination; {d.name} is a {d.type_name}"
-    if s.skill == "pick_place" and d.region() is not None:
-        # The region is where the object's centre must end up, not the clear opening: the narrow side
-        # must fit within it, the long side within the container's outline (a mug in a flared bowl).
-        inner, outer, need = np.sort(d.region()[0]), np.sort(d.footprint_half), np.sort(o.footprint_half)
-        if need[0] > inner[0] or need[1] > outer[1]:
-            return (f"{o.name} ({2 * need[1] * 100:.1f} x {2 * need[0] * 100:.1f} cm) does not fit into {d.name} "
-                    f"(region {2 * inner[1] * 100:.1f} x {2 * inner[0] * 100:.1f} cm inside "
-                    f"{2 * outer[1] * 100:.1f} x {2 * outer[0] * 100:.1f} cm)")
+    return fit_problem(o, d) if s.skill in ("pick_place", "stack") else None
+
+
+def fit_problem(o: ObjectSpec, d: ObjectSpec) -> str | None:
+    """Why graspable `o` cannot be put into or onto `d` for its size (None if it can): carried at the
+    experts' SAFE_Z, its bottom must clear d's top by CARRY_CLEAR_M; into a container, its narrow side
+    must fit the clear cavity and its long side d's outline (a mug in a flared bowl); into a tray, its
+    footprint circle (any yaw) must fit its slot (objects.TRAY_SLOT_X) inside the rim."""
+    from radar_mjx.envs.experts import SAFE_Z   # experts imports JAX and MuJoCo; compose stays light to import
+
+    bottom = SAFE_Z - o.grasp_height
+    if bottom < d.height + CARRY_CLEAR_M:
+        return (f"{o.name} is carried with its bottom {bottom * 100:.1f} cm above the table, not clear of {d.name}'s "
+                f"top at {d.height * 100:.1f} cm")
+    if d.region() is None:
+        return None
+    inner, outer, need = np.sort(d.region()[0]), np.sort(d.footprint_half), np.sort(o.footprint_half)
+    if need[0] > inner[0] or need[1] > outer[1]:
+        return (f"{o.name} ({2 * need[1] * 100:.1f} x {2 * need[0] * 100:.1f} cm) does not fit into {d.name} "
+                f"(region {2 * inner[1] * 100:.1f} x {2 * inner[0] * 100:.1f} cm inside "
+                f"{2 * outer[1] * 100:.1f} x {2 * outer[0] * 100:.1f} cm)")
+    if d.kind == "tray":
+        slot, r = tray_slot(o), o.footprint_radius
+        if abs(slot) + r > TRAY_INNER_HALF[0] or r > TRAY_INNER_HALF[1]:
+            return (f"{o.name} ({2 * r * 100:.1f} cm across, at any yaw) does not fit the tray's slot "
+                    f"{slot * 100:+.1f} cm from its centre ({TRAY_INNER_HALF[0] * 100:.0f} cm to the rim)")
     return None
 
 

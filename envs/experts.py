@@ -116,7 +116,7 @@ def _place_xy(info: SceneInfo, sub: Subtask, ro: Readout, init: Readout, k: int)
     c = ro.obj_pos[:, j]
     if d.kind == "tray":
         # Two slots along the tray's x axis: laptops left, everything else right.
-        off = -0.075 if info.objects[k].kind == "laptop" else 0.095
+        off = objs.tray_slot(info.objects[k])
         yaw = quat_yaw(ro.obj_quat[:, j])
         xy = c[:, :2] + off * jnp.stack([jnp.cos(yaw), jnp.sin(yaw)], -1)
         return xy, c[:, 2] + objs.TRAY_T

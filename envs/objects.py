@@ -62,6 +62,7 @@ LAPTOP_HALF = (0.075, 0.0325, 0.015)    # closed toy laptop: 15 x 6.5 x 3 cm
 LAPTOP_MASS = 0.25
 CONTAINER_INNER_HALF, CONTAINER_WALL_H, CONTAINER_T = 0.11, 0.06, 0.01
 TRAY_INNER_HALF, TRAY_RIM_H, TRAY_T = (0.17, 0.12), 0.025, 0.008
+TRAY_SLOT_X = {"laptop": -0.075, "other": 0.095}   # where the expert puts a laptop / anything else, along the tray's x
 PAD_HALF = 0.05                         # 10 x 10 cm push target
 BOX_OUTER_HALF, BOX_H, BOX_T = (0.10, 0.08), 0.08, 0.01
 BOX_MASS = 4.0                          # kg, the welded box body (floor geom)
@@ -237,11 +238,14 @@ class ObjectSpec:
 
     @property
     def footprint_half(self) -> np.ndarray:
-        """Half-extents [2] (m) of the object's footprint in its body frame (a round one: its radius twice)."""
+        """Half-extents [2] (m) of the rectangle, centred on the origin in the body frame, that covers the
+        object seen from above (a round one: its radius twice; the box: its base, the lid closed)."""
         if self.imported:
             return np.array(self.entry.size_m[:2], np.float64) / 2
-        return np.array({"cube": (CUBE_HALF, CUBE_HALF), "cup": (CUP_R_TOP, CUP_R_TOP),
-                         "laptop": LAPTOP_HALF[:2]}.get(self.kind, (self.footprint_radius,) * 2), np.float64)
+        return np.array({"cube": (CUBE_HALF, CUBE_HALF), "cup": (CUP_R_TOP, CUP_R_TOP), "laptop": LAPTOP_HALF[:2],
+                         "container": (CONTAINER_INNER_HALF + CONTAINER_T,) * 2,
+                         "tray": (TRAY_INNER_HALF[0] + TRAY_T, TRAY_INNER_HALF[1] + TRAY_T),
+                         "target_pad": (PAD_HALF, PAD_HALF), "box": BOX_OUTER_HALF}[self.kind], np.float64)
 
     def region(self) -> tuple[np.ndarray, float] | None:
         """Where "in" holds, body frame: (inner half-extents [2] m, floor z m), or None."""
@@ -261,6 +265,11 @@ class ObjectSpec:
             return np.array(self.entry.size_m[:2]) / 2, self.height
         half = {"cube": (CUBE_HALF, CUBE_HALF), "laptop": LAPTOP_HALF[:2]}[self.kind]
         return np.array(half), self.height
+
+
+def tray_slot(o: ObjectSpec) -> float:
+    """Offset (m) along a tray's x axis of the slot object `o` is put into (TRAY_SLOT_X)."""
+    return TRAY_SLOT_X["laptop" if o.kind == "laptop" else "other"]
 
 
 def cup_mesh() -> tuple[np.ndarray, np.ndarray]:

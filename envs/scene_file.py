@@ -11,8 +11,11 @@ registry tasks are the files in envs/scenes/. Frames and units: world frame (rob
 origin, x forward, table top z = 0), metres, degrees in the file (radians inside).
 
 `load(path)` reads and checks a file; every problem is a `SceneError` with one line naming the file,
-the line where it can be found, and the field (`object[2].kind: ...`). Catalog entries are looked up
-by name in `<scene folder>/objects/<name>` first, then on the catalog path (envs.catalog.find).
+the line where it can be found, and the field (`object[2].kind: ...`). Besides the fields and the
+tasks' rules, the geometry is checked (envs/scene_check.py): origin ranges within the arm's reach,
+fixed placements whose footprints overlap, spawn ranges the spawner cannot fit, containers that hold
+none of the objects. Catalog entries are looked up by name in `<scene folder>/objects/<name>` first,
+then on the catalog path (envs.catalog.find).
 """
 
 from __future__ import annotations
@@ -24,7 +27,7 @@ import os
 import re
 import tomllib
 
-from radar_mjx.envs import catalog, compose
+from radar_mjx.envs import catalog, compose, scene_check
 from radar_mjx.envs import objects as objs
 from radar_mjx.envs.tasks import LID_SKILLS, SKILLS, WORKSPACE_X, WORKSPACE_Y, Placement, Subtask, TaskSpec, subtask_text
 
@@ -108,8 +111,8 @@ class _Where:
         return start + 1
 
 
-def load(path: str | os.PathLike) -> Scene:
-    """Read and check a scene file (SceneError names the problem)."""
+def load(path: str | os.PathLike, check: bool = True) -> Scene:
+    """Read and check a scene file (SceneError names the problem); see `parse` for `check`."""
     path = os.fspath(path)
     try:
         with open(path, encoding="utf-8") as f:
@@ -118,7 +121,7 @@ def load(path: str | os.PathLike) -> Scene:
         raise SceneError(path, "", "no such scene file") from None
     except (OSError, UnicodeDecodeError) as e:
         raise SceneError(path, "", f"cannot read: {e}") from None
-    return parse(text, path)
+    return parse(text, path, check)
 
 
 def builtin(scene_id: str) -> Scene:
@@ -131,20 +134,21 @@ def builtin_ids() -> tuple[str, ...]:
     return tuple(sorted(f[:-5] for f in os.listdir(SCENES_DIR) if f.endswith(".toml")))
 
 
-def parse(text: str, path: str = "<scene>") -> Scene:
-    """Check a scene file's text and build its TaskSpecs (see the module docstring)."""
+def parse(text: str, path: str = "<scene>", check: bool = True) -> Scene:
+    """Check a scene file's text and build its TaskSpecs (see the module docstring). check=False skips
+    the geometric checks (envs/scene_check.py): for replaying a scene an episode already ran."""
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         m = re.search(r"\(at line (\d+), column \d+\)", str(e))
         raise SceneError(path, "", f"not valid TOML: {str(e).split(' (at line')[0]}",
                          int(m.group(1)) if m else None) from None
-    return _Parser(path, raw, _Where(text)).scene(text)
+    return _Parser(path, raw, _Where(text), check).scene(text)
 
 
 class _Parser:
-    def __init__(self, path: str, raw: dict, where: _Where):
-        self.path, self.raw, self.where = path, raw, where
+    def __init__(self, path: str, raw: dict, where: _Where, check: bool = True):
+        self.path, self.raw, self.where, self.check = path, raw, where, check
 
     def fail(self, table: str, index: int | None, key: str | None, problem: str):
         field = table + (f"[{index}]" if index is not None else "") + (f".{key}" if key else "")
@@ -258,6 +262,11 @@ class _Parser:
         if steps and not scene.proposals:
             raise SceneError(self.path, "propose", "the objects afford no task (nothing graspable with a container "
                              "or flat top, pushable with a target, or articulated)", self.where.line("propose", None, None))
+        if self.check:
+            for problem in (scene_check.fixed_problem(base), scene_check.spawn_problem(base),
+                            scene_check.container_problem(base, scene.proposals)):
+                if problem is not None:
+                    self.fail("object", problem.index, problem.key, problem.text)
         return scene
 
     def object(self, i: int, d: dict, seen: list[str]):
@@ -272,7 +281,7 @@ class _Parser:
         if (kind is None) == (cat is None):
             self.fail(t, i, "kind", "give exactly one of kind (built-in: " + ", ".join(objs.KINDS) +
                       ") or catalog (an imported entry's name)")
-        color = self._str(d, t, i, "color", "red" if kind else "grey")
+        color = self._str(d, t, i, "color", "red")
         if color not in objs.COLORS:
             self.fail(t, i, "color", f"unknown colour {color!r}; known: {', '.join(objs.COLORS)}")
         distractor = self._get(d, t, i, "distractor", (bool,), False, "true or false")
@@ -301,6 +310,9 @@ class _Parser:
                     self.fail(t, i, k, "needs relative_to (the object this one is placed from)")
             p = Placement(name, x=self._range(d, t, i, "x_m", WORKSPACE_X, *REACH_X),
                           y=self._range(d, t, i, "y_m", WORKSPACE_Y, *REACH_Y), yaw=_rad(yaw))
+            far = scene_check.reach_problem(p) if self.check else None
+            if far:
+                self.fail(t, i, "x_m" if "x_m" in d else "y_m", far)
         state = None
         if "state" in d or "joint" in d:
             if not o.articulated:

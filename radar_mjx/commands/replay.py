@@ -107,7 +107,8 @@ def episode_objects(ep):
     from radar_mjx.envs import scene_file, tasks
 
     if ep.meta.get("scene"):
-        return scene_file.parse(ep.meta["scene"], "<episode scene>").base.objects
+        # check=False: the episode already ran this scene; replay rebuilds it as it was, whatever today's checks say
+        return scene_file.parse(ep.meta["scene"], "<episode scene>", check=False).base.objects
     return tasks.get_task(ep.meta["task"]).objects
 
 

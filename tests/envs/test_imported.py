@@ -12,6 +12,7 @@ from mujoco import mjx
 from radar_mjx.envs import predicates as P, runner, scene, scene_file, spawn
 from radar_mjx.envs.tasks import Subtask
 
+# Spawn ranges far enough apart that every world finds a layout (the scene checks refuse tighter ones).
 SCENE = """
 [scene]
 id = "imported"
@@ -19,28 +20,28 @@ id = "imported"
 [[object]]
 name = "can"
 catalog = "can"
-x_m = [0.38, 0.46]
-y_m = [-0.26, -0.14]
+x_m = [0.36, 0.44]
+y_m = [-0.30, -0.20]
 
 [[object]]
 name = "brick"
 catalog = "brick"
 color = "yellow"
-x_m = [0.38, 0.46]
-y_m = [-0.02, 0.04]
+x_m = [0.36, 0.44]
+y_m = [-0.06, 0.0]
 
 [[object]]
 name = "bin"
 catalog = "bin"
-x_m = [0.52, 0.58]
-y_m = [-0.18, -0.10]
+x_m = [0.56, 0.62]
+y_m = [-0.22, -0.14]
 yaw_deg = [-20, 20]
 
 [[object]]
 name = "cabinet"
 catalog = "cabinet"
-x_m = [0.50, 0.56]
-y_m = [0.10, 0.18]
+x_m = [0.48, 0.56]
+y_m = [0.16, 0.24]
 yaw_deg = [-10, 10]
 state = "closed"
 """

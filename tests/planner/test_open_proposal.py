@@ -31,22 +31,28 @@ id = "open_demo"
 [[object]]
 name = "red_cube"
 kind = "cube"
+y_m = [-0.38, -0.04]
 [[object]]
 name = "blue_cube"
 kind = "cube"
 color = "blue"
+y_m = [-0.38, -0.04]
 [[object]]
 name = "red_cup"
 kind = "cup"
+y_m = [-0.38, -0.04]
 [[object]]
 name = "tray"
 kind = "tray"
 color = "white"
+x_m = [0.46, 0.54]
+y_m = [0.12, 0.18]
 [[object]]
 name = "green_cube"
 kind = "cube"
 color = "green"
 distractor = true
+y_m = [-0.38, -0.04]
 [propose]
 max_steps = 2
 """

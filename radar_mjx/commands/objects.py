@@ -6,7 +6,7 @@
     radar-mjx objects list
     radar-mjx objects show mug
 
-`import` checks units and size, repairs or refuses the mesh, decomposes it into convex parts
+`import` checks units (an unclear guess is refused: pass --unit) and size, repairs or refuses the mesh, decomposes it into convex parts
 (CoACD), computes mass and inertia, adds a resting foot, samples the surface, guesses tags and
 shape class when not given, checks the object on MJX (put_model) and at rest on MuJoCo C, and
 writes `<catalog>/<name>/` atomically (see envs/catalog.py for the layout). Entries land in
@@ -41,7 +41,8 @@ class ImportConfig:
     name: str
     """Catalog id: lower-case letters, digits, underscores (e.g. mug, red_bowl)."""
     unit: Literal["auto", "mm", "cm", "m"] = "auto"
-    """Length unit of the file; auto guesses it from the bounding box (glTF: metres)."""
+    """Length unit of the file; auto guesses it from the bounding box (glTF: metres) and refuses (exit 2) when
+    the guess is cm or mm and another unit would make a plausible object too."""
     scale: float = 1.0
     """Extra scale factor applied after the unit."""
     up: Literal["auto", "z", "y"] = "auto"

@@ -92,6 +92,7 @@ def test_spawn_ranges_beyond_the_arm_are_refused_at_their_line():
     _refused(_scene(fixed, BIN), "the fixed spot (0.74, 0.35) is 0.82 m")
 
 
+@pytest.mark.slow   # compiles the batched IK: ~7 s of CPU, 30-40 s on this shared 2-core machine
 def test_the_reach_radius_is_what_the_arm_reaches_pointing_down():
     """The model behind REACH_RADIUS_M: the project's IK puts the TCP, pointing down, at 0.78 m from the
     base in every direction the reach rectangle allows (0-31 deg at that radius), at grasp height (2 cm)

@@ -51,12 +51,6 @@ class Problem:
     text: str
 
 
-def _fixed(p: Placement) -> bool:
-    from radar_mjx.envs import spawn
-
-    return spawn.fixed(p)
-
-
 def reach_problem(p: Placement) -> str | None:
     """Why an absolute placement's origin range leaves the arm's reach (None if it does not)."""
     if p.relative_to:
@@ -66,7 +60,7 @@ def reach_problem(p: Placement) -> str | None:
     r = math.hypot(x, y)
     if r <= REACH_RADIUS_M:
         return None
-    what = "the fixed spot" if _fixed(p) else "the spawn range's far corner"
+    what = "the fixed spot" if p.fixed else "the spawn range's far corner"
     return (f"{what} ({x:.3g}, {y:.3g}) is {r:.2f} m from the robot's base; the arm reaches {REACH_RADIUS_M:g} m "
             "pointing down (envs/scene_check.py): bring x_m / y_m nearer")
 
@@ -119,7 +113,7 @@ def _cm(o: objs.ObjectSpec) -> str:
 def fixed_problem(task: TaskSpec) -> Problem | None:
     """The first pair of fixed placements (file order) whose footprints overlap or nearly touch."""
     places = {p.obj: p for p in task.placements}
-    fixed = [(i, o) for i, o in enumerate(task.objects) if _fixed(places[o.name])]
+    fixed = [(i, o) for i, o in enumerate(task.objects) if places[o.name].fixed]
     for n, (i, a) in enumerate(fixed):
         for j, b in fixed[n + 1:]:
             pa, pb = places[a.name], places[b.name]

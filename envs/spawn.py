@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from radar_mjx.envs import scene as scene_lib
-from radar_mjx.envs.tasks import Placement, TaskSpec
+from radar_mjx.envs.tasks import TaskSpec
 
 N_TRY = 128
 REL_BOUNDS_X = (0.38, 0.62)   # relative placements (push targets) must land here (m)
@@ -39,11 +39,6 @@ class Layout:
 jax.tree_util.register_dataclass(Layout, data_fields=["pos", "yaw", "ok"], meta_fields=[])
 
 
-def fixed(p: Placement) -> bool:
-    """A placement at one spot: x and y ranges of zero width, not relative to another object."""
-    return not p.relative_to and p.x[0] == p.x[1] and p.y[0] == p.y[1]
-
-
 @functools.lru_cache(maxsize=None)
 def _tables(task: TaskSpec):
     names = [o.name for o in task.objects]
@@ -60,7 +55,7 @@ def _tables(task: TaskSpec):
         i = names.index(p.obj)
         lo[i] = [p.x[0], p.y[0], p.yaw[0], p.direction[0], 0]
         hi[i] = [p.x[1], p.y[1], p.yaw[1], p.direction[1], 0]
-        pinned[i] = fixed(p)
+        pinned[i] = p.fixed
         if p.relative_to:
             j = names.index(p.relative_to)
             if order.index(j) > order.index(i):

@@ -63,6 +63,11 @@ class Placement:
     distance: float = 0.0
     direction: tuple[float, float] = (-math.pi, math.pi)
 
+    @property
+    def fixed(self) -> bool:
+        """At one spot: x and y ranges of zero width, not relative to another object."""
+        return not self.relative_to and self.x[0] == self.x[1] and self.y[0] == self.y[1]
+
 
 @dataclasses.dataclass(frozen=True)
 class TaskSpec:

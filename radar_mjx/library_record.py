@@ -20,7 +20,7 @@ from radar_mjx.datasets.episode import Episode, write_episode
 from radar_mjx.episodes import assemble_episode, objects_meta, robot_state, versions
 from radar_mjx.datasets.library import Library
 from radar_mjx.datasets.waypoints import extract_waypoints
-from radar_mjx.envs import observation, runner, scene as scene_lib, tasks
+from radar_mjx.envs import observation, predicates, runner, scene as scene_lib, tasks
 from radar_mjx.envs.math import down_grasp_rotation, make_pose
 from radar_mjx.envs.tasks import INITIAL
 
@@ -89,10 +89,27 @@ def _demo(task, info, spec, xml, rec, plan_name, si, w, seed, cfg, init_sd) -> E
         scene_xml=xml, decimals=DECIMALS)
 
 
-def expert_subtask_demos(cfg: RecordConfig, sources=SOURCES, log=None):
+def goal_held_at_start(task, info, rec: dict, plan_name: str, si: int, w: int, init_sd: np.ndarray) -> bool:
+    """Did subtask `si` of plan `plan_name` already hold its goal in world `w` when it began?
+
+    rec: the plan's stacked recording (runner.Recording.stacked: sensordata [T, W, ns], subtask [T]);
+    init_sd [W, ns]: the forward plan's first sensordata ('back to initial' goals refer to it). The
+    first recorded control step stands for the start (20 ms in, before the expert has reached anything).
+    Such a subtask "succeeds" with nothing changed (closing a drawer that starts shut), and its
+    recording would be a demo in which nothing moves that retrieval cannot tell from a real one."""
+    sub = (task.forward if plan_name == "forward" else task.reverse)[si]
+    first = int(np.nonzero(np.asarray(rec["subtask"]) == si)[0][0])
+    ro = predicates.readout(info, np.asarray(rec["sensordata"][first, w]))
+    init = predicates.readout(info, np.asarray(init_sd[w]))
+    return bool(np.asarray(predicates.subtask_holds(task, info, sub, ro, init)))
+
+
+def expert_subtask_demos(cfg: RecordConfig, sources=SOURCES, log=None, skipped: list | None = None):
     """Yield (task id, plan name, subtask index, world, Episode) for every source subtask that the scripted
-    experts solved: cpu engine, `cfg.demos_per_variant` worlds from `cfg.seed`, the experts run once
-    per task. `log(str)`, if given, hears the expert run times."""
+    experts solved and whose goal did not already hold when it began (goal_held_at_start): cpu engine,
+    `cfg.demos_per_variant` worlds from `cfg.seed`, the experts run once per task. `log(str)`, if given,
+    hears the expert run times; `skipped`, if given, gets (task id, plan name, subtask index, world, skill)
+    of every solved subtask left out because its goal already held."""
     cache = {}
     for src, plan_name, si in sources:
         task = tasks.get_task(src) if isinstance(src, str) else src   # a task id, or a scene's TaskSpec
@@ -110,7 +127,11 @@ def expert_subtask_demos(cfg: RecordConfig, sources=SOURCES, log=None):
         ok = res.forward_subtasks if plan_name == "forward" else res.reverse_subtasks
         init_sd = res.recordings["forward"].stacked()["sensordata"][0]
         for w in range(cfg.demos_per_variant):
-            if ok[w, si]:
+            if ok[w, si] and goal_held_at_start(task, info, rec, plan_name, si, w, init_sd):
+                if skipped is not None:
+                    skill = (task.forward if plan_name == "forward" else task.reverse)[si].skill
+                    skipped.append((tid, plan_name, si, w, skill))
+            elif ok[w, si]:
                 ep = _demo(task, info, spec, xml, rec, plan_name, si, w, cfg.seed, cfg, init_sd)
                 if ep is not None:
                     yield tid, plan_name, si, w, ep
@@ -138,8 +159,8 @@ def record_library(cfg: RecordConfig, sources=SOURCES, log=print, seed_library: 
         for d in seed_library.list():
             lib.add(seed_library.path(d.id), d.id)
         log(f"copied the {len(seed_library)} demos of {seed_library.root}")
-    done = {}
-    for tid, plan_name, si, w, ep in expert_subtask_demos(cfg, sources):
+    done, skipped = {}, []
+    for tid, plan_name, si, w, ep in expert_subtask_demos(cfg, sources, skipped=skipped):
         sub = ep.meta["subtask"]
         demo_id = f"{sub['skill']}-{tid}-{plan_name}{si}-s{cfg.seed}w{w}"
         tmp = os.path.join(cfg.root, "demos", demo_id + ".mcap")
@@ -147,4 +168,8 @@ def record_library(cfg: RecordConfig, sources=SOURCES, log=print, seed_library: 
         lib.add(tmp, demo_id, overwrite=True)
         done[demo_id] = ep.num_steps
         log(f"recorded {demo_id}: {ep.num_steps} steps, {os.path.getsize(tmp) / 1024:.0f} KiB")
-    return {"root": cfg.root, "demos": len(done), "library_size": len(lib)}
+    names = []
+    for tid, plan_name, si, w, skill in skipped:
+        names.append(f"{skill}-{tid}-{plan_name}{si}-s{cfg.seed}w{w}")
+        log(f"skipped {names[-1]}: its goal already held when it began (nothing to demonstrate)")
+    return {"root": cfg.root, "demos": len(done), "skipped": names, "library_size": len(lib)}

@@ -46,6 +46,7 @@ PINCH_S = 1.2              # imported handles: time to close on the handle befor
 HOVER_DZ = 0.03            # imported handles: the hand stops this high above the handle before the last descent (m)
 BAR_RATIO = 2.0            # a handle this many times longer than thick (horizontally) is a bar, pinched across
 BAR_CLEAR_M = 0.007        # pad clearance on each side of a bar while the fingers go down around it (m)
+PRESS_M = 0.01             # imported slides: the handle is carried this far past a set point at the range end (m)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -261,12 +262,16 @@ def articulation(info: SceneInfo, sub: Subtask, ro: Readout, init: Readout, star
     horizontal bounding box BAR_RATIO times longer than thick) is pinched across its thickness,
     the fingers opened only BAR_CLEAR_M beyond it, so the inner pad fits between the bar and the
     front it stands off from; a knob is pinched across the motion (along a hinge's axis, across a
-    drawer's slide) from fully open fingers."""
+    drawer's slide) from fully open fingers. A slide whose set point is the end of its range (a
+    drawer shut against its stop) is carried PRESS_M past it: the stop ends the motion there, and an
+    imitation of the demo that lands a few mm short of the demo's hand (cloud registration) still
+    reaches the set point instead of stopping that far short of it."""
     k = info.object_index(sub.obj)
     o, jf = info.objects[k], info.joints[info.objects[k].name]
     a = o.entry.articulation
     q0 = ro.lid[:, k]
-    q1 = jnp.full_like(q0, a.open if sub.skill == "open_lid" else a.closed)
+    q_set = a.open if sub.skill == "open_lid" else a.closed
+    q1 = jnp.full_like(q0, q_set + press_past(a, q_set))
     bp, bq = ro.obj_pos[:, k], ro.obj_quat[:, k]
     yaw_b = quat_yaw(bq)
     ax = jf.axis if jf.kind == "hinge" else np.array([-jf.axis[1], jf.axis[0], 0.0])
@@ -288,6 +293,16 @@ def articulation(info: SceneInfo, sub: Subtask, ro: Readout, init: Readout, star
     last = wps[-1][0]
     wps += [(last, yaw, ready, 0.4), (last.at[:, 2].add(0.10), yaw, ready, 0.6)]
     return _stack(wps)
+
+
+def press_past(a, q_set: float) -> float:
+    """How far (joint units) the expert carries an imported articulation (catalog.Articulation a) past
+    its set point q_set: PRESS_M beyond a slide's range end (signed outwards), 0 for a set point inside
+    the range and for hinges (a downward gripper cannot press a hinge past its stop)."""
+    if a.kind != "slide":
+        return 0.0
+    lo, hi = min(a.range), max(a.range)
+    return PRESS_M if abs(q_set - hi) < 1e-6 else -PRESS_M if abs(q_set - lo) < 1e-6 else 0.0
 
 
 def program(info: SceneInfo, sub: Subtask, ro: Readout, init: Readout, start_pos, start_yaw, phase: int = 0):

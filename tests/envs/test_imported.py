@@ -124,7 +124,9 @@ def test_expert_opens_and_closes_an_imported_drawer(imported_scene):
 def test_expert_pinches_the_example_drawers_bar_handle():
     """The example cabinet's handle is a bar 8 cm long and 1 cm thick (JointFrame.handle_half): the
     expert closes the fingers across its thickness from a partial opening, pulls the drawer open and
-    pushes it shut again with the bar between the pads (the opening stays ~ the bar's thickness)."""
+    pushes it shut again with the bar between the pads (the opening stays ~ the bar's thickness), pressing
+    it against its stop (experts.PRESS_M): after the release and lift it is still shut to within 2 mm
+    (without the press the lift left it 3-8 mm out, inside the 1 cm tolerance by as little as 2 mm)."""
     import os
     path = os.path.join(os.path.dirname(__file__), "..", "..", "examples", "scenes", "drawer_and_block.toml")
     sc = scene_file.load(path)
@@ -141,3 +143,4 @@ def test_expert_pinches_the_example_drawers_bar_handle():
         assert moving.any(axis=0).all(), plan
         assert np.all((ro.finger[moving] > 0.008) & (ro.finger[moving] < 0.014)), (plan, ro.finger[moving].min(),
                                                                                  ro.finger[moving].max())
+    assert np.all(np.abs(q[-1]) < 0.002), q[-1]                             # the reverse: shut

@@ -47,9 +47,12 @@ check attachment CRCs but does check every chunk's, and the chunk-per-K-steps la
 the stored states, so a replay audit can start at any stored state.
 
 Modules, one concept each: `model.py` (Episode, Replay, WriteResult, the checks, REQUIRED_META, the
-encodings), `writer.py` (encode_episode, the atomic write_episode), `reader.py` (read_episode,
-inspect_episode), `json_codec.py` / `protobuf_codec.py` (one encoding's messages, both ways). This
-package re-exports the public names.
+encodings), `writer.py` (encode_episode, the atomic write_episode, the file's layout), `reader.py`
+(read_episode, inspect_episode), `json_codec.py` / `protobuf_codec.py` (one encoding's messages, both
+ways), `wire.py` (the protobuf wire format built column-wise, for all steps at once), `container.py`
+(the MCAP records around the messages, written in bulk), `reference.py` (the message-by-message
+encoder with upb objects and mcap's Writer: the specification the fast path equals byte for byte,
+used by tests and benchmarks only). This package re-exports the public names.
 """
 
 from .model import (DEFAULT_ENCODING, EPISODE_KINDS, MCAP_ENCODINGS, REQUIRED_META, Episode, EpisodeFormatError, Replay,

@@ -15,6 +15,7 @@ import numpy as np
 from mcap.well_known import MessageEncoding, SchemaEncoding
 
 from .. import schemas as sc
+from .container import MessageTable, table_from_messages
 from .model import _IDENTITY_POSE, _POINT_DTYPE, _POINT_FIELDS, Episode, _time_ns, step_columns
 
 NAME = "json"
@@ -45,6 +46,11 @@ def _b64(a: np.ndarray, dtype: str) -> str:
 
 def _dumps(obj) -> bytes:
     return json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
+
+
+def message_table(ep: Episode, channel_of: dict[str, int]) -> MessageTable:
+    """Every message of the file in file order (`messages`), for container.write_mcap."""
+    return table_from_messages(channel_of, messages(ep))
 
 
 def messages(ep: Episode) -> Iterator[tuple[str, int, bytes]]:

@@ -398,11 +398,38 @@ def _time_ns(time_s: np.ndarray) -> np.ndarray:
 
 
 @dataclasses.dataclass(frozen=True)
+class StepArrays:
+    """Per-step values both message encodings write, as the messages order them (world frame):
+    body_pos [T, B, 3] m, body_quat [T, B, 4] (x, y, z, w), ee_pos [T, 3] m, ee_quat [T, 4]
+    (x, y, z, w), float64; packed: the /points clouds [Tp, P] of _POINT_DTYPE (None without clouds);
+    cloud_at: step -> row of `packed`."""
+
+    body_pos: np.ndarray
+    body_quat: np.ndarray
+    ee_pos: np.ndarray
+    ee_quat: np.ndarray
+    packed: np.ndarray | None
+    cloud_at: dict
+
+
+def step_arrays(ep: "Episode") -> StepArrays:
+    from ..rotations import mat_to_quat_xyzw
+
+    cloud_at = {int(s): i for i, s in enumerate(ep.points_step)}
+    packed = None
+    if cloud_at:
+        packed = np.empty(ep.points.shape[:2], _POINT_DTYPE)
+        pts = ep.points.astype(np.float32, copy=False)
+        packed["x"], packed["y"], packed["z"] = pts[..., 0], pts[..., 1], pts[..., 2]
+        packed["object_id"] = ep.point_ids
+    return StepArrays(body_pos=ep.body_pos, body_quat=ep.body_quat[..., [1, 2, 3, 0]], ee_pos=ep.ee_pose[:, :3, 3],
+                      ee_quat=mat_to_quat_xyzw(ep.ee_pose[:, :3, :3]), packed=packed, cloud_at=cloud_at)
+
+
+@dataclasses.dataclass(frozen=True)
 class StepColumns:
-    """Per-step values both message encodings write, converted to Python lists once (fast), then
-    sliced per step. body_pos [T][B][3] m, body_quat [T][B][4] (x, y, z, w), ee_pos [T][3] m,
-    ee_quat [T][4] (x, y, z, w), joints [T][J], grip / cmd / time_s [T]; cloud_at: step -> row of
-    `packed`, the packed /points clouds [C, P] of _POINT_DTYPE (None without clouds)."""
+    """StepArrays as Python lists (converted once, fast, then sliced per step) with joints [T][J],
+    grip / cmd / time_s [T]; cloud_at and packed as in StepArrays."""
 
     body_pos: list
     body_quat: list
@@ -417,16 +444,7 @@ class StepColumns:
 
 
 def step_columns(ep: "Episode") -> StepColumns:
-    from ..rotations import mat_to_quat_xyzw
-
-    cloud_at = {int(s): i for i, s in enumerate(ep.points_step)}
-    packed = None
-    if cloud_at:
-        packed = np.empty(ep.points.shape[:2], _POINT_DTYPE)
-        pts = ep.points.astype(np.float32, copy=False)
-        packed["x"], packed["y"], packed["z"] = pts[..., 0], pts[..., 1], pts[..., 2]
-        packed["object_id"] = ep.point_ids
-    return StepColumns(body_pos=ep.body_pos.tolist(), body_quat=ep.body_quat[..., [1, 2, 3, 0]].tolist(),
-                       ee_pos=ep.ee_pose[:, :3, 3].tolist(), ee_quat=mat_to_quat_xyzw(ep.ee_pose[:, :3, :3]).tolist(),
-                       joints=ep.joint_pos.tolist(), grip=ep.gripper.tolist(), cmd=ep.grip_cmd.tolist(),
-                       time_s=ep.time_s.tolist(), cloud_at=cloud_at, packed=packed)
+    a = step_arrays(ep)
+    return StepColumns(body_pos=a.body_pos.tolist(), body_quat=a.body_quat.tolist(), ee_pos=a.ee_pos.tolist(),
+                       ee_quat=a.ee_quat.tolist(), joints=ep.joint_pos.tolist(), grip=ep.gripper.tolist(),
+                       cmd=ep.grip_cmd.tolist(), time_s=ep.time_s.tolist(), cloud_at=a.cloud_at, packed=a.packed)

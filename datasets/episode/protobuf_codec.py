@@ -1,15 +1,17 @@
 """The protobuf encoding of an episode's messages (schema encoding `protobuf`: serialized
 FileDescriptorSets; message encoding `protobuf`; schemas in `datasets/protobuf_schemas.py`):
-Episode -> (topic, log time, bytes) and message bytes -> arrays.
+Episode -> every message of the file (`message_table`) and message bytes -> arrays (`Decoder`).
 
 Doubles travel as protobuf doubles (IEEE-754 little-endian, exact); repeated doubles are packed, so
-a [H, 4, 4] target set is 128 bytes + a few of framing. Messages are serialized with
-`deterministic=True`: the same episode gives the same bytes.
+a [H, 4, 4] target set is 128 bytes + a few of framing. The per-step topics are encoded for all
+steps at once in the wire format (wire.py), giving the bytes upb writes with `deterministic=True`
+(reference.py builds them message by message; the tests compare): the same episode gives the same
+bytes. /task and /vqa, one message each, are upb messages.
 """
 
 from __future__ import annotations
 
-from typing import Callable, Iterator
+from typing import Callable
 
 import numpy as np
 from google.protobuf.message import DecodeError
@@ -17,7 +19,9 @@ from mcap.well_known import MessageEncoding, SchemaEncoding
 
 from .. import protobuf_schemas as ps
 from .. import schemas as sc
-from .model import _POINT_DTYPE, _POINT_FIELDS, Episode, _time_ns, step_columns
+from . import wire as w
+from .container import MessageTable, TopicMessages, merge_topics
+from .model import _POINT_DTYPE, _POINT_FIELDS, Episode, _time_ns, step_arrays
 
 NAME = "protobuf"
 SCHEMA_ENCODING = SchemaEncoding.Protobuf
@@ -47,63 +51,104 @@ def _ser(msg) -> bytes:
     return msg.SerializeToString(deterministic=True)
 
 
-def messages(ep: Episode) -> Iterator[tuple[str, int, bytes]]:
-    """(topic, log_time_ns, data) in file order: per step all of its topics, log times never decrease."""
+# Place of each per-step topic within a step, in file order (container.merge_topics).
+_RANK = {t: i for i, t in enumerate(("/tf", "/ee_pose", "/ee_matrix", "/joint_states", "/gripper", "/action",
+                                     "/points", "/replay"))}
+
+
+def _topic(topic: str, rows: w.Rows, slot: np.ndarray, log_time: np.ndarray, rank: int | None = None):
+    flat, offsets = rows.flat()
+    return TopicMessages(topic, slot, _RANK[topic] if rank is None else rank, log_time, flat, offsets)
+
+
+def _pose_rows(pos: np.ndarray, quat_xyzw: np.ndarray, pos_field: int, rot_field: int) -> w.Rows:
+    """Vector3 `pos` [N, 3] and Quaternion `quat_xyzw` [N, 4] submessages (fields x, y, z(, w) = 1..)."""
+    return w.cat(w.sub(pos_field, w.doubles(1, pos)), w.sub(rot_field, w.doubles(1, quat_xyzw)))
+
+
+def _step_topics(ep: Episode, ns: np.ndarray) -> list[TopicMessages]:
+    """The per-step topics /tf .. /action, T messages each, built column-wise (wire.py)."""
+    T, B, J = ep.num_steps, len(ep.body_names), len(ep.joint_names)
+    a = step_arrays(ep)
+    steps = np.arange(T)
+    ts = w.timestamp(1, ns)
+    tf_items = w.cat(w.timestamp(1, np.repeat(ns, B)), w.string(T * B, 2, sc.WORLD_FRAME),
+                     w.strings(3, list(ep.body_names), np.tile(np.arange(B), T)),
+                     _pose_rows(a.body_pos.reshape(-1, 3), a.body_quat.reshape(-1, 4), 4, 5))
+    joints = w.cat(w.strings(1, list(ep.joint_names), np.tile(np.arange(J), T)),
+                   w.doubles(2, ep.joint_pos.reshape(-1, 1), optional=True))
+    world = w.string(T, 2, sc.WORLD_FRAME)
+    rows = {
+        "/tf": w.sub(1, tf_items).grouped(B) if B else w.Rows(T),
+        "/ee_pose": w.cat(ts, world, w.sub(3, _pose_rows(a.ee_pos, a.ee_quat, 1, 2))),
+        "/ee_matrix": w.cat(ts, world, w.packed_doubles(3, ep.ee_pose.reshape(T, 16))),
+        "/joint_states": w.cat(ts, w.sub(2, joints).grouped(J)) if J else ts,
+        "/gripper": w.cat(ts, w.uint(2, steps), w.doubles(3, np.stack([ep.time_s, ep.gripper, ep.grip_cmd], 1))),
+        "/action": w.cat(ts, w.uint(2, steps), w.packed_doubles(3, ep.action_ee.reshape(T, -1)),
+                         w.packed_doubles(4, ep.action_grip.reshape(T, -1))),
+    }
+    out = [_topic(t, r, steps, ns) for t, r in rows.items()]
+    if a.packed is not None:
+        s = ep.points_step
+        middle = _ser(ps.PointCloud(frame_id=sc.WORLD_FRAME, pose=_IDENTITY, point_stride=_POINT_DTYPE.itemsize,
+                                    fields=_POINT_FIELDS))   # fields 2..5, the same in every cloud
+        cloud = a.packed.view(np.uint8).reshape(len(s), ep.num_points * _POINT_DTYPE.itemsize)
+        data = w.tag(6, w.WIRE_LEN) + w.varint_bytes(cloud.shape[1]) if cloud.shape[1] else b""   # bytes: absent if empty
+        out.append(_topic("/points", w.cat(w.timestamp(1, ns[s]), w.const(len(s), middle + data), w.Rows.of(cloud)),
+                          s, ns[s]))
+    return out
+
+
+def _replay_topic(ep: Episode, ns: np.ndarray) -> TopicMessages:
+    """/replay: chunk j (j = 0 .. T//K) holds the state at step j*K and the ctrl of the n <= K steps
+    from there; logged at step min(j*K, T-1), in the file after that step's messages (the chunk at
+    step T after the last step)."""
+    r, T = ep.replay, ep.num_steps
+    K, nu = r.state_every_k, r.ctrl.shape[1]
+    j = np.arange(T // K + 1)
+    s = j * K
+    n = np.clip(T - s, 0, K)
+    ctrl = np.zeros((len(j) * K, nu))
+    ctrl[:T] = r.ctrl
+    at = ns[np.minimum(s, T - 1)]
+    rows = w.cat(w.timestamp(1, at), w.uint(2, j), w.uint(3, s), w.uint(4, n), w.packed_doubles(5, r.states),
+                 w.packed_doubles(6, ctrl.reshape(len(j), K * nu), n * nu))
+    return _topic("/replay", rows, s, at, rank=np.where(s < T, _RANK["/replay"], 0))
+
+
+def message_table(ep: Episode, channel_of: dict[str, int]) -> MessageTable:
+    """Every message of the file in file order (as `reference.protobuf_messages` yields them): /task,
+    then per step its topics in _RANK order, the closing /replay chunk, /vqa."""
     T = ep.num_steps
-    ns = _time_ns(ep.time_s).tolist()
-    stamps = [dict(zip(("seconds", "nanos"), divmod(n, 1_000_000_000))) for n in ns]
-    last = T - 1
-    yield "/task", ns[0], _ser(ps.Log(timestamp=stamps[0], level=sc.LOG_INFO, message=ep.meta["text"],
-                                      name=ep.meta["task"], file="", line=0))
-    c = step_columns(ep)
-    body_p, body_q, ee_p, ee_q, joints = c.body_pos, c.body_quat, c.ee_pos, c.ee_quat, c.joints
-    grip, cmd, t_s, cloud_at, packed = c.grip, c.cmd, c.time_s, c.cloud_at, c.packed
-    ee_m = ep.ee_pose.reshape(T, 16).tolist()
-    act_ee = ep.action_ee.reshape(T, -1).tolist()
-    act_g = ep.action_grip.reshape(T, -1).tolist()
-    r = ep.replay
-    K = r.state_every_k if r is not None else 0
-    names, jnames, W = ep.body_names, ep.joint_names, sc.WORLD_FRAME
+    ns = _time_ns(ep.time_s)
+    first, last = int(ns[0]), int(ns[-1])
 
-    def replay_chunk(j: int) -> tuple[str, int, bytes]:
-        s = j * K
-        n = max(0, min(K, T - s))
-        msg = ps.ReplayChunk(timestamp=stamps[min(s, last)], index=j, step=s, num_steps=n,
-                             state=r.states[j].tolist(), ctrl=r.ctrl[s:s + n].ravel().tolist())
-        return "/replay", ns[min(s, last)], _ser(msg)
+    def once(topic: str, slot: int, rank: int, t: int, data: bytes) -> TopicMessages:
+        return TopicMessages(topic, np.array([slot]), rank, np.array([t]), data, np.array([0, len(data)]))
 
-    for i in range(T):
-        st, t = stamps[i], ns[i]
-        yield "/tf", t, _ser(ps.FrameTransforms(transforms=[
-            {"timestamp": st, "parent_frame_id": W, "child_frame_id": nm,
-             "translation": {"x": p[0], "y": p[1], "z": p[2]},
-             "rotation": {"x": q[0], "y": q[1], "z": q[2], "w": q[3]}}
-            for nm, p, q in zip(names, body_p[i], body_q[i])]))
-        p, q = ee_p[i], ee_q[i]
-        yield "/ee_pose", t, _ser(ps.PoseInFrame(timestamp=st, frame_id=W, pose={
-            "position": {"x": p[0], "y": p[1], "z": p[2]},
-            "orientation": {"x": q[0], "y": q[1], "z": q[2], "w": q[3]}}))
-        yield "/ee_matrix", t, _ser(ps.Matrix4(timestamp=st, frame_id=W, matrix=ee_m[i]))
-        yield "/joint_states", t, _ser(ps.JointStates(timestamp=st, joints=[
-            {"name": nm, "position": v} for nm, v in zip(jnames, joints[i])]))
-        yield "/gripper", t, _ser(ps.Gripper(timestamp=st, step=i, time_s=t_s[i],
-                                             opening_m=grip[i], command=cmd[i]))
-        yield "/action", t, _ser(ps.Action(timestamp=st, step=i, ee_targets=act_ee[i],
-                                           grip_targets=act_g[i]))
-        if i in cloud_at:
-            yield "/points", t, _ser(ps.PointCloud(
-                timestamp=st, frame_id=W, pose=_IDENTITY, point_stride=_POINT_DTYPE.itemsize,
-                fields=_POINT_FIELDS, data=packed[cloud_at[i]].tobytes()))
-        if r is not None and i % K == 0:
-            yield replay_chunk(i // K)
-    if r is not None and T % K == 0:
-        yield replay_chunk(T // K)  # the state after the last ctrl
+    topics = _step_topics(ep, ns) + ([_replay_topic(ep, ns)] if ep.replay is not None else [])
+    return merge_topics(channel_of, [once("/task", -1, 0, first, task_bytes(ep, first)), *topics,
+                                     once("/vqa", T, 1, last, vqa_bytes(ep, last))])
+
+
+def _stamp(ns: int) -> dict[str, int]:
+    return dict(zip(("seconds", "nanos"), divmod(ns, 1_000_000_000)))
+
+
+def task_bytes(ep: Episode, ns: int) -> bytes:
+    """/task: the instruction as a foxglove.Log at log time ns."""
+    return _ser(ps.Log(timestamp=_stamp(ns), level=sc.LOG_INFO, message=ep.meta["text"], name=ep.meta["task"],
+                       file="", line=0))
+
+
+def vqa_bytes(ep: Episode, ns: int) -> bytes:
+    """/vqa: question, answer, verdict (absent when None), ground truth, at log time ns."""
     q = ep.meta["vqa"]
-    vqa = ps.Vqa(timestamp=stamps[last], question=q["question"], answer=q["answer"],
+    vqa = ps.Vqa(timestamp=_stamp(ns), question=q["question"], answer=q["answer"],
                  ground_truth=ep.meta["ground_truth"])
     if q["verdict"] is not None:
         vqa.verdict = q["verdict"]
-    yield "/vqa", ns[last], _ser(vqa)
+    return _ser(vqa)
 
 
 # --------------------------------------------------------------------------- decoding

@@ -1,19 +1,21 @@
 """Episode -> MCAP bytes (deterministic, JSON or protobuf messages) and the atomic file write
 (temp name, fsync, rename). The messages of each encoding are built in json_codec.py /
-protobuf_codec.py; the container (schemas, channels, metadata, attachment, chunks) is built here."""
+protobuf_codec.py (`message_table`); what the file holds besides them (schemas, channels, metadata,
+attachment) is laid out here and written with the messages by container.py."""
 
 from __future__ import annotations
 
 import dataclasses
 import hashlib
-import io
 import json
 import os
 from typing import Callable
 
-from mcap.writer import CompressionType, Writer
+import numpy as np
+from mcap.records import Attachment, Channel, Schema
 
 from .. import schemas as sc
+from .container import Layout, write_mcap
 from .model import (_CHUNK_SIZE, _FORMAT_RECORD, _LIBRARY, _META_RECORD, _SCENE_ATTACHMENT, _TMP_INFIX, CODECS,
                     DEFAULT_ENCODING, Episode, WriteResult, _time_ns)
 
@@ -50,21 +52,24 @@ def _codec(encoding: str):
         raise ValueError(f"unknown MCAP encoding {encoding!r}; known: {', '.join(CODECS)}") from None
 
 
-def _encode(ep: Episode, encoding: str) -> tuple[bytes, dict[str, int]]:
+def layout(ep: Episode, encoding: str) -> tuple[Layout, dict[str, int]]:
+    """Everything of the file but its messages, and topic -> channel id (1, 2, ... in codec.TOPICS
+    order, the optional /replay only with a replay record)."""
     codec = _codec(encoding)
-    buf = io.BytesIO()
-    w = Writer(buf, chunk_size=_CHUNK_SIZE, compression=CompressionType.ZSTD)
-    w.start(profile=sc.PROFILE, library=_LIBRARY)
     ch_md = _channel_metadata(ep)
     topics = [t for t in codec.TOPICS if t not in sc.OPTIONAL_TOPICS or t in ch_md]
+    registration: list = []
     schema_ids: dict[str, int] = {}
-    channel_ids: dict[str, int] = {}
+    channel_of: dict[str, int] = {}
     for topic in topics:
         name = codec.TOPICS[topic]
         if name not in schema_ids:
-            schema_ids[name] = w.register_schema(name, codec.SCHEMA_ENCODING, codec.schema_bytes(name))
-        channel_ids[topic] = w.register_channel(topic, codec.MESSAGE_ENCODING, schema_ids[name],
-                                                ch_md.get(topic, {}))
+            schema_ids[name] = len(schema_ids) + 1
+            registration.append(Schema(id=schema_ids[name], name=name, encoding=codec.SCHEMA_ENCODING,
+                                       data=codec.schema_bytes(name)))
+        channel_of[topic] = len(channel_of) + 1
+        registration.append(Channel(id=channel_of[topic], topic=topic, message_encoding=codec.MESSAGE_ENCODING,
+                                    schema_id=schema_ids[name], metadata=ch_md.get(topic, {})))
     scene = ep.scene_xml.encode() if ep.scene_xml is not None else None
     fmt = {
         "format": sc.FORMAT_NAME, "version": str(sc.FORMAT_VERSION),
@@ -73,21 +78,20 @@ def _encode(ep: Episode, encoding: str) -> tuple[bytes, dict[str, int]]:
     }
     if encoding != "json":   # JSON files keep the record they always had (byte-identical to older runs)
         fmt["encoding"] = encoding
-    w.add_metadata(_FORMAT_RECORD, fmt)
-    w.add_metadata(_META_RECORD, {k: json.dumps(ep.meta[k], sort_keys=True, allow_nan=False)
-                                  for k in sorted(ep.meta)})
+    meta = {k: json.dumps(ep.meta[k], sort_keys=True, allow_nan=False) for k in sorted(ep.meta)}
+    attachment = None
     if scene is not None:
-        w.add_attachment(create_time=0, log_time=int(_time_ns(ep.time_s[:1])[0]),
-                         name=_SCENE_ATTACHMENT, media_type="application/xml", data=scene)
-    counts = dict.fromkeys(topics, 0)
-    seq = dict.fromkeys(topics, 0)
-    for topic, t, data in codec.messages(ep):
-        w.add_message(channel_ids[topic], log_time=t, data=data, publish_time=t,
-                      sequence=seq[topic])
-        seq[topic] += 1
-        counts[topic] += 1
-    w.finish()
-    return buf.getvalue(), counts
+        attachment = Attachment(create_time=0, log_time=int(_time_ns(ep.time_s[:1])[0]), name=_SCENE_ATTACHMENT,
+                                media_type="application/xml", data=scene)
+    return Layout(profile=sc.PROFILE, library=_LIBRARY, registration=tuple(registration),
+                  metadata=((_FORMAT_RECORD, fmt), (_META_RECORD, meta)), attachment=attachment), channel_of
+
+
+def _encode(ep: Episode, encoding: str) -> tuple[bytes, dict[str, int]]:
+    lay, channel_of = layout(ep, encoding)
+    table = _codec(encoding).message_table(ep, channel_of)
+    per_channel = np.bincount(table.channel, minlength=len(channel_of) + 1)
+    return write_mcap(lay, table, _CHUNK_SIZE), {t: int(per_channel[c]) for t, c in channel_of.items()}
 
 
 def _fsync_dir(directory: str) -> None:

@@ -9,12 +9,13 @@ import sys
 
 import numpy as np
 import pytest
-from google.protobuf import descriptor_pb2, descriptor_pool, json_format, message_factory
+from google.protobuf import descriptor_pb2, descriptor_pool
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
 from radar_mjx.datasets import episode as epm
 from radar_mjx.datasets import rotations
+from radar_mjx.datasets.episode import container as epc
 from radar_mjx.datasets.episode import writer as epw
 from radar_mjx.datasets import protobuf_schemas as ps
 from radar_mjx.datasets import schemas as sc
@@ -23,70 +24,16 @@ from radar_mjx.datasets.episode import (
     MCAP_ENCODINGS,
     Episode,
     EpisodeFormatError,
-    Replay,
     encode_episode,
     inspect_episode,
     read_episode,
     write_episode,
 )
 
+from episode_common import _decoded_messages, _make_episode  # noqa: E402
+
 _RERUN = os.path.join(os.path.dirname(sys.executable), "rerun")
 _TOPICS = {"json": sc.TOPICS, "protobuf": ps.TOPICS}
-
-
-def _rot_z(a):
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
-
-
-def _make_episode(T=250, P=512, B=12, J=9, H=0, point_every=1, K=10, points_dtype=np.float32,
-                  seed=0, replay=True, scene=True, kind="forward") -> Episode:
-    """A synthetic episode with every field filled by seeded noise (shapes as the factory's)."""
-    rng = np.random.default_rng(seed)
-    ee = np.tile(np.eye(4), (T, 1, 1))
-    ee[:, :3, :3] = np.stack([_rot_z(a) for a in rng.uniform(-3, 3, T)])
-    ee[:, :3, 3] = rng.normal(size=(T, 3))
-    quat = rng.normal(size=(T, B, 4))
-    quat /= np.linalg.norm(quat, axis=-1, keepdims=True)
-    Tp = len(range(0, T, point_every))
-    act_shape = (T, H) if H else (T,)
-    act = np.tile(np.eye(4), act_shape + (1, 1))
-    act[..., :3, 3] = rng.normal(size=act_shape + (3,))
-    objects = [{"id": i, "name": f"obj{i}", "kind": "block", "shape": "cuboid",
-                "label": f"block {i}"} for i in (1, 2, 3)]
-    meta = {
-        "kind": kind, "task": "push_block", "skills": ["push"], "text": "push the red block",
-        "world": 3, "seed": 42 + seed, "episode_index": 7, "loop_index": 1,
-        "fsm_path": ["A", "B", "C", "D"], "engine": "cpu",
-        "versions": {"radar_mjx": "0.1.0", "mujoco": "3.3"},
-        "vqa": {"question": "Is the block at the goal?", "answer": "Yes, it is.", "verdict": True},
-        "ground_truth": True, "objects": objects, "relevant_ids": [1, 3],
-        "note": {"free": ["extra keys are kept"]},
-    }
-    rep = None
-    if replay:
-        rep = Replay(ctrl=rng.normal(size=(T, 8)), states=rng.normal(size=(T // K + 1, 61)),
-                     state_every_k=K, state_spec=8191, substeps=10,
-                     mocap_pos=rng.normal(size=(1, 3)), mocap_quat=np.array([[1.0, 0, 0, 0]]))
-    return Episode(
-        meta=meta,
-        time_s=np.arange(T) * 0.02,
-        ee_pose=ee,
-        gripper=rng.uniform(0, 0.08, T),
-        grip_cmd=rng.uniform(0, 1, T),
-        joint_pos=rng.normal(size=(T, J)),
-        joint_names=tuple(f"joint{j}" for j in range(J)),
-        body_pos=rng.normal(size=(T, B, 3)),
-        body_quat=quat,
-        body_names=tuple(f"body{b}" for b in range(B)),
-        points=rng.normal(size=(Tp, P, 3)).astype(points_dtype),
-        point_ids=rng.integers(0, 4, size=(Tp, P)),
-        points_step=np.arange(0, T, point_every),
-        action_ee=act,
-        action_grip=rng.uniform(0, 1, act_shape),
-        replay=rep,
-        scene_xml="<mujoco model='synthetic'><worldbody/></mujoco>" if scene else None,
-    )
 
 
 def _assert_same(a: Episode, b: Episode):
@@ -104,29 +51,6 @@ def _assert_same(a: Episode, b: Episode):
             assert getattr(a.replay, f) == getattr(b.replay, f), f
     else:
         assert b.replay is None
-
-
-def _decoded_messages(path):
-    """[(topic, log_time, message as a dict)] of every message, CRCs checked. Protobuf messages are
-    decoded with classes built from the file's own FileDescriptorSets (as a viewer does), not ours."""
-    classes, out = {}, []
-    with open(path, "rb") as f:
-        for schema, ch, msg in make_reader(f, validate_crcs=True).iter_messages():
-            if ch.message_encoding == "json":
-                assert schema.encoding == "jsonschema"
-                out.append((ch.topic, msg.log_time, json.loads(msg.data)))
-                continue
-            assert (ch.message_encoding, schema.encoding) == ("protobuf", "protobuf")
-            if schema.id not in classes:
-                pool = descriptor_pool.DescriptorPool()
-                for fd in descriptor_pb2.FileDescriptorSet.FromString(schema.data).file:
-                    pool.Add(fd)
-                classes[schema.id] = message_factory.GetMessageClass(pool.FindMessageTypeByName(schema.name))
-            m = classes[schema.id].FromString(msg.data)
-            out.append((ch.topic, msg.log_time, json_format.MessageToDict(
-                m, preserving_proto_field_name=True, use_integers_for_enums=True,
-                always_print_fields_with_no_presence=True)))
-    return out
 
 
 def _rewrite(src, dst, *, schema_name=None, drop_meta_key=None, drop_topic=None,
@@ -342,20 +266,21 @@ def test_temp_then_rename_leaves_no_tmp(tmp_path):
 
 
 def test_crash_while_encoding_exposes_no_file(tmp_path, monkeypatch):
-    """the writer raising mid-way (after 40 messages) leaves neither the final name nor a tmp."""
+    """the writer raising mid-way (compressing the second chunk) leaves neither the final name nor a tmp."""
     calls = {"n": 0}
-    real = Writer.add_message
+    real = epc.zstandard.compress
 
-    def flaky(self, *a, **k):
+    def flaky(data):
         calls["n"] += 1
-        if calls["n"] == 40:
+        if calls["n"] == 2:
             raise RuntimeError("simulated crash")
-        return real(self, *a, **k)
+        return real(data)
 
-    monkeypatch.setattr(Writer, "add_message", flaky)
+    monkeypatch.setattr(epc.zstandard, "compress", flaky)
+    monkeypatch.setattr(epw, "_CHUNK_SIZE", 4096)     # several chunks
     with pytest.raises(RuntimeError, match="simulated crash"):
         write_episode(tmp_path / "e.mcap", _make_episode(T=50, P=8))
-    assert os.listdir(tmp_path) == []
+    assert calls["n"] == 2 and os.listdir(tmp_path) == []
 
 
 def test_crash_while_writing_file_keeps_old_file(tmp_path, monkeypatch):

@@ -11,6 +11,7 @@ bytes. /task and /vqa, one message each, are upb messages.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Callable
 
 import numpy as np
@@ -21,7 +22,7 @@ from .. import protobuf_schemas as ps
 from .. import schemas as sc
 from . import wire as w
 from .container import MessageTable, TopicMessages, merge_topics
-from .model import _POINT_DTYPE, _POINT_FIELDS, Episode, _time_ns, step_arrays
+from .model import _POINT_DTYPE, _POINT_FIELDS, Episode, StepArrays, _time_ns, step_arrays
 
 NAME = "protobuf"
 SCHEMA_ENCODING = SchemaEncoding.Protobuf
@@ -51,12 +52,18 @@ def _ser(msg) -> bytes:
     return msg.SerializeToString(deterministic=True)
 
 
-# Place of each per-step topic within a step, in file order (container.merge_topics).
-_RANK = {t: i for i, t in enumerate(("/tf", "/ee_pose", "/ee_matrix", "/joint_states", "/gripper", "/action",
-                                     "/points", "/replay"))}
+@dataclasses.dataclass(frozen=True)
+class _Steps:
+    """What the per-step topics share: log times ns [T] int64, their Timestamp fields (field 1),
+    the step indices [T] and the episode's StepArrays."""
+
+    ns: np.ndarray
+    stamps: w.Rows
+    steps: np.ndarray
+    arrays: StepArrays
 
 
-def _topic(topic: str, rows: w.Rows, slot: np.ndarray, log_time: np.ndarray, rank: int | None = None):
+def _topic(topic: str, rows: w.Rows, slot: np.ndarray, log_time: np.ndarray, rank=None) -> TopicMessages:
     flat, offsets = rows.flat()
     return TopicMessages(topic, slot, _RANK[topic] if rank is None else rank, log_time, flat, offsets)
 
@@ -66,43 +73,69 @@ def _pose_rows(pos: np.ndarray, quat_xyzw: np.ndarray, pos_field: int, rot_field
     return w.cat(w.sub(pos_field, w.doubles(1, pos)), w.sub(rot_field, w.doubles(1, quat_xyzw)))
 
 
-def _step_topics(ep: Episode, ns: np.ndarray) -> list[TopicMessages]:
-    """The per-step topics /tf .. /action, T messages each, built column-wise (wire.py)."""
-    T, B, J = ep.num_steps, len(ep.body_names), len(ep.joint_names)
-    a = step_arrays(ep)
-    steps = np.arange(T)
-    ts = w.timestamp(1, ns)
-    tf_items = w.cat(w.timestamp(1, np.repeat(ns, B)), w.string(T * B, 2, sc.WORLD_FRAME),
-                     w.strings(3, list(ep.body_names), np.tile(np.arange(B), T)),
-                     _pose_rows(a.body_pos.reshape(-1, 3), a.body_quat.reshape(-1, 4), 4, 5))
+def _tf(ep: Episode, c: _Steps) -> TopicMessages:
+    """foxglove.FrameTransforms: one FrameTransform (field 1) per body, world -> body."""
+    T, B = ep.num_steps, len(ep.body_names)
+    if not B:
+        return _topic("/tf", w.Rows(T), c.steps, c.ns)
+    items = w.cat(w.timestamp(1, np.repeat(c.ns, B)), w.string(T * B, 2, sc.WORLD_FRAME),
+                  w.strings(3, list(ep.body_names), np.tile(np.arange(B), T)),
+                  _pose_rows(c.arrays.body_pos.reshape(-1, 3), c.arrays.body_quat.reshape(-1, 4), 4, 5))
+    return _topic("/tf", w.sub(1, items).grouped(B), c.steps, c.ns)
+
+
+def _ee_pose(ep: Episode, c: _Steps) -> TopicMessages:
+    """foxglove.PoseInFrame: the TCP pose as position + quaternion."""
+    pose = w.sub(3, _pose_rows(c.arrays.ee_pos, c.arrays.ee_quat, 1, 2))
+    return _topic("/ee_pose", w.cat(c.stamps, w.string(len(c.ns), 2, sc.WORLD_FRAME), pose), c.steps, c.ns)
+
+
+def _ee_matrix(ep: Episode, c: _Steps) -> TopicMessages:
+    """radar.Matrix4: the exact TCP pose, 16 packed doubles."""
+    rows = w.cat(c.stamps, w.string(len(c.ns), 2, sc.WORLD_FRAME), w.packed_doubles(3, ep.ee_pose.reshape(-1, 16)))
+    return _topic("/ee_matrix", rows, c.steps, c.ns)
+
+
+def _joint_states(ep: Episode, c: _Steps) -> TopicMessages:
+    """foxglove.JointStates: a JointState (field 2) of name and position per joint."""
+    T, J = ep.num_steps, len(ep.joint_names)
+    if not J:
+        return _topic("/joint_states", c.stamps, c.steps, c.ns)
     joints = w.cat(w.strings(1, list(ep.joint_names), np.tile(np.arange(J), T)),
                    w.doubles(2, ep.joint_pos.reshape(-1, 1), optional=True))
-    world = w.string(T, 2, sc.WORLD_FRAME)
-    rows = {
-        "/tf": w.sub(1, tf_items).grouped(B) if B else w.Rows(T),
-        "/ee_pose": w.cat(ts, world, w.sub(3, _pose_rows(a.ee_pos, a.ee_quat, 1, 2))),
-        "/ee_matrix": w.cat(ts, world, w.packed_doubles(3, ep.ee_pose.reshape(T, 16))),
-        "/joint_states": w.cat(ts, w.sub(2, joints).grouped(J)) if J else ts,
-        "/gripper": w.cat(ts, w.uint(2, steps), w.doubles(3, np.stack([ep.time_s, ep.gripper, ep.grip_cmd], 1))),
-        "/action": w.cat(ts, w.uint(2, steps), w.packed_doubles(3, ep.action_ee.reshape(T, -1)),
-                         w.packed_doubles(4, ep.action_grip.reshape(T, -1))),
-    }
-    out = [_topic(t, r, steps, ns) for t, r in rows.items()]
-    if a.packed is not None:
-        s = ep.points_step
-        middle = _ser(ps.PointCloud(frame_id=sc.WORLD_FRAME, pose=_IDENTITY, point_stride=_POINT_DTYPE.itemsize,
-                                    fields=_POINT_FIELDS))   # fields 2..5, the same in every cloud
-        cloud = a.packed.view(np.uint8).reshape(len(s), ep.num_points * _POINT_DTYPE.itemsize)
-        data = w.tag(6, w.WIRE_LEN) + w.varint_bytes(cloud.shape[1]) if cloud.shape[1] else b""   # bytes: absent if empty
-        out.append(_topic("/points", w.cat(w.timestamp(1, ns[s]), w.const(len(s), middle + data), w.Rows.of(cloud)),
-                          s, ns[s]))
-    return out
+    return _topic("/joint_states", w.cat(c.stamps, w.sub(2, joints).grouped(J)), c.steps, c.ns)
 
 
-def _replay_topic(ep: Episode, ns: np.ndarray) -> TopicMessages:
-    """/replay: chunk j (j = 0 .. T//K) holds the state at step j*K and the ctrl of the n <= K steps
-    from there; logged at step min(j*K, T-1), in the file after that step's messages (the chunk at
-    step T after the last step)."""
+def _gripper(ep: Episode, c: _Steps) -> TopicMessages:
+    """radar.Gripper: step, exact time, opening, command."""
+    values = np.stack([ep.time_s, ep.gripper, ep.grip_cmd], axis=1)
+    return _topic("/gripper", w.cat(c.stamps, w.uint(2, c.steps), w.doubles(3, values)), c.steps, c.ns)
+
+
+def _action(ep: Episode, c: _Steps) -> TopicMessages:
+    """radar.Action: step, H EE targets (16 H packed doubles), H gripper targets."""
+    T = ep.num_steps
+    rows = w.cat(c.stamps, w.uint(2, c.steps), w.packed_doubles(3, ep.action_ee.reshape(T, -1)),
+                 w.packed_doubles(4, ep.action_grip.reshape(T, -1)))
+    return _topic("/action", rows, c.steps, c.ns)
+
+
+def _points(ep: Episode, c: _Steps) -> TopicMessages:
+    """foxglove.PointCloud at points_step: fields 2..5 are the same in every cloud (serialized once by
+    upb), then the packed points (bytes field 6, absent when a cloud has no point)."""
+    s = ep.points_step
+    middle = _ser(ps.PointCloud(frame_id=sc.WORLD_FRAME, pose=_IDENTITY, point_stride=_POINT_DTYPE.itemsize,
+                                fields=_POINT_FIELDS))
+    cloud = c.arrays.packed.view(np.uint8).reshape(len(s), ep.num_points * _POINT_DTYPE.itemsize)
+    data = w.tag(6, w.WIRE_LEN) + w.varint_bytes(cloud.shape[1]) if cloud.shape[1] else b""
+    rows = w.cat(w.timestamp(1, c.ns[s]), w.const(len(s), middle + data), w.Rows.of(cloud))
+    return _topic("/points", rows, s, c.ns[s])
+
+
+def _replay(ep: Episode, c: _Steps) -> TopicMessages:
+    """radar.ReplayChunk: chunk j (j = 0 .. T//K) holds the state at step j*K and the ctrl of the
+    n <= K steps from there; logged at step min(j*K, T-1), in the file after that step's messages
+    (the chunk at step T after the last step)."""
     r, T = ep.replay, ep.num_steps
     K, nu = r.state_every_k, r.ctrl.shape[1]
     j = np.arange(T // K + 1)
@@ -110,25 +143,37 @@ def _replay_topic(ep: Episode, ns: np.ndarray) -> TopicMessages:
     n = np.clip(T - s, 0, K)
     ctrl = np.zeros((len(j) * K, nu))
     ctrl[:T] = r.ctrl
-    at = ns[np.minimum(s, T - 1)]
+    at = c.ns[np.minimum(s, T - 1)]
     rows = w.cat(w.timestamp(1, at), w.uint(2, j), w.uint(3, s), w.uint(4, n), w.packed_doubles(5, r.states),
                  w.packed_doubles(6, ctrl.reshape(len(j), K * nu), n * nu))
     return _topic("/replay", rows, s, at, rank=np.where(s < T, _RANK["/replay"], 0))
 
 
+# Per-step topic -> its builder, in the order a step's messages have in the file (their rank in
+# container.merge_topics); /points and /replay only where the episode has them.
+TOPIC_BUILDERS = {"/tf": _tf, "/ee_pose": _ee_pose, "/ee_matrix": _ee_matrix, "/joint_states": _joint_states,
+                  "/gripper": _gripper, "/action": _action, "/points": _points, "/replay": _replay}
+_RANK = {t: i for i, t in enumerate(TOPIC_BUILDERS)}
+
+
+def steps_context(ep: Episode) -> _Steps:
+    ns = _time_ns(ep.time_s)
+    return _Steps(ns=ns, stamps=w.timestamp(1, ns), steps=np.arange(ep.num_steps), arrays=step_arrays(ep))
+
+
 def message_table(ep: Episode, channel_of: dict[str, int]) -> MessageTable:
     """Every message of the file in file order (as `reference.protobuf_messages` yields them): /task,
-    then per step its topics in _RANK order, the closing /replay chunk, /vqa."""
-    T = ep.num_steps
-    ns = _time_ns(ep.time_s)
-    first, last = int(ns[0]), int(ns[-1])
+    then per step its topics in TOPIC_BUILDERS order, the closing /replay chunk, /vqa."""
+    c = steps_context(ep)
+    first, last = int(c.ns[0]), int(c.ns[-1])
 
     def once(topic: str, slot: int, rank: int, t: int, data: bytes) -> TopicMessages:
         return TopicMessages(topic, np.array([slot]), rank, np.array([t]), data, np.array([0, len(data)]))
 
-    topics = _step_topics(ep, ns) + ([_replay_topic(ep, ns)] if ep.replay is not None else [])
+    skip = {"/points": c.arrays.packed is None, "/replay": ep.replay is None}
+    topics = [build(ep, c) for t, build in TOPIC_BUILDERS.items() if not skip.get(t)]
     return merge_topics(channel_of, [once("/task", -1, 0, first, task_bytes(ep, first)), *topics,
-                                     once("/vqa", T, 1, last, vqa_bytes(ep, last))])
+                                     once("/vqa", ep.num_steps, 1, last, vqa_bytes(ep, last))])
 
 
 def _stamp(ns: int) -> dict[str, int]:

@@ -164,45 +164,47 @@ def write_mcap(layout: Layout, table: MessageTable, chunk_size: int) -> bytes:
                                          media_type=a.media_type))
         out += rec
     preamble = b"".join(_record(r) for r in layout.registration)
-
-    n = len(table.payloads)
     lengths = table.lengths()
-    head = np.empty(n, _MESSAGE_HEADER)
+    head = np.empty(len(lengths), _MESSAGE_HEADER)
     head["op"], head["len"] = Opcode.MESSAGE, 22 + lengths
     head["channel"], head["sequence"] = table.channel, table.sequence
     head["log_time"] = head["publish_time"] = table.log_time
-    head_bytes = memoryview(head.tobytes())
     rec_len = 31 + lengths
     chunk_index = []
     for a, b in _chunk_bounds(rec_len, len(preamble), chunk_size):
-        parts = [preamble] if not chunk_index else []
-        pieces: list = [None] * (2 * (b - a))
-        pieces[0::2] = [head_bytes[31 * i:31 * i + 31] for i in range(a, b)]
-        pieces[1::2] = table.payloads[a:b]
-        parts.extend(pieces)
-        data = b"".join(parts)
-        local = np.zeros(b - a, np.int64)
-        np.cumsum(rec_len[a:b - 1], out=local[1:])
-        local += len(parts[0]) if not chunk_index else 0
-        times = table.log_time[a:b]
-        chunk = Chunk(compression="zstd", data=zstandard.compress(data), message_start_time=int(times.min()),
-                      message_end_time=max(0, int(times.max())), uncompressed_crc=zlib.crc32(data),
-                      uncompressed_size=len(data))
-        start = len(out)
-        out += _record(chunk)
-        idx_start = len(out)
-        offsets = {}
-        for c, rec in _message_indexes(table.channel[a:b], times, local):
-            offsets[c] = len(out)
-            out += rec
-        chunk_index.append(ChunkIndex(message_start_time=chunk.message_start_time,
-                                      message_end_time=chunk.message_end_time, chunk_start_offset=start,
-                                      chunk_length=idx_start - start, message_index_offsets=offsets,
-                                      message_index_length=len(out) - idx_start, compression="zstd",
-                                      compressed_size=len(chunk.data), uncompressed_size=len(data)))
+        chunk_index.append(_chunk(out, b"" if chunk_index else preamble, memoryview(head[a:b].tobytes()),
+                                  table.payloads[a:b], rec_len[a:b], table.channel[a:b], table.log_time[a:b]))
     out += _record(DataEnd(0))
     _summary(out, layout, table, chunk_index, att_index, meta_index)
     return bytes(out)
+
+
+def _chunk(out: bytearray, first: bytes, heads: memoryview, payloads: list, rec_len: np.ndarray,
+           channel: np.ndarray, log_time: np.ndarray) -> ChunkIndex:
+    """Append one Chunk (records `first`, then message i = heads[31 i:31 i + 31] + payloads[i])
+    and its MessageIndex records to `out`; returns its ChunkIndex."""
+    n = len(payloads)
+    pieces: list = [None] * (2 * n + 1)
+    pieces[0] = first
+    pieces[1::2] = [heads[31 * i:31 * i + 31] for i in range(n)]
+    pieces[2::2] = payloads
+    data = b"".join(pieces)
+    local = np.full(n, len(first), np.int64)          # each message record's offset in the chunk
+    local[1:] += np.cumsum(rec_len[:-1])
+    chunk = Chunk(compression="zstd", data=zstandard.compress(data), message_start_time=int(log_time.min()),
+                  message_end_time=max(0, int(log_time.max())), uncompressed_crc=zlib.crc32(data),
+                  uncompressed_size=len(data))
+    start = len(out)
+    out += _record(chunk)
+    idx_start = len(out)
+    offsets = {}
+    for c, rec in _message_indexes(channel, log_time, local):
+        offsets[c] = len(out)
+        out += rec
+    return ChunkIndex(message_start_time=chunk.message_start_time, message_end_time=chunk.message_end_time,
+                      chunk_start_offset=start, chunk_length=idx_start - start, message_index_offsets=offsets,
+                      message_index_length=len(out) - idx_start, compression="zstd",
+                      compressed_size=len(chunk.data), uncompressed_size=len(data))
 
 
 def _summary(out: bytearray, layout: Layout, table: MessageTable, chunk_index, att_index, meta_index) -> None:

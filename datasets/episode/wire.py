@@ -1,10 +1,10 @@
 """The protobuf wire format of fixed-layout messages, built for many messages at once with numpy.
 
 A message's bytes are the concatenation of its fields in field-number order (what upb, protobuf's
-Python backend, writes). `Rows` holds N messages (or parts of them) as a byte matrix [N, W] and a
-keep mask [N, W]: message n is `data[n][keep[n]]`. Parts join left to right (`cat`), a submessage is
-its tag, its length and its bytes (`sub`), so a whole topic's messages come out of a few array
-operations instead of N message objects. The rules that give upb's exact bytes (proto3):
+Python backend, writes). `Rows` holds N messages (or parts of them) as byte matrices [N, w] with
+keep masks [N, w]: row n of a part is `data[n][keep[n]]`. Parts join left to right (`cat`), a
+submessage is its tag, its length and its bytes (`sub`), so a whole topic's messages come out of a
+few array operations instead of N message objects. The rules that give upb's exact bytes (proto3):
 
 - a singular double is written iff its 8 bytes are not all zero (so -0.0 is written, 0.0 is not),
   except a proto3 `optional` one (foxglove.JointState's position), written whenever set;
@@ -22,7 +22,7 @@ import dataclasses
 import numpy as np
 
 _U8 = np.uint8
-WIRE_VARINT, WIRE_I64, WIRE_LEN, WIRE_I32 = 0, 1, 2, 5
+WIRE_VARINT, WIRE_I64, WIRE_LEN = 0, 1, 2     # wire types: varint, 64-bit, length-delimited
 _BULK = 1024   # a last part at least this wide and all kept is joined row by row (Rows.flat)
 
 
@@ -60,6 +60,8 @@ class Rows:
 
     def grouped(self, k: int) -> "Rows":
         """Rows [N] -> [N // k]: k consecutive rows joined (the repeated fields of a message)."""
+        if k < 1 or self.n % k:
+            raise ValueError(f"grouped: {self.n} rows do not split into groups of {k}")
         data, keep = self._joined()
         m = self.n // k
         return Rows.of(data.reshape(m, -1), None if keep is None else keep.reshape(m, -1))

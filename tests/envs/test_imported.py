@@ -12,6 +12,7 @@ from mujoco import mjx
 from radar_mjx.envs import predicates as P, runner, scene, scene_file, spawn
 from radar_mjx.envs.tasks import Subtask
 
+# Spawn ranges far enough apart that every world finds a layout (the scene checks refuse tighter ones).
 SCENE = """
 [scene]
 id = "imported"
@@ -19,28 +20,28 @@ id = "imported"
 [[object]]
 name = "can"
 catalog = "can"
-x_m = [0.38, 0.46]
-y_m = [-0.26, -0.14]
+x_m = [0.36, 0.44]
+y_m = [-0.30, -0.20]
 
 [[object]]
 name = "brick"
 catalog = "brick"
 color = "yellow"
-x_m = [0.38, 0.46]
-y_m = [-0.02, 0.04]
+x_m = [0.36, 0.44]
+y_m = [-0.06, 0.0]
 
 [[object]]
 name = "bin"
 catalog = "bin"
-x_m = [0.52, 0.58]
-y_m = [-0.18, -0.10]
+x_m = [0.56, 0.62]
+y_m = [-0.22, -0.14]
 yaw_deg = [-20, 20]
 
 [[object]]
 name = "cabinet"
 catalog = "cabinet"
-x_m = [0.50, 0.56]
-y_m = [0.10, 0.18]
+x_m = [0.48, 0.56]
+y_m = [0.16, 0.24]
 yaw_deg = [-10, 10]
 state = "closed"
 """
@@ -124,7 +125,9 @@ def test_expert_opens_and_closes_an_imported_drawer(imported_scene):
 def test_expert_pinches_the_example_drawers_bar_handle():
     """The example cabinet's handle is a bar 8 cm long and 1 cm thick (JointFrame.handle_half): the
     expert closes the fingers across its thickness from a partial opening, pulls the drawer open and
-    pushes it shut again with the bar between the pads (the opening stays ~ the bar's thickness)."""
+    pushes it shut again with the bar between the pads (the opening stays ~ the bar's thickness), pressing
+    it against its stop (experts.PRESS_M): after the release and lift it is still shut to within 2 mm
+    (without the press the lift left it 3-8 mm out, inside the 1 cm tolerance by as little as 2 mm)."""
     import os
     path = os.path.join(os.path.dirname(__file__), "..", "..", "examples", "scenes", "drawer_and_block.toml")
     sc = scene_file.load(path)
@@ -141,3 +144,4 @@ def test_expert_pinches_the_example_drawers_bar_handle():
         assert moving.any(axis=0).all(), plan
         assert np.all((ro.finger[moving] > 0.008) & (ro.finger[moving] < 0.014)), (plan, ro.finger[moving].min(),
                                                                                  ro.finger[moving].max())
+    assert np.all(np.abs(q[-1]) < 0.002), q[-1]                             # the reverse: shut

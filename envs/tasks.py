@@ -139,6 +139,21 @@ def relation(objects: tuple[ObjectSpec, ...], s: Subtask) -> str:
     raise ValueError(f"pick_place destination must be a container or a flat top, {d.name} is a {d.type_name}")
 
 
+def dest_kind(objects: tuple[ObjectSpec, ...], s: Subtask) -> str:
+    """The motion class a demo must share with subtask `s` (demo ranking's first criterion): the
+    destination's kind, 'initial' for a return to the start pose, '' for lid skills; an imported
+    destination counts as the built-in kind whose demos move the same way (container, target_pad,
+    cube for a flat top)."""
+    if s.dest == INITIAL:
+        return INITIAL
+    d = next((o for o in objects if o.name == s.dest), None)
+    if d is None:
+        return ""
+    if not d.imported:
+        return d.kind
+    return "container" if d.region() is not None else "target_pad" if "target" in d.tags else "cube"
+
+
 def subtask_text(task: TaskSpec, s: Subtask) -> str:
     """Instruction text for one subtask, e.g. 'put the red cup into the large container'."""
     o = task.object(s.obj).label

@@ -34,7 +34,7 @@ import numpy as np
 from radar_mjx.envs import predicates, shapes
 from radar_mjx.envs.objects import ObjectSpec
 from radar_mjx.envs.predicates import Readout
-from radar_mjx.envs.tasks import INITIAL, TASKS, Subtask, TaskSpec, lifo_reverse, subtask_text
+from radar_mjx.envs.tasks import INITIAL, TASKS, Subtask, TaskSpec, dest_kind, lifo_reverse, subtask_text
 from radar_mjx.planner import schema, vqa
 from radar_mjx.planner.backend import (AnswerRequest, DecodeRequest, GroundRequest, PlanRequest, QuestionRequest,
                                        Reply, register_backend)
@@ -116,21 +116,6 @@ def oracle_truth(checks) -> np.ndarray:
     t, _ = truth([c.info for c in checks], [c.goal for c in checks], [c.readout for c in checks],
                  [c.init for c in checks])
     return t
-
-
-def dest_kind(objects: tuple[ObjectSpec, ...], s: Subtask) -> str:
-    """The motion class a demo must share with subtask `s` (demo ranking's first criterion): the
-    destination's kind, 'initial' for a return to the start pose, '' for lid skills; an imported
-    destination counts as the built-in kind whose demos move the same way (container, target_pad,
-    cube for a flat top)."""
-    if s.dest == INITIAL:
-        return INITIAL
-    d = next((o for o in objects if o.name == s.dest), None)
-    if d is None:
-        return ""
-    if not d.imported:
-        return d.kind
-    return "container" if d.region() is not None else "target_pad" if "target" in d.tags else "cube"
 
 
 def rank_demos(library: DemoCatalog | None, skill: str, obj: ObjectSpec, dest_kind: str) -> tuple[str, ...]:

@@ -3,7 +3,7 @@
 `Carry` is the pytree the jitted tick takes and returns (a registered dataclass: array fields
 are children, so it jits, vmaps and shards like a dict did); `GroupState` is the host's view of
 one group between ticks (the carry, the physics, the FSM, the episode buffer and the recordings
-in progress). `scatter_fields` updates a few worlds' rows of carry leaves on the
+in progress, records.py), which only routing's results change (`GroupState.apply`). `scatter_fields` updates a few worlds' rows of carry leaves on the
 device, so host routing never copies a whole carry leaf to the host and back.
 """
 
@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from radar_mjx.envs.predicates import Readout
-from radar_mjx.fsm import FsmState
+from radar_mjx.fsm import FsmState, Streaks, init_streaks
 from radar_mjx.policy.rows import pad_rows, write_batches
 from radar_mjx.policy.retarget_executor import PD  # noqa: F401  (demo/anchor points per object)
 
@@ -77,65 +77,66 @@ class Carry:
 
 jax.tree_util.register_dataclass(Carry, data_fields=[f.name for f in dataclasses.fields(Carry)], meta_fields=[])
 
-@dataclasses.dataclass
-class Pending:
-    """A recording in progress for one world (host): chunk range, subtask verdicts, replay spans.
-
-    Its records and replay states are not copied per tick: they stay in the group's episode buffer
-    (GroupState.buf) and are gathered once, when the recording is stored."""
-
-    kind: str                      # forward | reverse
-    start_chunk: int
-    verdicts: list = dataclasses.field(default_factory=list)       # per subtask: (question, answer, verdict)
-    truths: list = dataclasses.field(default_factory=list)         # per subtask held predicate
-    texts: list = dataclasses.field(default_factory=list)
-    skills: list = dataclasses.field(default_factory=list)
-    relevant: set = dataclasses.field(default_factory=set)
-    fsm_path: list = dataclasses.field(default_factory=list)
-    loop: int = 0
-    spans: list = dataclasses.field(default_factory=list)          # per subtask: goal + step range (replay)
-    plan_ref: list = dataclasses.field(default_factory=list)       # [K][3] object positions at plan start
-    task_id: str = ""              # the plan's task (a composed chain's id in an open-proposal scene)
-
-
 NO_CHUNK = -1   # GroupState.fwd_start_chunk of a world with no forward plan
+
+
+@dataclasses.dataclass(frozen=True)
+class GroupStatic:
+    """What routing needs of a task group that never changes: task_id (the group's task, or a
+    scene's base spec), object_names (1-based object id k is object_names[k - 1]), plan_steps
+    (the goals the hold counter evaluates: task.forward + task.reverse, or a scene's goal table),
+    mask_objects (False: the masking ablation, every object is relevant)."""
+
+    task_id: str
+    object_names: tuple[str, ...]
+    plan_steps: tuple
+    mask_objects: bool = True
 
 
 @dataclasses.dataclass
 class GroupState:
     """Host state of one task group between ticks (W worlds).
 
-    c: the device Carry; sim: the engine's physics state; fsm: FsmState [W]; buf: the episode buffer
-    (episode_buffer.Chunks [W, C, ...]: the last C ticks' records and physics states, on the device for
-    `mjx`); chunk: ticks dispatched so far (the next one writes slot chunk % C). seen, seen_sim: the
-    carry and physics the host round reads, of the last tick (lag 0) or of the one before it (lag 1:
-    the loop dispatches the next tick before routing the last; the worlds an event names are idle in
-    the tick in flight). blow [W] bool: physics failure
-    seen this round; pending [W]: the recording in progress (or None); fwd_done: world -> (finished
-    forward, end chunk) parked until its reverse decides D or E; fwd_start_chunk [W] int64: the chunk
-    its forward plan started at (anchor clouds; NO_CHUNK where none); plans [W]: the world's plan; rejects, fail_streak [W] int:
-    consecutive rejected plan rounds / failed forwards; fwd_ok, rev_ok: outcomes of finished forwards
-    / reverses; init_image: world -> camera image at plan start (VQA).
+    c: the device Carry; sim: the engine's physics state; fsm: FsmState [W] and streaks: fsm.Streaks
+    [W] (on the host's CPU device); buf: the episode buffer (episode_buffer.Chunks [W, C, ...]: the
+    last C ticks' records and physics states, on the device for `mjx`); chunk: ticks dispatched so
+    far (the next one writes slot chunk % C). seen, seen_sim: the carry and physics the host round
+    reads, of the last tick (lag 0) or of the one before it (lag 1: the loop dispatches the next
+    tick before routing the last; the worlds an event names are idle in the tick in flight).
+    static: GroupStatic. The host book, updated only by `apply` (routing's results): pending [W]:
+    the recording in progress (records.Pending or None); fwd_done: world -> records.Parked, a
+    finished forward waiting for its reverse; fwd_start_chunk [W] int64: the chunk its forward plan
+    started at (anchor clouds; NO_CHUNK where none); plans [W]: the world's plan (or None). fwd_ok,
+    rev_ok: outcomes of finished forwards / reverses; init_image: world -> camera image at plan
+    start (VQA).
     """
 
     c: Carry
     sim: Any
     fsm: FsmState
-    pending: list
-    plans: list
-    rejects: np.ndarray
-    fail_streak: np.ndarray
+    static: GroupStatic
+    streaks: Streaks | None = None
+    pending: list = dataclasses.field(default_factory=list)
+    plans: list = dataclasses.field(default_factory=list)
     buf: Any = None
     chunk: int = 0
     lag: int = 0
     seen: Carry | None = None
     seen_sim: Any = None
-    blow: np.ndarray | None = None
     fwd_done: dict = dataclasses.field(default_factory=dict)
     fwd_start_chunk: np.ndarray | None = None
     fwd_ok: list = dataclasses.field(default_factory=list)
     rev_ok: list = dataclasses.field(default_factory=list)
     init_image: dict = dataclasses.field(default_factory=dict)
+
+    def __post_init__(self):
+        w = len(self.fsm.phase)
+        self.pending = self.pending or [None] * w
+        self.plans = self.plans or [None] * w
+        if self.streaks is None:
+            self.streaks = jax.device_put(init_streaks(w), jax.devices("cpu")[0])   # beside the FSM
+        if self.fwd_start_chunk is None:
+            self.fwd_start_chunk = np.full(w, NO_CHUNK, np.int64)
 
     @property
     def capacity(self) -> int:
@@ -147,23 +148,25 @@ class GroupState:
         """Ticks the host round has seen: a recording that ends in this round ends before this chunk."""
         return self.chunk - self.lag
 
-    def set_pending(self, wi: int, p: "Pending | None") -> None:
-        self.pending[wi] = p
+    def apply(self, r) -> None:
+        """Take a routing.RouteResult's new FSM arrays and book updates (world -> value; None clears)."""
+        self.fsm, self.streaks = r.fsm, r.streaks
+        for wi, p in r.pending.items():
+            self.pending[wi] = p
+        for wi, p in r.parked.items():
+            if p is None:
+                self.fwd_done.pop(wi, None)
+            else:
+                self.fwd_done[wi] = p
+        for wi, plan in r.plans.items():
+            self.plans[wi] = plan
+        for wi, ch in r.forward_start.items():
+            self.fwd_start_chunk[wi] = ch
 
-    def park_forward(self, wi: int, item) -> None:
-        """Park world wi's finished forward (Pending or None, end chunk) until its reverse ends."""
-        self.fwd_done[wi] = item
-
-    def unpark_forward(self, wi: int):
-        return self.fwd_done.pop(wi, None)
-
-    def __post_init__(self):
-        if self.fwd_start_chunk is None:
-            self.fwd_start_chunk = np.full(len(self.pending), NO_CHUNK, np.int64)
-
-    def set_forward_start(self, rows, chunk: int | None) -> None:
-        """Worlds `rows` (an index or index array) began a forward plan at `chunk` (None: they have none)."""
-        self.fwd_start_chunk[rows] = NO_CHUNK if chunk is None else chunk
+    def forward_start_held(self, wi: int) -> bool:
+        """Whether world wi's forward plan has a start chunk the episode buffer still holds."""
+        c0 = int(self.fwd_start_chunk[wi])
+        return c0 != NO_CHUNK and 1 <= self.chunk - c0 <= self.capacity   # written, and not yet overwritten
 
 
 @jax.jit

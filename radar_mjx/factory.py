@@ -33,26 +33,28 @@ import signal
 import time
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from radar_mjx import episode_buffer
 from radar_mjx import fsm as fsm_lib
 from radar_mjx import routing, sharding
-from radar_mjx.carry import GroupState
+from radar_mjx.carry import GroupState, GroupStatic
 from radar_mjx.config import FactoryConfig
 from radar_mjx.datasets import ledger as ledger_lib
-from radar_mjx.datasets.episode import Replay
 from radar_mjx.datasets.files import write_json_atomic
 from radar_mjx.datasets.library import Library
 from radar_mjx.datasets.run_folder import RunWriter
 from radar_mjx.envs import engines as engines_lib
-from radar_mjx.envs import predicates, scene as scene_lib, tasks as tasks_lib
-from radar_mjx.episodes import assemble_episode, objects_meta, robot_state, versions
+from radar_mjx.envs import scene as scene_lib, tasks as tasks_lib
 from radar_mjx.planner.rounds import Planner, PlannerConfig
 from radar_mjx.planner.stats import SuccessStats
 from radar_mjx.planner.worlds import vqa_checks, world_states
 from radar_mjx.policy import executor as gnn_exec
 from radar_mjx.progress import ProgressLog
+from radar_mjx.records import RunCounters
+from radar_mjx.starts import start_subtasks
+from radar_mjx.storage import EpisodeStore
 from radar_mjx.task_group import H, HOME_STEPS, SUBTASK_SLACK_S, TaskGroup
 
 
@@ -113,9 +115,9 @@ class Factory:
         # setup: spawn, warm-up steps and their compile; drain: writing what is queued after the loop stops.
         self.timing = {"setup": 0.0, "compile_first_tick": 0.0, "physics_and_control": 0.0, "planner": 0.0,
                        "host_routing": 0.0, "drain": 0.0}
-        self.counts = {"D": 0, "E": 0, "discarded_forward": 0, "stored": 0, "gated": 0, "too_long": 0, "vqa_checks": 0,
-                       "plan_requests": 0, "respawns": 0,
-                       "respawn_causes": {k: 0 for k in fsm_lib.RESPAWN_CAUSES}}
+        self.counts = RunCounters()
+        self.storage = EpisodeStore(self.writer, self.counts, gate=cfg.gate, seed=cfg.seed, vlm=cfg.vlm,
+                                    executor=self.executor_name, log=log)
         self.control_steps = 0
         self.confusion: dict[str, dict[str, dict[str, int]]] = {}   # task -> forward/reverse -> tp/fp/fn/tn
 
@@ -130,8 +132,9 @@ class Factory:
             # The FSM lives on the host's CPU device: only routing reads and writes it, every round, and
             # on an accelerator each read would wait for the tick in the device's queue.
             fsm = jax.device_put(fsm_lib.init(g.w), jax.devices("cpu")[0])
-            state.append(GroupState(c=c, sim=sim, fsm=fsm, pending=[None] * g.w,
-                                    plans=[None] * g.w, rejects=np.zeros(g.w, int), fail_streak=np.zeros(g.w, int),
+            static = GroupStatic(task_id=g.task.id, object_names=tuple(o.name for o in g.task.objects),
+                                 plan_steps=tuple(g.plan_steps), mask_objects=g.mask_objects)
+            state.append(GroupState(c=c, sim=sim, fsm=fsm, static=static,
                                     buf=g.new_buffer(c, sim, self.buffer_chunks + self.overlap),
                                     lag=int(self.overlap), seen=c, seen_sim=sim))
         bar = None
@@ -170,7 +173,7 @@ class Factory:
                 else:
                     self.timing["physics_and_control"] += dt
                 self._host_round(state)
-                stored = self.counts["stored"]
+                stored = self.counts.stored
                 if bar is not None:
                     self._progress(bar, state, t_start)
                 if self.stop_reason:
@@ -201,14 +204,14 @@ class Factory:
         return summary
 
     def _progress(self, bar, state: list[GroupState], t_start: float) -> None:
-        stored = self.counts["stored"]
+        stored = self.counts.stored
         bar.n = min(stored, bar.total) if bar.total else stored
         ph = np.concatenate([np.asarray(s.fsm.phase) for s in state])
         fo = sum(sum(s.fwd_ok) for s in state), sum(len(s.fwd_ok) for s in state)
         ro_ = sum(sum(s.rev_ok) for s in state), sum(len(s.rev_ok) for s in state)
         el = time.perf_counter() - t_start
         bar.set_postfix_str(
-            f"D={self.counts['D']} E={self.counts['E']} A/B/C={int((ph == 0).sum())}/{int((ph == 1).sum())}/"
+            f"D={self.counts.D} E={self.counts.E} A/B/C={int((ph == 0).sum())}/{int((ph == 1).sum())}/"
             f"{int((ph == 2).sum())} fwd={fo[0]}/{fo[1]} rev={ro_[0]}/{ro_[1]} "
             f"steps/s={self.control_steps * self.cfg.worlds * scene_lib.N_SUBSTEPS / el:,.0f}")
         bar.refresh()
@@ -216,13 +219,14 @@ class Factory:
     # host round --------------------------------------------------------------------------------
     def _host_round(self, state: list[GroupState]) -> None:
         t0 = time.perf_counter()
-        checks, plan_states, owners_v, owners_p = [], [], [], []
+        checks, plan_states, owners_v, owners_p, blows = [], [], [], [], []
         for gi, (g, s) in enumerate(zip(self.groups, state)):
             c = s.seen
             ended = np.asarray(c.ended)
             phase = np.asarray(s.fsm.phase)
             ro = c.ro
-            s.blow = blow = g.blown_up(c)
+            blow = g.blown_up(c)
+            blows.append(blow)
             need_v = np.nonzero(ended & (phase > 0) & ~blow)[0]
             if len(need_v):
                 steps = [g.plan_steps[int(x)] for x in np.asarray(c.goal)[need_v]]
@@ -246,12 +250,16 @@ class Factory:
         vqa = self.planner.vqa_round(checks).outcomes if checks else ()
         plans = self.planner.plan_round(plan_states).outcomes if plan_states else ()
         t_plan = time.perf_counter() - t1
-        self.counts["vqa_checks"] += len(checks)
-        self.counts["plan_requests"] += len(plan_states)
+        self.counts.vqa_checks += len(checks)
+        self.counts.plan_requests += len(plan_states)
         self._check_vlm_alive()
         for gi, (g, s) in enumerate(zip(self.groups, state)):
-            self._route(g, s, [(w, v) for (gj, w), v in zip(owners_v, vqa) if gj == gi],
-                        [(w, p) for (gj, w), p in zip(owners_p, plans) if gj == gi])
+            mine_v = [(w, v) for (gj, w), v in zip(owners_v, vqa) if gj == gi]
+            mine_p = [(w, p) for (gj, w), p in zip(owners_p, plans) if gj == gi]
+            self._route(g, s, routing.RoundEvents(
+                verdict_rows=np.array([w for w, _ in mine_v], np.int64), verdicts=tuple(v for _, v in mine_v),
+                plan_rows=np.array([w for w, _ in mine_p], np.int64), plans=tuple(p for _, p in mine_p),
+                blow=blows[gi], seen=s.seen))
         # planner: the VLM rounds alone; host_routing: gathering their inputs, the FSM transition,
         # storage and configuring the executors of new subtasks.
         self.timing["planner"] += t_plan
@@ -266,81 +274,47 @@ class Factory:
         self.stop, self.stop_reason = True, "vlm_unreachable"
         self.log(f"radar-mjx generate: the VLM server at {self.cfg.openai_config().base_url} answered none of the "
                  f"last {log.unreachable_streak} request rounds ({log.last_transport_error}, after retries); "
-                 f"stopping with {self.counts['stored']} episodes stored")
+                 f"stopping with {self.counts.stored} episodes stored")
 
-    def _route(self, g: TaskGroup, s: GroupState, verdicts, plans) -> None:
-        """Route group g's share of the round (routing.route; a seam tests wrap)."""
-        routing.route(self, g, s, verdicts, plans)
+    def _route(self, g: TaskGroup, s: GroupState, events: routing.RoundEvents) -> None:
+        """Route group g's share of the round (routing.route) and apply the result (a seam tests wrap)."""
+        if not events.empty:
+            self._apply(g, s, routing.route(events, s))
 
-    # storage -----------------------------------------------------------------------------------
-    def store(self, g: TaskGroup, s: GroupState, wi: int, item) -> None:
-        """Queue world wi's finished recording item = (Pending, end chunk) with the writer (unless gated)."""
-        p, end_chunk = item
-        truth = all(p.truths) if p.truths else False
-        verdict = all(v["verdict"] for v in p.verdicts) if p.verdicts else False
-        if self.cfg.gate == "ground-truth" and verdict and not truth:
-            self.counts["gated"] += 1
-            self.writer.discard("gated")
-            return
-        n_chunks = end_chunk - p.start_chunk
-        if n_chunks <= 0:
-            return
-        if not episode_buffer.fits(p.start_chunk, end_chunk, s.capacity):
-            if not self.counts["too_long"]:
-                self.log(f"radar-mjx generate: a {p.kind} recording of {n_chunks * H} control steps outgrew the "
-                         f"episode buffer ({s.capacity * H} steps) and is not stored; raise --episode-buffer-s")
-            self.counts["too_long"] += 1
-            self.writer.discard("too_long")
-            return
-        rows = episode_buffer.take(s.buf, wi, p.start_chunk, end_chunk)   # device copies start now (mjx)
-        world = int(g.world_ids[wi])
-        self.counts["stored"] += 1
-        info, task, cfg = g.info, g.task, self.cfg
-        xml, nstate_spec = g.xml, engines_lib.FULLPHYSICS
-        mpos, mquat = (np.asarray(a)[wi] for a in g.engine.mocap(s.seen_sim))   # not the sim in flight
-        fsm_path = list(p.fsm_path)
-        task_id = p.task_id or task.id
-        meta_common = {
-            "kind": p.kind, "task": task_id, "skills": p.skills, "text": "; ".join(p.texts), "world": world,
-            "seed": cfg.seed, "loop_index": p.loop,
-            "fsm_path": fsm_path, "engine": g.engine_name,
-            "versions": versions(),
-            "vqa": {"question": p.verdicts[-1]["question"] if p.verdicts else "",
-                    "answer": p.verdicts[-1]["answer"] if p.verdicts else "", "verdict": verdict},
-            "subtask_vqa": p.verdicts, "subtask_ground_truth": p.truths, "ground_truth": truth,
-            "objects": objects_meta(task), "relevant_ids": sorted(p.relevant), "executor": self.executor_name,
-            "vlm": cfg.vlm,
-            # What `radar-mjx replay` needs to recompute the held predicate: per subtask the goal (index into
-            # task.forward + task.reverse) and the control steps [start_step, start_step + num_steps) the hold
-            # counter ran over; object positions at plan start (float32, as the factory computed them).
-            "predicate_record": {"spans": [sp for sp in p.spans if "num_steps" in sp], "plan_start_obj_pos": p.plan_ref,
-                                 "hold_steps": predicates.HOLD_STEPS, "dtype": str(s.c.sd.dtype)},
-        }
-        if g.scene_text:   # a scene-file run: the file rebuilds the objects and goals (replay)
-            meta_common["scene"] = g.scene_text
-
-        def build(idx):   # runs in a writer thread
-            r = episode_buffer.to_host(rows, n_chunks + 1)   # row 0: the chunk before (its state only)
-            sd = r.sd[1:].reshape(-1, r.sd.shape[-1])
-            grip = r.grip[1:].reshape(-1).astype(np.float64)
-            n = len(sd)
-            replay = Replay(ctrl=r.ctrl[1:].reshape(-1, r.ctrl.shape[-1]), states=r.state.astype(np.float64),
-                            state_every_k=H, state_spec=nstate_spec, substeps=scene_lib.N_SUBSTEPS,
-                            mocap_pos=mpos, mocap_quat=mquat)
-            meta = dict(meta_common, episode_index=idx)
-            bodies = info.tracked_bodies()
-            ep = assemble_episode(robot_state(info, sd, bodies), meta=meta, bodies=bodies,
-                                  time_s=np.arange(n) * scene_lib.CTRL_DT_S, grip_cmd=grip,
-                                  action_ee=r.target[1:].reshape(-1, 4, 4), action_grip=grip, points=r.points[1:],
-                                  point_ids=r.ids[1:].astype(np.int32),
-                                  points_step=np.arange(n_chunks, dtype=np.int64) * H, replay=replay, scene_xml=xml)
-            row = {"task": task_id, "world": world, "seed": cfg.seed, "kind": p.kind, "loop_index": meta["loop_index"],
-                   "fsm_path": fsm_path, "verdict": verdict, "ground_truth": truth, "skills": p.skills,
-                   "vqa_received": all(v["received"] for v in p.verdicts)}
-            return ep, row
-
-        held = rows.nbytes * (n_chunks + 1) // rows.sd.shape[0]
-        self.writer.add(build, nbytes=held)
+    def _apply(self, g: TaskGroup, s: GroupState, r: routing.RouteResult) -> None:
+        """Carry out one group's RouteResult: the book and counters, the planner's statistics, the
+        writes and discards, respawns, and the carry of the worlds that begin a subtask."""
+        s.apply(r)
+        self.counts.add(r.counters)
+        for phase, cells in r.confusion.items():
+            mine = self.confusion.setdefault(g.task.id, {}).setdefault(phase, dict.fromkeys(routing.CELLS, 0))
+            for k, n in cells.items():
+                mine[k] += n
+        for o in r.outcomes:
+            (s.fwd_ok if o.kind == "forward" else s.rev_ok).append(o.success)
+            (self.planner.record_forward if o.kind == "forward" else self.planner.record_reverse)(o.task_id, o.success)
+        for rec in r.stores:
+            self.storage.store(g, s, rec)
+        for d in r.discards:
+            self.writer.discard(d.reason)
+        if r.respawn is not None:
+            mask = np.zeros(g.w, bool)
+            mask[r.respawn.rows] = True
+            s.sim, s.c = g.respawn(s.sim, s.c, mask)
+        c = s.c
+        if len(r.consumed):
+            done = np.zeros(g.w, bool)
+            done[r.consumed] = True
+            c = c.replace(ended=c.ended & ~jnp.asarray(done))  # consumed verdicts
+        if r.begins:
+            c = start_subtasks(g, s, c, r.begins, self.library)
+        s.c = g.place(c)
+        new_forward = [b.world for b in r.begins if b.new_forward]
+        for wi in new_forward:   # where each world's forward plan started (anchors)
+            s.fwd_start_chunk[wi] = s.chunk
+        if new_forward and self.planner.needs_images:   # VQA compares the final image with this one
+            for wi, im in zip(new_forward, g.render(s.sim, np.array(new_forward)).rgb):
+                s.init_image[int(wi)] = im
 
     def _physics_only_s(self) -> float | None:
         """Seconds the ticks spent stepping the physics (part of physics_and_control; first tick
@@ -361,26 +335,26 @@ class Factory:
             "engine": self.engine, "vlm": self.cfg.vlm, "executor": self.executor_name,
             "executor_reason": self.executor_choice.reason, "seed": self.cfg.seed,
             "devices": [str(d) for d in (self.mesh.devices.flat if self.mesh is not None else jax.local_devices()[:1])],
-            "episodes_stored": self.counts["stored"], "dual_storage_D": self.counts["D"],
-            "single_storage_E": self.counts["E"], "discarded_forward": self.counts["discarded_forward"],
-            "gated": self.counts["gated"], "too_long": self.counts["too_long"], "respawns": self.counts["respawns"],
+            "episodes_stored": self.counts.stored, "dual_storage_D": self.counts.D,
+            "single_storage_E": self.counts.E, "discarded_forward": self.counts.discarded_forward,
+            "gated": self.counts.gated, "too_long": self.counts.too_long, "respawns": self.counts.respawns,
             "overlap": self.overlap,
             "episode_buffer": {"chunks": self.buffer_chunks, "control_steps": self.buffer_chunks * H,
                                "bytes_per_world": sum(s.buf.nbytes // len(s.pending) for s in state) // len(state)},
-            "respawn_causes": dict(self.counts["respawn_causes"]),
+            "respawn_causes": dict(self.counts.respawn_causes),
             "forward_success": round(fo[0] / fo[1], 4) if fo[1] else None, "forward_attempts": fo[1],
             "reverse_success": round(ro[0] / ro[1], 4) if ro[1] else None, "reverse_attempts": ro[1],
             "failures": {c: int(n) for c, n in zip(fsm_lib.CAUSES, failures)},
             "control_steps_per_world": self.control_steps, "physics_steps": steps * scene_lib.N_SUBSTEPS,
             "wall_s": round(wall, 2), "physics_steps_per_s": round(steps * scene_lib.N_SUBSTEPS / wall, 1),
-            "episodes_per_s": round(self.counts["stored"] / wall, 4),
+            "episodes_per_s": round(self.counts.stored / wall, 4),
             "transitions_per_s": round(steps / wall, 1),
             "time_by_phase_s": {k: round(v, 2) for k, v in self.timing.items()} | {"writing": round(self.writer.write_s, 2),
                                                                                "encoding": round(self.writer.encode_s, 2),
                                                                                "writer_wait": round(self.writer.wait_s, 2)},
             "physics_only_s": self._physics_only_s(),
             "planner": self.planner.summary() if hasattr(self.planner, "summary") else {},
-            "vqa_checks": self.counts["vqa_checks"], "plan_requests": self.counts["plan_requests"],
+            "vqa_checks": self.counts.vqa_checks, "plan_requests": self.counts.plan_requests,
             "verdict_confusion": self.confusion,
             "bytes_written": self.writer.bytes, "interrupted": interrupted,
             "stop_reason": self.stop_reason or ("stopped" if self.stop else ""),

@@ -13,10 +13,11 @@ verdict that was not received (VLM failure) never stores anything: the world dis
 episode and re-plans, counted as a VLM failure. A physics blow-up discards and re-plans too.
 
 `transition` is a pure function of arrays (jit-able): `jnp.where` over worlds, no Python
-branching on values. The host-side rules around it live here too, as numpy functions over
-worlds: which chains ended and how (`chain_ends`), the consecutive-failure streak
-(`fail_streak_after`), when a world's scene is respawned (`respawn_causes`), and the FSM path
-letters an episode records (`path_begin`, `path_end`).
+branching on values. The rules around it live here too, as array functions over worlds: which
+chains ended and how (`chain_ends`), the consecutive-failure streak (`fail_streak_after`), when
+a world's scene is respawned (`respawn_causes`); `route_step` runs all of them in one jitted call
+and compacts the worlds with an event into fixed-size index arrays (`Routed`), which is all the
+host's routing reads. The FSM path letters an episode records are `path_begin` / `path_end`.
 """
 
 from __future__ import annotations
@@ -25,7 +26,8 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
-import numpy as np
+
+from radar_mjx.policy.rows import first_matches
 
 A_PLAN, B_FORWARD, C_REVERSE = 0, 1, 2
 
@@ -155,7 +157,7 @@ def transition(fsm: FsmState, *, plan_ready, plan_rejected, n_forward, n_reverse
     return new, ev
 
 
-# --- host-side rules (numpy, [W] arrays) ---------------------------------------------------------
+# --- the rules around the transition (numpy or jnp [W] arrays; jitted together in `route_step`) -----
 
 def chain_ends(done, ok, phase_before, subtask_before, n_forward, n_reverse):
     """Worlds whose forward / reverse chain ended with this round's verdicts ([W] bool each):
@@ -169,10 +171,10 @@ def chain_ends(done, ok, phase_before, subtask_before, n_forward, n_reverse):
 def fail_streak_after(streak, forward_ended, ok, received):
     """Consecutive failed forwards [W] int: reset by a success, +1 by a received failure
     (a lost verdict counts as neither)."""
-    return np.where(forward_ended, np.where(ok, 0, streak + received.astype(streak.dtype)), streak)
+    return jnp.where(forward_ended, jnp.where(ok, 0, streak + received.astype(streak.dtype)), streak)
 
 
-def respawn_causes(blowup, rejects, fail_streak, phase) -> dict[str, np.ndarray]:
+def respawn_causes(blowup, rejects, fail_streak, phase) -> dict:
     """Why each world's scene is respawned now, by RESPAWN_CAUSES ([W] bool each; at most one set).
 
     blowup: physics failure this round; rejects / fail_streak [W] int: consecutive rejected plan
@@ -181,6 +183,104 @@ def respawn_causes(blowup, rejects, fail_streak, phase) -> dict[str, np.ndarray]
     plan = ~blowup & (rejects >= MAX_PLAN_REJECTS)
     forward = ~blowup & (rejects < MAX_PLAN_REJECTS) & (fail_streak >= MAX_FORWARD_FAILURES) & (phase == A_PLAN)
     return {"physics": blowup, "plan_rejected": plan, "forward_failed": forward}
+
+
+@dataclasses.dataclass(frozen=True)
+class Streaks:
+    """Per-world counters [W] int32 the respawn rules read: rejects (consecutive rejected plan
+    rounds), fail_streak (consecutive failed forwards)."""
+
+    rejects: jax.Array
+    fail_streak: jax.Array
+
+
+@dataclasses.dataclass(frozen=True)
+class RoundInputs:
+    """One round's news for every world, [W] arrays: plan_ready / plan_rejected (worlds in A that
+    got a plan round's outcome) with the accepted plans' chain lengths n_forward / n_reverse (read
+    only where plan_ready); subtask_done / verdict / verdict_received (worlds judged this round);
+    blowup (physics failure)."""
+
+    plan_ready: jax.Array
+    plan_rejected: jax.Array
+    n_forward: jax.Array
+    n_reverse: jax.Array
+    subtask_done: jax.Array
+    verdict: jax.Array
+    verdict_received: jax.Array
+    blowup: jax.Array
+
+
+# Event bits of a routed world (Routed.flags).
+F_JUDGED, F_STORE_FORWARD, F_STORE_REVERSE, F_DISCARD, F_PARK, F_TO_A = 1, 2, 4, 8, 16, 32
+F_FORWARD_END, F_REVERSE_END, F_SUCCESS, F_RESPAWN, F_BEGIN, F_PLAN_OK, F_PLAN_REJECTED, F_RECEIVED = (
+    64, 128, 256, 512, 1024, 2048, 4096, 8192)
+
+
+@dataclasses.dataclass(frozen=True)
+class Routed:
+    """The worlds of one round with an event, compacted to fixed-size [W] arrays: entries [0, n)
+    are the event worlds in ascending order, the rest don't-cares (so one compiled shape serves
+    the run). rows: world index; flags: F_* bits; phase_before, phase, subtask, loop: the FSM
+    before / after the transition; cause: index into RESPAWN_CAUSES (-1: no respawn).
+    respawns [len(RESPAWN_CAUSES)]: worlds respawned by cause."""
+
+    n: jax.Array
+    rows: jax.Array
+    flags: jax.Array
+    phase_before: jax.Array
+    phase: jax.Array
+    subtask: jax.Array
+    loop: jax.Array
+    cause: jax.Array
+    respawns: jax.Array
+
+
+for _cls in (Streaks, RoundInputs, Routed):
+    jax.tree_util.register_dataclass(_cls, data_fields=[f.name for f in dataclasses.fields(_cls)], meta_fields=[])
+
+
+def init_streaks(worlds: int) -> Streaks:
+    z = jnp.zeros(worlds, jnp.int32)
+    return Streaks(rejects=z, fail_streak=z)
+
+
+@jax.jit
+def route_step(fsm: FsmState, streaks: Streaks, inp: RoundInputs) -> tuple[FsmState, Streaks, Routed]:
+    """The FSM's part of routing one round, in one jitted call: the rejects streak, `transition`,
+    the chains that ended (`chain_ends`) and the failure streak, the respawn rules
+    (`respawn_causes`; a respawned world's streaks restart), and the compaction of every world with
+    an event (Routed), so the host reads only those worlds."""
+    ready, rejected = inp.plan_ready, inp.plan_rejected & ~inp.plan_ready
+    rejects = jnp.where(ready, 0, jnp.where(rejected, streaks.rejects + 1, streaks.rejects))
+    nf = jnp.where(ready, inp.n_forward, fsm.n_forward)
+    nr = jnp.where(ready, inp.n_reverse, fsm.n_reverse)
+    new, ev = transition(fsm, plan_ready=ready, plan_rejected=rejected, n_forward=nf, n_reverse=nr,
+                         subtask_done=inp.subtask_done, verdict=inp.verdict,
+                         verdict_received=inp.verdict_received, blowup=inp.blowup)
+    done, ok, got = inp.subtask_done, inp.verdict, inp.verdict_received
+    fwd_end, rev_end = chain_ends(done, ok, fsm.phase, fsm.subtask, nf, nr)
+    streak = fail_streak_after(streaks.fail_streak, fwd_end, ok, got)
+    causes = respawn_causes(ev.reset_scene, rejects, streak, new.phase)
+    cause = jnp.full(ready.shape, -1, jnp.int32)
+    for i, k in enumerate(RESPAWN_CAUSES):
+        cause = jnp.where(causes[k] & (cause < 0), i, cause)
+    respawn = cause >= 0
+    park = (fsm.phase == B_FORWARD) & (new.phase == C_REVERSE)
+    to_a = (new.phase == A_PLAN) & ((fsm.phase != A_PLAN) | rejected | inp.blowup)   # (back) to planning
+    bits = [(done, F_JUDGED), (ev.store_forward, F_STORE_FORWARD), (ev.store_reverse, F_STORE_REVERSE),
+            (ev.discard_forward, F_DISCARD), (park, F_PARK), (to_a, F_TO_A), (fwd_end, F_FORWARD_END),
+            (rev_end, F_REVERSE_END), (ok & got, F_SUCCESS), (respawn, F_RESPAWN),
+            (ev.new_subtask & ~respawn, F_BEGIN), (ready, F_PLAN_OK), (rejected, F_PLAN_REJECTED),
+            (done & got, F_RECEIVED)]
+    flags = sum(jnp.where(m, b, 0) for m, b in bits).astype(jnp.int32)
+    event = flags != 0
+    n, rows = jnp.sum(event.astype(jnp.int32)), first_matches(event, event.shape[0])
+    routed = Routed(n=n, rows=rows, flags=flags[rows], phase_before=fsm.phase[rows], phase=new.phase[rows],
+                    subtask=new.subtask[rows], loop=new.loop[rows], cause=cause[rows],
+                    respawns=jnp.stack([jnp.sum(causes[k].astype(jnp.int32)) for k in RESPAWN_CAUSES]))
+    streaks = Streaks(rejects=jnp.where(respawn, 0, rejects), fail_streak=jnp.where(respawn, 0, streak))
+    return new, streaks, routed
 
 
 def path_begin(kind: str, from_plan: bool) -> list[str]:

@@ -79,10 +79,10 @@ class ProgressLog:
         # A torn last line (killed mid-append) must not swallow the next row.
         self._newline = os.path.exists(self.path) and os.path.getsize(self.path) > 0 and not _ends_with_newline(self.path)
 
-    def tick(self, control_steps: int, counts: dict, state, final: bool = False) -> None:
+    def tick(self, control_steps: int, counts, state, final: bool = False) -> None:
         """Write a row if `every_s` passed since the last one (always when final).
 
-        counts: the factory's counters (stored, D, E, discarded_forward, gated); state: its GroupStates
+        counts: the factory's records.RunCounters (stored, D, E, discarded_forward, gated); state: its GroupStates
         (their fwd_ok / rev_ok lists of finished forward / reverse outcomes)."""
         now = time.perf_counter()
         if not final and now - self.last < self.every_s:
@@ -92,7 +92,7 @@ class ProgressLog:
         ro = [ok for s in state for ok in s.rev_ok]
         row = {"session": self.session, "wall_s": round(now - self.t_start, 3), "unix_s": round(time.time(), 3),
                "control_steps": int(control_steps),
-               **{k: int(counts.get(k, 0)) for k in ("stored", "D", "E", "discarded_forward", "gated")},
+               **{k: int(getattr(counts, k)) for k in ("stored", "D", "E", "discarded_forward", "gated")},
                "forward_attempts": len(fo), "forward_successes": int(sum(fo)),
                "reverse_attempts": len(ro), "reverse_successes": int(sum(ro)),
                "rss_mb": _round(rss_mb()), "children_rss_mb": _round(children_rss_mb()),

@@ -1,243 +1,338 @@
-"""Host routing of one task group after a planner round: verdicts and plans -> FSM -> storage, respawn, new subtasks.
+"""Routing one task group's share of a host round: a pure function from the round's events and the
+group's state to what must be done, as typed records. The factory applies them (factory.py).
 
-`route` runs once per group per tick, after the round's VQA verdicts and plans are in:
+    result = route(events, state)          # RoundEvents, GroupState (read, never written)
+    -> RouteResult: fsm + streaks (new arrays), Store / Discard / Replan / BeginSubtask records, a
+       Respawn, chain outcomes (planner statistics), RunCounters and label-quality deltas, and the
+       updates of the host book (recordings in progress, parked forwards, plans, forward starts)
 
-  1. verdicts: label-quality counts, each recording's per-subtask verdict and held predicate;
+The FSM's part runs in one jitted call on the host's CPU device (fsm.route_step: the transition,
+the chains that ended, the failure streaks, the respawn rules, and the compaction of the worlds
+with an event into fixed-size index arrays); the rest reads only those worlds, in order:
+
+  1. verdicts: each recording's per-subtask Verdict and held predicate, label-quality counts;
   2. plans: accepted plans set the chain lengths, rejected ones count towards a respawn;
-  3. `fsm.transition` (jitted, on the host CPU device where the FSM lives) -> events; chain outcomes feed the planner's statistics and the
-     failure streaks (fsm.chain_ends, fsm.fail_streak_after);
-  4. storage: D stores the parked forward and the reverse, E the forward only (fsm.path_end);
-     a discarded forward is dropped;
-  5. respawn (fsm.respawn_causes): fresh seeded scenes, the arm at home;
-  6. new subtasks: the executor of those worlds is configured (demo retrieval, mask, timeout,
-     homing before a forward that starts away from home, anchors for back-to-initial goals).
+  3. per event world: chain outcomes; D stores the parked forward and the reverse, E the forward
+     only (fsm.path_end), a discarded forward is dropped; B -> C parks the forward; back in A a
+     world re-plans; respawns (fsm.respawn_causes); a new subtask begins (its Span, the homing
+     decision before a forward that starts away from home, a new recording at a chain's start).
 
-Events, not sweeps: every step touches only the worlds an event names (a verdict, a plan, a
-storage or discard, a respawn, a subtask start), with numpy masks and index arrays; a group
-with no event this round returns at once. What routing reads comes from the tick it routes
-(`GroupState.seen`: its carry holds the read-outs); what it writes goes to the carry of the tick
-after, on the device, by scattering the rows of the worlds that begin a subtask
-(`carry.scatter_fields`); nothing of the carry travels to the host and back.
+A group with no event (no verdict, no plan, no blow-up) returns an empty result at once: the
+transition would move no world and no respawn rule can fire.
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+import dataclasses
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
 from radar_mjx import fsm as fsm_lib
-from radar_mjx import episode_buffer
-from radar_mjx.carry import NO_CHUNK, PD, GroupState, Pending, copy_rows, scatter_fields, where_worlds
-from radar_mjx.envs import predicates, scene as scene_lib, shapes
-from radar_mjx.planner.oracle import dest_kind
-from radar_mjx.task_group import H, HOME_LIFT_M, HOME_STEPS, HOME_TOL_RAD, SubtaskStart, TaskGroup, ee_pose
+from radar_mjx.carry import NO_CHUNK, Carry, GroupState
+from radar_mjx.envs import predicates, scene as scene_lib
+from radar_mjx.planner.rounds import PlanOutcome, ResolvedPlan, ResolvedStep
+from radar_mjx.planner.vqa import VqaOutcome
+from radar_mjx.records import Parked, Pending, RunCounters, Span, Verdict
+from radar_mjx.task_group import H, HOME_TOL_RAD, SubtaskIds, subtask_ids
 
-if TYPE_CHECKING:
-    from radar_mjx.factory import Factory
+CELLS = ("tp", "fp", "fn", "tn", "no_verdict")   # label quality: a verdict against the held predicate
 
 
-def route(fac: "Factory", g: TaskGroup, s: GroupState, verdicts, plans) -> None:
-    """Apply one round's verdicts [(world row, VqaOutcome)] and plans [(world row, PlanOutcome)] to group g."""
-    if not verdicts and not plans and not s.blow.any():
-        # No event: the transition would change nothing (it moves a world only on a plan, a
-        # verdict or a blow-up) and no respawn rule can fire (their counters move only on those).
-        return
-    w = g.w
-    done = np.zeros(w, bool)
-    ok = np.zeros(w, bool)
-    got = np.zeros(w, bool)
-    if verdicts:
-        c = s.seen   # the tick the verdicts are about (the one before the tick in flight, with overlap)
-        truth = np.asarray(c.hold) >= predicates.HOLD_STEPS
-        nsub_now = np.asarray(c.nsub)
-        phase_v = np.asarray(s.fsm.phase)
-    for wi, v in verdicts:
-        done[wi], ok[wi], got[wi] = True, v.verdict, v.received
-        # Label quality: every subtask verdict against the held predicate, per task and phase.
-        cm = fac.confusion.setdefault(g.task.id, {}).setdefault(
-            "forward" if phase_v[wi] == fsm_lib.B_FORWARD else "reverse",
-            {"tp": 0, "fp": 0, "fn": 0, "tn": 0, "no_verdict": 0})
-        if not v.received:
-            cm["no_verdict"] += 1
-        else:
-            cm[("t" if bool(v.verdict) == bool(truth[wi]) else "f") + ("p" if v.verdict else "n")] += 1
-        p = s.pending[wi]
+@dataclasses.dataclass(frozen=True)
+class RoundEvents:
+    """One group's share of a host round. verdict_rows [n] / verdicts: the judged worlds (rows of
+    the group) and their VQA outcomes; plan_rows [m] / plans: the worlds in A and their plan
+    outcomes; blow [W] bool: physics failures seen this round; seen: the carry of the tick the
+    round is about (hold counters, step counts, commands and read-outs are read at event rows)."""
+
+    verdict_rows: np.ndarray
+    verdicts: tuple[VqaOutcome, ...]
+    plan_rows: np.ndarray
+    plans: tuple[PlanOutcome, ...]
+    blow: np.ndarray
+    seen: Carry
+
+    @property
+    def empty(self) -> bool:
+        return not len(self.verdict_rows) and not len(self.plan_rows) and not self.blow.any()
+
+
+@dataclasses.dataclass(frozen=True)
+class Store:
+    """Write world's finished recording, chunks [pending.start_chunk, end_chunk) of its buffer."""
+
+    world: int
+    pending: Pending
+    end_chunk: int
+
+
+@dataclasses.dataclass(frozen=True)
+class Discard:
+    """A recording of world that is dropped (reason: 'forward', a failed or unjudged forward)."""
+
+    world: int
+    reason: str
+
+
+@dataclasses.dataclass(frozen=True)
+class Replan:
+    """World is (back) in A and asks for a plan next round. cause: plan_rejected, forward_failed,
+    reverse_failed, vlm_no_verdict or physics_blowup."""
+
+    world: int
+    cause: str
+
+
+@dataclasses.dataclass(frozen=True)
+class Respawn:
+    """Fresh seeded scenes for worlds rows [n] (ascending), the arm at home; causes: count by
+    fsm.RESPAWN_CAUSES."""
+
+    rows: np.ndarray
+    causes: dict
+
+
+@dataclasses.dataclass(frozen=True)
+class BeginSubtask:
+    """World begins `step` at the next tick. kind: forward | reverse; ids: its object, destination,
+    goal index and cloud mask (task_group.subtask_ids); homing: a homing motion comes first (a
+    forward plan that starts away from home); new_forward: the step is a forward plan's first."""
+
+    world: int
+    step: ResolvedStep
+    kind: str
+    ids: SubtaskIds
+    homing: bool
+    new_forward: bool
+
+
+@dataclasses.dataclass(frozen=True)
+class ChainOutcome:
+    """A forward or reverse chain ended (the planner's success statistics). task_id: the plan's."""
+
+    world: int
+    task_id: str
+    kind: str
+    success: bool
+
+
+@dataclasses.dataclass(frozen=True)
+class RouteResult:
+    """What one round means for one group (see the module docstring). fsm, streaks: the new
+    arrays. consumed [n]: rows whose verdict was read (their `ended` flag clears). confusion:
+    {forward|reverse: {cell: count}} of this round's verdicts. pending / parked / plans /
+    forward_start: world -> new value (None: cleared) for the worlds they name."""
+
+    fsm: fsm_lib.FsmState
+    streaks: fsm_lib.Streaks
+    consumed: np.ndarray
+    stores: tuple[Store, ...] = ()
+    discards: tuple[Discard, ...] = ()
+    replans: tuple[Replan, ...] = ()
+    respawn: Respawn | None = None
+    begins: tuple[BeginSubtask, ...] = ()
+    outcomes: tuple[ChainOutcome, ...] = ()
+    counters: RunCounters = dataclasses.field(default_factory=RunCounters)
+    confusion: dict = dataclasses.field(default_factory=dict)
+    pending: dict = dataclasses.field(default_factory=dict)
+    parked: dict = dataclasses.field(default_factory=dict)
+    plans: dict = dataclasses.field(default_factory=dict)
+    forward_start: dict = dataclasses.field(default_factory=dict)
+
+
+def route(events: RoundEvents, state: GroupState) -> RouteResult:
+    """Route one round of one group (pure: `state` is read, never written; see the module docstring)."""
+    if events.empty:
+        return RouteResult(fsm=state.fsm, streaks=state.streaks, consumed=np.zeros(0, np.int64))
+    w = len(events.blow)
+    book = _Book(state)
+    confusion = _judge(events, book)
+    inputs = _inputs(events, state, book, w)
+    fsm, streaks, routed = fsm_lib.route_step(state.fsm, state.streaks, inputs)
+    r = _read(routed)
+    seen = events.seen
+    q_now, obj_now, obj_init = (np.asarray(a) for a in (seen.q_cmd, seen.ro.obj_pos, seen.init_ro.obj_pos))
+    chunk_now = state.routed_chunk   # a recording that ends now ends before this chunk (not the tick in flight)
+    out = _Records()
+    for j, wi in enumerate(r["rows"].tolist()):
+        fl = int(r["flags"][j])
+        ph, ph0 = int(r["phase"][j]), int(r["phase_before"][j])
+        if fl & (fsm_lib.F_FORWARD_END | fsm_lib.F_REVERSE_END):
+            plan = book.plan(wi)
+            out.outcomes.append(ChainOutcome(wi, plan.task_id if plan is not None else state.static.task_id,
+                                             "forward" if fl & fsm_lib.F_FORWARD_END else "reverse",
+                                             bool(fl & fsm_lib.F_SUCCESS)))
+        _storage(wi, fl, book, out, chunk_now)
+        if ph == fsm_lib.A_PLAN:
+            book.forward_start[wi] = NO_CHUNK   # back in A: no plan start
+        if fl & fsm_lib.F_PARK:
+            book.parked[wi] = Parked(book.get(wi), chunk_now)
+            book.pending[wi] = None
+        if fl & fsm_lib.F_TO_A:
+            out.replans.append(Replan(wi, _replan_cause(fl, ph0, events.blow[wi])))
+        if fl & fsm_lib.F_BEGIN:
+            ref = obj_now if ph == fsm_lib.B_FORWARD else obj_init   # 'back to initial' goals: the plan start
+            out.begins.append(_begin(wi, ph, ph0, int(r["subtask"][j]), int(r["loop"][j]), book, state,
+                                     q_now[wi], ref[wi]))
+    respawn = None
+    resp = r["rows"][(r["flags"] & fsm_lib.F_RESPAWN) != 0]
+    if len(resp):
+        respawn = Respawn(rows=resp, causes={k: int(n) for k, n in zip(fsm_lib.RESPAWN_CAUSES, r["respawns"])})
+        out.counters.respawns += len(resp)
+        for k, n in respawn.causes.items():
+            out.counters.respawn_causes[k] += n
+    return RouteResult(fsm=fsm, streaks=streaks, consumed=np.asarray(events.verdict_rows, np.int64),
+                       stores=tuple(out.stores), discards=tuple(out.discards), replans=tuple(out.replans),
+                       respawn=respawn, begins=tuple(out.begins), outcomes=tuple(out.outcomes),
+                       counters=out.counters, confusion=confusion, pending=book.pending, parked=book.parked,
+                       plans=book.plans, forward_start=book.forward_start)
+
+
+class _Book:
+    """Copy-on-write view of a group's host book for one round: updates are kept apart, reads see them."""
+
+    def __init__(self, state: GroupState):
+        self.state = state
+        self.pending: dict[int, Pending | None] = {}
+        self.parked: dict[int, Parked | None] = {}
+        self.plans: dict[int, ResolvedPlan] = {}
+        self.forward_start: dict[int, int] = {}
+
+    def get(self, wi: int) -> Pending | None:
+        return self.pending[wi] if wi in self.pending else self.state.pending[wi]
+
+    def get_parked(self, wi: int) -> Parked | None:
+        return self.parked[wi] if wi in self.parked else self.state.fwd_done.get(wi)
+
+    def plan(self, wi: int) -> ResolvedPlan | None:
+        return self.plans[wi] if wi in self.plans else self.state.plans[wi]
+
+
+@dataclasses.dataclass
+class _Records:
+    stores: list = dataclasses.field(default_factory=list)
+    discards: list = dataclasses.field(default_factory=list)
+    replans: list = dataclasses.field(default_factory=list)
+    begins: list = dataclasses.field(default_factory=list)
+    outcomes: list = dataclasses.field(default_factory=list)
+    counters: RunCounters = dataclasses.field(default_factory=RunCounters)
+
+
+def _judge(events: RoundEvents, book: _Book) -> dict:
+    """Verdicts: each judged recording gets its Verdict and held predicate (its open span closes);
+    returns the label-quality counts {forward|reverse: {cell: n}}, phases in order of first verdict."""
+    rows = np.asarray(events.verdict_rows, np.int64)
+    if not len(rows):
+        return {}
+    seen = events.seen
+    truth = np.asarray(seen.hold)[rows] >= predicates.HOLD_STEPS
+    nsub = np.asarray(seen.nsub)[rows]
+    phase = np.asarray(book.state.fsm.phase)[rows]
+    verdict = np.array([bool(v.verdict) for v in events.verdicts], bool)
+    got = np.array([bool(v.received) for v in events.verdicts], bool)
+    wrong = (verdict != truth).astype(int)
+    cell = np.where(~got, 4, np.where(verdict, wrong, 3 - wrong))   # index into CELLS: tp fp | fn tn
+    confusion: dict = {}
+    for name in dict.fromkeys("forward" if p == fsm_lib.B_FORWARD else "reverse" for p in phase.tolist()):
+        mine = (phase == fsm_lib.B_FORWARD) == (name == "forward")
+        confusion[name] = {c: int(np.sum(mine & (cell == i))) for i, c in enumerate(CELLS)}
+    for j, (wi, v) in enumerate(zip(rows.tolist(), events.verdicts)):
+        p = book.get(wi)
         if p is not None:
-            p.verdicts.append({"question": v.question, "answer": v.answer, "verdict": bool(v.verdict),
-                               "received": bool(v.received)})
-            p.truths.append(bool(truth[wi]))
-            if p.spans and "num_steps" not in p.spans[-1]:
-                p.spans[-1]["num_steps"] = int(nsub_now[wi])   # control steps the hold counter ran
-    ready = np.zeros(w, bool)
-    rejected = np.zeros(w, bool)
-    nf = np.asarray(s.fsm.n_forward).copy()
-    nr = np.asarray(s.fsm.n_reverse).copy()
-    for wi, o in plans:
+            book.pending[wi] = p.judged(Verdict(v.question, v.answer, bool(v.verdict), bool(v.received)),
+                                        bool(truth[j]), int(nsub[j]))
+    return confusion
+
+
+def _inputs(events: RoundEvents, state: GroupState, book: _Book, w: int) -> fsm_lib.RoundInputs:
+    """The round's news as [W] arrays for fsm.route_step (accepted plans go into the book)."""
+    z = lambda dt=bool: np.zeros(w, dt)  # noqa: E731
+    done, ok, got, ready, rejected, nf, nr = z(), z(), z(), z(), z(), z(np.int32), z(np.int32)
+    rows = np.asarray(events.verdict_rows, np.int64)
+    done[rows] = True
+    ok[rows] = [bool(v.verdict) for v in events.verdicts]
+    got[rows] = [bool(v.received) for v in events.verdicts]
+    for wi, o in zip(np.asarray(events.plan_rows).tolist(), events.plans):
         if o.ok and o.plan is not None:
             ready[wi] = True
-            s.plans[wi] = o.plan
+            book.plans[wi] = o.plan
             nf[wi], nr[wi] = len(o.plan.forward), len(o.plan.reverse)
-            s.rejects[wi] = 0
         else:
             rejected[wi] = True
-            s.rejects[wi] += 1
-    phase_before = np.asarray(s.fsm.phase).copy()
-    sub_before = np.asarray(s.fsm.subtask).copy()
-    s.fsm, ev = fsm_lib.transition(   # on the FSM's device (the host CPU): numpy in, no accelerator round trip
-        s.fsm, plan_ready=ready, plan_rejected=rejected, n_forward=nf, n_reverse=nr, subtask_done=done,
-        verdict=ok, verdict_received=got, blowup=s.blow)
-    ev = jax.tree.map(np.asarray, ev)
-    phase = np.asarray(s.fsm.phase)
-    _outcomes(fac, g, s, done, ok, got, phase_before, sub_before, nf, nr)
-    _storage(fac, g, s, ev, phase, phase_before)
-    respawn = _respawn(fac, g, s, ev, phase)
-    starts = np.nonzero(ev.new_subtask & ~respawn)[0]
-    new_forward = _begin_subtasks(fac, g, s, starts, done, phase, phase_before)
-    # Remember where each world's forward plan started (for anchors).
-    for wi in new_forward:
-        s.set_forward_start(wi, s.chunk)
-    if new_forward and fac.planner.needs_images:   # VQA compares the final image with this one
-        for wi, im in zip(new_forward, g.render(s.sim, np.array(new_forward)).rgb):
-            s.init_image[int(wi)] = im
+    return fsm_lib.RoundInputs(plan_ready=ready, plan_rejected=rejected, n_forward=nf, n_reverse=nr,
+                               subtask_done=done, verdict=ok, verdict_received=got, blowup=np.asarray(events.blow))
 
 
-def _outcomes(fac, g, s, done, ok, got, phase_before, sub_before, nf, nr) -> None:
-    """Finished forward / reverse chains: the planner's success statistics and the failure streaks."""
-    fwd_end, rev_end = fsm_lib.chain_ends(done, ok, phase_before, sub_before, nf, nr)
-    success = ok & got
-    for wi in np.nonzero(fwd_end | rev_end)[0]:
-        tid = s.plans[wi].task_id if s.plans[wi] is not None else g.task.id   # composed tasks have their own id
-        if fwd_end[wi]:
-            s.fwd_ok.append(bool(success[wi]))
-            fac.planner.record_forward(tid, bool(success[wi]))
-        else:
-            s.rev_ok.append(bool(success[wi]))
-            fac.planner.record_reverse(tid, bool(success[wi]))
-    s.fail_streak = fsm_lib.fail_streak_after(s.fail_streak, fwd_end, ok, got)
+def _read(routed: fsm_lib.Routed) -> dict:
+    """The first n entries of every Routed field, as numpy (the event worlds only)."""
+    n = int(routed.n)
+    out = {f.name: np.asarray(getattr(routed, f.name))[:n] for f in dataclasses.fields(routed)
+           if f.name not in ("n", "respawns")}
+    out["respawns"] = np.asarray(routed.respawns)
+    return out
 
 
-def _storage(fac, g, s, ev, phase, phase_before) -> None:
-    """D / E storage and discards of this round's events; a finished forward is parked until its
-    reverse decides D or E."""
-    chunk_now = s.routed_chunk   # a recording that ends now ends before this chunk (not in the tick in flight)
-    for wi in np.nonzero(ev.store_forward | ev.store_reverse | ev.discard_forward)[0]:
-        p = s.pending[wi]
-        if ev.store_forward[wi] and s.fwd_done.get(wi) is not None:
-            fp, end = s.unpark_forward(wi)
-            fp.fsm_path += fsm_lib.path_end("forward", dual=bool(ev.store_reverse[wi]))
-            fac.store(g, s, wi, (fp, end))
-        if ev.store_reverse[wi] and p is not None and p.kind == "reverse":
-            p.fsm_path += fsm_lib.path_end("reverse", dual=True)
-            fac.store(g, s, wi, (p, chunk_now))
-            s.set_pending(wi, None)
-        if ev.single[wi]:
-            fac.counts["E"] += 1
-            s.set_pending(wi, None)
-        if ev.dual[wi]:
-            fac.counts["D"] += 1
-        if ev.discard_forward[wi]:
-            fac.counts["discarded_forward"] += 1
-            fac.writer.discard("forward")
-            s.set_pending(wi, None)
-            s.unpark_forward(wi)
-    s.set_forward_start(phase == fsm_lib.A_PLAN, None)   # back in A: no plan start
-    for wi in np.nonzero((phase_before == fsm_lib.B_FORWARD) & (phase == fsm_lib.C_REVERSE))[0]:
-        s.park_forward(wi, (s.pending[wi], chunk_now))
-        s.set_pending(wi, None)
+def _storage(wi: int, fl: int, book: _Book, out: _Records, chunk_now: int) -> None:
+    """D / E storage and discards of world wi's events (a finished forward is parked until its
+    reverse decides D or E)."""
+    dual = bool(fl & fsm_lib.F_STORE_REVERSE)
+    if fl & fsm_lib.F_STORE_FORWARD:
+        parked = book.get_parked(wi)
+        if parked is not None:
+            book.parked[wi] = None
+            out.stores.append(Store(wi, parked.pending.ended(fsm_lib.path_end("forward", dual=dual)),
+                                    parked.end_chunk))
+    p = book.get(wi)
+    if dual and p is not None and p.kind == "reverse":
+        out.stores.append(Store(wi, p.ended(fsm_lib.path_end("reverse", dual=True)), chunk_now))
+        book.pending[wi] = None
+    if fl & fsm_lib.F_STORE_FORWARD and not dual:
+        out.counters.E += 1
+        book.pending[wi] = None
+    if fl & fsm_lib.F_STORE_FORWARD and dual:
+        out.counters.D += 1
+    if fl & fsm_lib.F_DISCARD:
+        out.counters.discarded_forward += 1
+        out.discards.append(Discard(wi, "forward"))
+        book.pending[wi] = None
+        book.parked[wi] = None
 
 
-def _respawn(fac, g, s, ev, phase) -> np.ndarray:
-    """Respawn the worlds fsm.respawn_causes names; returns the mask [W]."""
-    causes = fsm_lib.respawn_causes(ev.reset_scene, s.rejects, s.fail_streak, phase)
-    respawn = causes["physics"] | causes["plan_rejected"] | causes["forward_failed"]
-    if respawn.any():
-        rows = np.nonzero(respawn)[0]
-        fac.counts["respawns"] += int(len(rows))
-        for k, v in causes.items():
-            fac.counts["respawn_causes"][k] += int(v.sum())
-        s.sim, s.c = g.respawn(s.sim, s.c, respawn)
-        s.rejects[rows] = 0
-        s.fail_streak[rows] = 0
-    return respawn
+def _replan_cause(fl: int, phase_before: int, blow: bool) -> str:
+    """Why a world is (back) in A: fsm.CAUSES' name for it."""
+    if blow:
+        return "physics_blowup"
+    if not fl & fsm_lib.F_JUDGED:
+        return "plan_rejected"
+    if not fl & fsm_lib.F_RECEIVED:
+        return "vlm_no_verdict"
+    return "forward_failed" if phase_before == fsm_lib.B_FORWARD else "reverse_failed"
 
 
-def _begin_subtasks(fac, g, s, starts, done, phase, phase_before) -> list:
-    """Configure the executor of the worlds `starts` for their next subtask (their carry rows are
-    scattered on the device); returns the worlds that begin a forward plan (sub 0 of B)."""
-    c = s.c
-    if done.any():
-        c = c.replace(ended=c.ended & ~jnp.asarray(done))  # consumed verdicts
-    if not len(starts):
-        s.c = g.place(c)
-        return []
-    sub = np.asarray(s.fsm.subtask)
-    loop = np.asarray(s.fsm.loop)
-    # Read-outs of the tick routing is about (s.seen: the worlds that start now were idle since);
-    # nothing here waits for a tick in flight.
-    seen = s.seen
-    ro = seen.ro
-    q_now = np.asarray(seen.q_cmd)[starts]
-    ro_obj, init_obj = np.asarray(ro.obj_pos), np.asarray(seen.init_ro.obj_pos)
-    todo, steps_of, homing_rows, new_forward = [], [], [], []
-    for j, wi in enumerate(starts):
-        plan = s.plans[wi]
-        step = (plan.forward if phase[wi] == fsm_lib.B_FORWARD else plan.reverse)[int(sub[wi])]
-        st = step.subtask
-        ranked = tuple(step.demo_ids) or tuple(d.id for d in fac.library.nearest(
-            st.skill, dest_kind(g.task.objects, st), shapes.object_descriptor(g.task.object(st.obj)), k=8))
-        extra = 0
-        kind = "forward" if phase[wi] == fsm_lib.B_FORWARD else "reverse"
-        if int(sub[wi]) == 0:
-            if kind == "forward":
-                new_forward.append(wi)
-                # A forward plan that starts where the last one (or its reverse) left the arm
-                # first goes home: from a pose next to a just-released object the executor's
-                # first target can sweep the hand through it (loop forwards, CPU: 0.85 -> 1.00 on
-                # container_block, 0.84 -> 0.95 on container_laptop with homing).
-                if np.max(np.abs(q_now[j] - np.asarray(scene_lib.Q_HOME))) > HOME_TOL_RAD:
-                    homing_rows.append(j)
-                    extra = HOME_STEPS
-            ref = ro_obj if kind == "forward" else init_obj   # 'back to initial' goals refer to the plan start
-            s.set_pending(wi, Pending(kind=kind, start_chunk=s.chunk,
-                                      fsm_path=fsm_lib.path_begin(kind, from_plan=phase_before[wi] == fsm_lib.A_PLAN),
-                                      loop=int(loop[wi]), plan_ref=ref[wi].tolist(), task_id=plan.task_id))
-        todo.append(SubtaskStart(subtask=st, demo_ids=ranked, mask=tuple(step.mask), extra_steps=extra))
-        steps_of.append(step)
-    c, begun = g.begin_subtasks(c, starts, todo, fac.library)
-    for j, wi in enumerate(starts):
-        p = s.pending[wi]
-        gs = g.plan_steps[int(begun.goal[j])]
-        p.spans.append({"goal_index": int(begun.goal[j]), "skill": gs.skill, "obj": gs.obj, "dest": gs.dest,
-                        "start_step": (s.chunk - p.start_chunk) * H})
-        p.texts.append(steps_of[j].text)
-        p.skills.append(todo[j].subtask.skill)
-        p.relevant |= set(int(x) for x in begun.masks[j])
-    if homing_rows:
-        hs = starts[np.asarray(homing_rows)]
-        lift = ee_pose(ro).at[:, 2, 3].add(HOME_LIFT_M)   # every world's, on the device (fixed shapes); hs's are used
-        c = copy_rows(scatter_fields(c, hs, homing=np.full(len(hs), HOME_STEPS)), hs, home_lift=lift)
-    if new_forward:
-        # Plan start: goals 'back to initial' refer to this state; anchors are the object clouds now.
-        nfw = np.zeros(g.w, bool)
-        nfw[new_forward] = True
-        c = c.replace(init_ro=where_worlds(jnp.asarray(nfw), ro, c.init_ro))
-    # Anchors for back-to-initial steps: the object's cloud at plan start, from the episode buffer
-    # (selected and scattered on the device).
-    back = [j for j in np.nonzero(begun.dest_id == 0)[0] if _forward_start_held(s, starts[j])]
-    if back:
-        rows_ = starts[np.asarray(back)]
-        chunks, obj = np.zeros(g.w, np.int64), np.zeros(g.w, np.int64)
-        chunks[rows_], obj[rows_] = s.fwd_start_chunk[rows_], begun.obj_id[np.asarray(back)]
-        pts, ok = episode_buffer.object_points(s.buf, chunks, obj, PD)
-        c = copy_rows(c, rows_, anchor_pts=pts, anchor_ok=ok)
-    s.c = g.place(c)
-    return new_forward
+def _begin(wi: int, phase: int, phase_before: int, sub: int, loop: int, book: _Book, state: GroupState,
+           q_now: np.ndarray, ref: np.ndarray) -> BeginSubtask:
+    """World wi begins subtask `sub` of its plan's chain: a new recording at a chain's start, the
+    subtask's span and mask in it, the homing decision."""
+    plan = book.plan(wi)
+    kind = "forward" if phase == fsm_lib.B_FORWARD else "reverse"
+    step = (plan.forward if kind == "forward" else plan.reverse)[sub]
+    homing = new_forward = False
+    p = book.get(wi)
+    if sub == 0:
+        if kind == "forward":
+            new_forward = True
+            # A forward plan that starts where the last one (or its reverse) left the arm first goes
+            # home: from a pose next to a just-released object the executor's first target can sweep
+            # the hand through it (loop forwards, CPU: 0.85 -> 1.00 on container_block, 0.84 -> 0.95
+            # on container_laptop with homing).
+            homing = bool(np.max(np.abs(q_now - np.asarray(scene_lib.Q_HOME))) > HOME_TOL_RAD)
+        p = Pending(kind=kind, start_chunk=state.chunk,
+                    fsm_path=tuple(fsm_lib.path_begin(kind, from_plan=phase_before == fsm_lib.A_PLAN)),
+                    loop=loop, plan_ref=ref.tolist(), task_id=plan.task_id)
+    st = state.static
+    ids = subtask_ids(st.object_names, st.plan_steps, step.subtask, tuple(step.mask), st.mask_objects)
+    gs = st.plan_steps[ids.goal]
+    span = Span(goal_index=ids.goal, skill=gs.skill, obj=gs.obj, dest=gs.dest, start_step=(state.chunk - p.start_chunk) * H)
+    book.pending[wi] = p.begun(span, step.text, step.subtask.skill, ids.mask)
+    return BeginSubtask(world=wi, step=step, kind=kind, ids=ids, homing=homing, new_forward=new_forward)
 
-
-def _forward_start_held(s: GroupState, wi: int) -> bool:
-    """Whether world wi's forward plan has a start chunk the episode buffer still holds."""
-    c0 = int(s.fwd_start_chunk[wi])
-    return c0 != NO_CHUNK and 1 <= s.chunk - c0 <= s.capacity   # written, and not yet overwritten

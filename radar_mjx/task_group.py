@@ -71,6 +71,32 @@ class SubtaskStart:
 
 
 @dataclasses.dataclass(frozen=True)
+class SubtaskIds:
+    """Where a subtask points in its group: obj_id, dest_id (1-based object ids; dest 0 = back to
+    initial), goal (index into the group's plan steps; 0 for a step not among them), mask (the
+    1-based ids the cloud is masked to)."""
+
+    obj_id: int
+    dest_id: int
+    goal: int
+    mask: tuple[int, ...]
+
+
+def subtask_ids(names: Sequence[str], plan_steps: Sequence[Subtask], sub: Subtask, mask: Sequence[int] = (),
+                mask_objects: bool = True) -> SubtaskIds:
+    """SubtaskIds of `sub` among the objects `names` (in task order) and goals `plan_steps`. mask:
+    the plan's relevant ids (empty: the object and destination); mask_objects=False (the masking
+    ablation): every object."""
+    obj_id = list(names).index(sub.obj) + 1
+    dest_id = 0 if sub.dest in (INITIAL, "") else list(names).index(sub.dest) + 1
+    goal = list(plan_steps).index(sub) if sub in plan_steps else 0
+    ids = tuple(mask) or (obj_id,) + ((dest_id,) if dest_id else ())
+    if not mask_objects:
+        ids = tuple(range(1, len(names) + 1))
+    return SubtaskIds(obj_id=obj_id, dest_id=dest_id, goal=goal, mask=tuple(int(x) for x in ids))
+
+
+@dataclasses.dataclass(frozen=True)
 class Begun:
     """What `TaskGroup.begin_subtasks` set, per started world ([n] int64 numpy): obj_id, dest_id
     (1-based; dest 0 = back to initial), goal (index into plan_steps); masks: the cloud mask's ids
@@ -305,16 +331,12 @@ class TaskGroup:
         ex_rows, masks = {}, []
         for j, (wi, st) in enumerate(zip(rows, starts)):
             sub = st.subtask
-            obj_id[j] = names.index(sub.obj) + 1
-            dest_id[j] = 0 if sub.dest in (INITIAL, "") else names.index(sub.dest) + 1
-            goal[j] = list(self.plan_steps).index(sub) if sub in self.plan_steps else 0
+            ids = subtask_ids(names, self.plan_steps, sub, st.mask, self.mask_objects)
+            obj_id[j], dest_id[j], goal[j] = ids.obj_id, ids.dest_id, ids.goal
             ex_rows[int(wi)] = self.executor.context(library, tuple(st.demo_ids), self.task, sub,
                                                      mask=self.mask_objects)
-            mask = list(st.mask) or [int(obj_id[j])] + ([int(dest_id[j])] if dest_id[j] else [])
-            if not self.mask_objects:
-                mask = list(range(1, self.k + 1))
-            rel[j, :len(mask)] = mask
-            masks.append(mask)
+            rel[j, :len(ids.mask)] = ids.mask
+            masks.append(list(ids.mask))
             steps = st.max_steps if st.max_steps is not None else int(
                 (library.duration_s(st.demo_ids[0]) + SUBTASK_SLACK_S) / scene_lib.CTRL_DT_S)
             max_steps[j] = steps + st.extra_steps

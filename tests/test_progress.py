@@ -5,6 +5,7 @@ import os
 import time
 
 from radar_mjx.progress import PROGRESS, ProgressLog, read_progress, rss_mb
+from radar_mjx.records import RunCounters
 
 
 @dataclasses.dataclass
@@ -13,7 +14,7 @@ class _Group:   # the two GroupState fields a row reads
     rev_ok: list
 
 
-COUNTS = {"stored": 3, "D": 1, "E": 1, "discarded_forward": 2, "gated": 0}
+COUNTS = RunCounters(stored=3, D=1, E=1, discarded_forward=2, gated=0)
 STATE = [_Group([True, False, True], [True]), _Group([True], [False])]
 
 

@@ -65,13 +65,13 @@ def test_scene_failing_forward_twice_is_respawned_with_arm_home(tmp_path):
     seen = []
     real = fac._route
 
-    def route(g, s, verdicts, plans):
+    def route(g, s, events):
         before = g.resets.copy()
-        n_before = fac.counts["respawn_causes"]["forward_failed"]
-        real(g, s, verdicts, plans)
+        n_before = fac.counts.respawn_causes["forward_failed"]
+        real(g, s, events)
         for wi in np.nonzero(g.resets > before)[0]:
-            seen.append((int(s.fail_streak[wi]), np.asarray(s.c.q_cmd)[wi].copy()))
-        if fac.counts["respawn_causes"]["forward_failed"] > n_before:
+            seen.append((int(np.asarray(s.streaks.fail_streak)[wi]), np.asarray(s.c.q_cmd)[wi].copy()))
+        if fac.counts.respawn_causes["forward_failed"] > n_before:
             fac.stop = True     # seen what this test is about: end the run
 
     fac._route = route

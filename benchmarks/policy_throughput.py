@@ -38,9 +38,10 @@ def _inputs(cfg: IPConfig, W: int, seed: int = 0):
     N, L, P = cfg.n_demos, cfg.n_waypoints, cfg.n_points
     poses = np.tile(np.eye(4, dtype=np.float32), (N, L, 1, 1))
     poses[..., :3, 3] = rng.uniform([0.3, -0.2, 0.05], [0.7, 0.2, 0.35], (N, L, 3))
-    row = {"points": rng.uniform([0.4, -0.1, 0.0], [0.6, 0.1, 0.1], (N, L, P, 3)).astype(np.float32),
-           "valid": np.ones((N, L, P), bool), "poses": poses,
-           "grips": np.where(rng.uniform(size=(N, L)) < 0.5, 1.0, -1.0).astype(np.float32), "mask": np.ones(N, bool)}
+    row = executor.GnnContextRow(points=rng.uniform([0.4, -0.1, 0.0], [0.6, 0.1, 0.1], (N, L, P, 3)).astype(np.float32),
+                                 valid=np.ones((N, L, P), bool), poses=poses,
+                                 grips=np.where(rng.uniform(size=(N, L)) < 0.5, 1.0, -1.0).astype(np.float32),
+                                 mask=np.ones(N, bool))
     ee = np.tile(np.eye(4, dtype=np.float32), (W, 1, 1))
     ee[:, :3, 3] = rng.uniform([0.3, -0.2, 0.1], [0.7, 0.2, 0.35], (W, 3))
     obs = ExecObs(points=jnp.asarray(rng.uniform([0.4, -0.1, 0.0], [0.6, 0.1, 0.1], (W, P, 3)), jnp.float32),

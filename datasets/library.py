@@ -166,10 +166,12 @@ class Library:
         return read_episode(self.path(demo_id))
 
     def duration_s(self, demo_id: str) -> np.float32:
-        """How long a demo takes to imitate (s): the time of its last executor waypoint
-        (`demo_waypoints`, 16 waypoints), float32 as the executors' clocks; cached."""
+        """How long a demo takes to imitate (s): the time of its last executor waypoint, float32 as
+        the executors' clocks; cached. Whatever the executor's waypoint count, its last waypoint is
+        the demo's last step (extract_waypoints always keeps it), so this is the demo's span."""
         if demo_id not in self._durations:
-            self._durations[demo_id] = np.float32(demo_waypoints(self.episode(demo_id), L=16)["t"][-1])
+            t = self.episode(demo_id).time_s
+            self._durations[demo_id] = np.float32(t[-1] - t[0])
         return self._durations[demo_id]
 
     def retrieve(self, skill: str, obj_kind: str, dest_kind: str, k: int = 1) -> list[DemoInfo]:
@@ -259,14 +261,27 @@ def _object_cloud(ep: Episode, step_i: int, obj_id: int, n: int, rng: np.random.
     return out, ok
 
 
-def demo_waypoints(ep: Episode, L: int = 16, points_per_object: int = 128, seed: int = 0) -> dict[str, np.ndarray]:
-    """Waypoint arrays of a library demo for the executors.
+@dataclasses.dataclass(frozen=True)
+class Waypoints:
+    """Waypoint arrays of a library demo for the executors (world frame, m; L waypoints, Pd points per
+    object). T [L, 4, 4] EE poses; grip [L] the command (1 open); t [L] s from the demo start; step
+    [L] the steps they are at; obj_pts [L, Pd, 3] / obj_ok [L, Pd]: the manipulated object's cloud at
+    the recorded cloud nearest each waypoint; dest_pts / dest_ok: the destination's (for
+    back-to-initial demos the object's start-pose cloud: its step-0 cloud moved to `meta["anchor"]`)."""
 
-    Returns T [L,4,4], grip [L] (command, 1 open), t [L] s from the demo start, step [L],
-    obj_pts [L,Pd,3] / obj_ok [L,Pd] (the manipulated object's cloud at the recorded cloud
-    nearest each waypoint) and dest_pts / dest_ok (the destination's; for back-to-initial
-    demos the object's start-pose cloud: its step-0 cloud moved to `meta["anchor"]`).
-    """
+    T: np.ndarray
+    grip: np.ndarray
+    t: np.ndarray
+    step: np.ndarray
+    obj_pts: np.ndarray
+    obj_ok: np.ndarray
+    dest_pts: np.ndarray
+    dest_ok: np.ndarray
+
+
+def demo_waypoints(ep: Episode, *, L: int, points_per_object: int, seed: int = 0) -> Waypoints:
+    """The Waypoints of a library demo: L waypoints (extract_waypoints) with points_per_object
+    points per reference object. Both counts are the executor's (policy/retarget_executor.py)."""
     sub = ep.meta["subtask"]
     idx = extract_waypoints(ep.ee_pose, ep.grip_cmd, L)
     rng = np.random.default_rng(seed)
@@ -287,9 +302,7 @@ def demo_waypoints(ep: Episode, L: int = 16, points_per_object: int = 128, seed:
         pts, ok = _object_cloud(ep, j0, sub["obj_id"], points_per_object, rng)
         moved = ((pts - p0) @ R.T + pa).astype(np.float32)
         dest = [(moved, ok)] * L
-    return {
-        "T": ep.ee_pose[idx], "grip": ep.grip_cmd[idx], "t": ep.time_s[idx] - ep.time_s[0], "step": idx,
-        "obj_pts": np.stack([o[0] for o in obj]), "obj_ok": np.stack([o[1] for o in obj]),
-        "dest_pts": np.stack([d[0] for d in dest]), "dest_ok": np.stack([d[1] for d in dest]),
-    }
+    return Waypoints(T=ep.ee_pose[idx], grip=ep.grip_cmd[idx], t=ep.time_s[idx] - ep.time_s[0], step=idx,
+                     obj_pts=np.stack([o[0] for o in obj]), obj_ok=np.stack([o[1] for o in obj]),
+                     dest_pts=np.stack([d[0] for d in dest]), dest_ok=np.stack([d[1] for d in dest]))
 

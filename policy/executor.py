@@ -132,6 +132,21 @@ class GNNPolicy:
 
 
 @dataclasses.dataclass(frozen=True)
+class GnnContextRow:
+    """One world's context row for a subtask (numpy, no world axis): points [N, L, P, 3] world
+    frame, valid [N, L, P], poses [N, L, 4, 4], grips [N, L], mask [N] (GnnRun.ctx's fields)."""
+
+    points: np.ndarray
+    valid: np.ndarray
+    poses: np.ndarray
+    grips: np.ndarray
+    mask: np.ndarray
+
+    def as_dict(self) -> dict:
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+
+
+@dataclasses.dataclass(frozen=True)
 class GnnRun:
     """Per-world state of the graph-diffusion executor, W worlds: ctx {points [W, N, L, P, 3], valid
     [W, N, L, P], poses [W, N, L, 4, 4], grips [W, N, L], mask [W, N]} (the contexts set last, world
@@ -168,7 +183,7 @@ class GNNExecutor:
                "mask": jnp.ones((w, N), bool)}
         return GnnRun(ctx=ctx, cache=self._encode(self.params, ctx), grip=jnp.ones(w))
 
-    def context(self, library, demo_ids, task, subtask, *, mask: bool = True) -> dict:
+    def context(self, library, demo_ids, task, subtask, *, mask: bool = True) -> GnnContextRow:
         """One world's context: the first cfg.n_demos of `demo_ids` (numpy, cached per ids).
         mask=False (the masking ablation): the demos' clouds keep every object."""
         ids = tuple(dict.fromkeys(demo_ids[:self.cfg.n_demos]))
@@ -177,11 +192,11 @@ class GNNExecutor:
             ctx = gnn_context.demo_context([library.episode(i) for i in ids], self.cfg,
                                            ids=None if mask else tuple(range(1, len(task.objects) + 1)))
             d = _ctx_dict(ctx)
-            self._rows[key] = {k: np.asarray(v) for k, v in d.items()}
+            self._rows[key] = GnnContextRow(**{k: np.asarray(v) for k, v in d.items()})
         return self._rows[key]
 
-    def set_context(self, state: GnnRun, rows: dict[int, dict]) -> GnnRun:
-        return dataclasses.replace(state, ctx=set_rows(state.ctx, rows))
+    def set_context(self, state: GnnRun, rows: dict[int, GnnContextRow]) -> GnnRun:
+        return dataclasses.replace(state, ctx=set_rows(state.ctx, {w: r.as_dict() for w, r in rows.items()}))
 
     def begin(self, params, state: GnnRun, mask: jax.Array, obs) -> GnnRun:
         cache = recache_rows(params, state.ctx, mask, state.cache, self.cfg, rows=self.rows)

@@ -44,6 +44,15 @@ def _blank(n: int) -> tuple[DemoContext, RetargetState]:
 
 
 @dataclasses.dataclass(frozen=True)
+class RetargetRow:
+    """One world's context row for a subtask (numpy, the [W] axis dropped): ctx DemoContext [L, ...]
+    of its demo; adapt: its cross-shape settings (None for executors built without adapt)."""
+
+    ctx: DemoContext
+    adapt: Adapt | None = None
+
+
+@dataclasses.dataclass(frozen=True)
 class RetargetRun:
     """Per-world state of the retargeting executor, W worlds: ctx DemoContext [W, L, ...] (the demo
     of the subtask set last, registered at its begin), run RetargetState [W] (the subtask in
@@ -81,7 +90,7 @@ class RetargetExecutor:
         ctx, run = (jax.tree.map(lambda a: jnp.broadcast_to(a, (w,) + a.shape[1:]), t) for t in (ctx1, run1))
         return RetargetRun(ctx=ctx, run=run, adapt=Adapt.none(w) if self.adapt else None)
 
-    def context(self, library, demo_ids, task, subtask, *, mask: bool = True) -> dict:
+    def context(self, library, demo_ids, task, subtask, *, mask: bool = True) -> RetargetRow:
         """One world's context: the first of `demo_ids` as a DemoContext row (numpy, cached per
         demo), and with adapt its cross-shape settings for (task, subtask). mask=False (the masking
         ablation): the demo's whole-scene cloud is the reference of both object and destination."""
@@ -91,28 +100,28 @@ class RetargetExecutor:
             ep = library.episode(demo_id)
             wp = demo_waypoints(ep, L=L, points_per_object=self.n)
             if not mask:
-                near = np.abs(ep.points_step[None, :] - wp["step"][:, None]).argmin(1)
+                near = np.abs(ep.points_step[None, :] - wp.step[:, None]).argmin(1)
                 pts, ok = ep.points[near].astype(np.float32), ep.point_ids[near] > 0
                 sel = np.linspace(0, pts.shape[1] - 1, self.n).astype(int)
-                wp["obj_pts"], wp["obj_ok"] = pts[:, sel], ok[:, sel]
-                wp["dest_pts"], wp["dest_ok"] = pts[:, sel], ok[:, sel]
-            ref, reest = demo_refs(ep.meta["subtask"]["skill"], wp["grip"], wp["T"][:, :3, 3])
-            self._rows[key] = {"ctx": DemoContext(
-                T=wp["T"].astype(np.float32), grip=wp["grip"].astype(np.float32), t=wp["t"].astype(np.float32),
-                ref=ref, reest=reest, obj_pts=wp["obj_pts"], obj_ok=wp["obj_ok"], dest_pts=wp["dest_pts"],
-                dest_ok=wp["dest_ok"])}
-        row = dict(self._rows[key])
+                wp = dataclasses.replace(wp, obj_pts=pts[:, sel], obj_ok=ok[:, sel], dest_pts=pts[:, sel],
+                                         dest_ok=ok[:, sel])
+            ref, reest = demo_refs(ep.meta["subtask"]["skill"], wp.grip, wp.T[:, :3, 3])
+            self._rows[key] = RetargetRow(ctx=DemoContext(
+                T=wp.T.astype(np.float32), grip=wp.grip.astype(np.float32), t=wp.t.astype(np.float32),
+                ref=ref, reest=reest, obj_pts=wp.obj_pts, obj_ok=wp.obj_ok, dest_pts=wp.dest_pts,
+                dest_ok=wp.dest_ok))
+        row = self._rows[key]
         if self.adapt:
             if demo_id not in self._geometry:
                 self._geometry[demo_id] = cross_shape.demo_geometry(library.episode(demo_id), library.path(demo_id))
-            row["adapt"] = Adapt(**cross_shape.adapt_row(task, subtask, self._geometry[demo_id]))
+            row = dataclasses.replace(row, adapt=Adapt(**cross_shape.adapt_row(task, subtask, self._geometry[demo_id])))
         return row
 
-    def set_context(self, state: RetargetRun, rows: dict[int, dict]) -> RetargetRun:
-        ctx = set_rows(state.ctx, {w: r["ctx"] for w, r in rows.items()})
+    def set_context(self, state: RetargetRun, rows: dict[int, RetargetRow]) -> RetargetRun:
+        ctx = set_rows(state.ctx, {w: r.ctx for w, r in rows.items()})
         adapt = state.adapt
         if self.adapt:
-            adapt = set_rows(adapt, {w: r["adapt"] for w, r in rows.items()})
+            adapt = set_rows(adapt, {w: r.adapt for w, r in rows.items()})
         return dataclasses.replace(state, ctx=ctx, adapt=adapt)
 
     # device --------------------------------------------------------------------------------

@@ -33,8 +33,11 @@ def test_demo_waypoints_shapes():
     lib = Library.load()
     d = lib.list(skill="pick_place", dest_kind="initial")[0]
     wp = demo_waypoints(lib.episode(d.id), L=16, points_per_object=64)
-    assert wp["T"].shape == (16, 4, 4) and wp["obj_pts"].shape == (16, 64, 3) and wp["dest_ok"].any()
-    assert np.all(np.diff(wp["t"]) >= 0) and wp["t"][0] == 0
+    assert wp.T.shape == (16, 4, 4) and wp.obj_pts.shape == (16, 64, 3) and wp.dest_ok.any()
+    assert np.all(np.diff(wp.t) >= 0) and wp.t[0] == 0
+    # A demo's duration is its last waypoint's time, whatever the waypoint count.
+    for n in (4, 16, 32):
+        assert lib.duration_s(d.id) == np.float32(demo_waypoints(lib.episode(d.id), L=n, points_per_object=8).t[-1])
 
 
 @pytest.fixture()

@@ -60,7 +60,7 @@ def test_scene_failing_forward_twice_is_respawned_with_arm_home(tmp_path):
     for g in fac.groups:   # every demo's gripper stays open
         def no_grasp(library, ids, task, sub, real=g.executor.context, **kw):
             row = real(library, ids, task, sub, **kw)
-            return dict(row, ctx=dataclasses.replace(row["ctx"], grip=np.ones_like(row["ctx"].grip)))
+            return dataclasses.replace(row, ctx=dataclasses.replace(row.ctx, grip=np.ones_like(row.ctx.grip)))
         g.executor.context = no_grasp
     seen = []
     real = fac._route

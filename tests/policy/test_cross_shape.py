@@ -52,7 +52,7 @@ def test_grasp_height_comes_from_the_object_not_the_registration():
 
 def test_flags_off_gives_the_plain_registration():
     """With an Adapt whose flags are off, every transform is the plain registration's."""
-    demo = jax.tree.map(jnp.asarray, RetargetExecutor().context(Library.load(), (CUBE_DEMO,), None, None)["ctx"])
+    demo = jax.tree.map(jnp.asarray, RetargetExecutor().context(Library.load(), (CUBE_DEMO,), None, None).ctx)
     co, co_ok = demo.obj_pts[0] + jnp.array([0.02, -0.03, 0.0]), demo.obj_ok[0]
     cd, cd_ok = demo.dest_pts[0] + jnp.array([-0.01, 0.02, 0.0]), demo.dest_ok[0]
     off = jax.tree.map(lambda a: a[0], rt.Adapt.none(1))

@@ -29,8 +29,8 @@ def _row(cfg, seed=0):
     poses[..., :3, 3] = rng.uniform([0.3, -0.2, 0.1], [0.7, 0.2, 0.3], (N, L, 3))
     valid = np.ones((N, L, P), bool)
     valid[..., -5:] = False  # masked-out slots
-    return {"points": rng.uniform(0.3, 0.6, (N, L, P, 3)).astype(np.float32), "valid": valid, "poses": poses,
-            "grips": np.ones((N, L), np.float32), "mask": np.ones(N, bool)}
+    return executor.GnnContextRow(points=rng.uniform(0.3, 0.6, (N, L, P, 3)).astype(np.float32), valid=valid,
+                                  poses=poses, grips=np.ones((N, L), np.float32), mask=np.ones(N, bool))
 
 
 def _obs(W, P, seed=1):
@@ -102,11 +102,11 @@ def test_retarget_context_rows_travel_only_to_their_worlds():
     state0 = ex.init(W)
     row = ex.context(lib, (demo_id,), t, sub)
     state = ex.set_context(state0, {1: row})
-    np.testing.assert_array_equal(np.asarray(state.ctx.T[1]), row["ctx"].T)
+    np.testing.assert_array_equal(np.asarray(state.ctx.T[1]), row.ctx.T)
     for w in (0, 2):
         np.testing.assert_array_equal(np.asarray(state.ctx.T[w]), np.asarray(state0.ctx.T[w]))
     # The demo's own first clouds as the observation: object id 1, destination id 2.
-    ctx = row["ctx"]
+    ctx = row.ctx
     P = 2 * ctx.obj_pts.shape[1]
     pts = np.concatenate([ctx.obj_pts[0], ctx.dest_pts[0]])
     ok = np.concatenate([ctx.obj_ok[0], ctx.dest_ok[0]])

@@ -161,10 +161,14 @@ class MjxEngine:
     def mocap(self, sim) -> tuple[jax.Array, jax.Array]:
         return sim.mocap_pos, sim.mocap_quat
 
+    def state_array(self, sim) -> jax.Array:
+        """FULLPHYSICS layout [W, 1 + nq + nv + na]: time, qpos, qvel, act, in the engine's dtype
+        (traceable: the factory's fused tick records it on the device)."""
+        return jnp.concatenate([sim.time[:, None], sim.qpos, sim.qvel, sim.act], axis=1)
+
     def full_state(self, sim) -> np.ndarray:
-        """FULLPHYSICS layout [time, qpos, qvel, act] as float64 numpy (copies to the host)."""
-        parts = (sim.time[:, None], sim.qpos, sim.qvel, sim.act)
-        return np.concatenate([np.asarray(p, np.float64) for p in parts], axis=1)
+        """`state_array` as float64 numpy (copies to the host)."""
+        return np.asarray(self.state_array(sim), np.float64)
 
     def is_finite(self, sim) -> jax.Array:
         x = jnp.concatenate([sim.qpos, sim.qvel], axis=1)

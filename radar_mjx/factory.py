@@ -55,7 +55,8 @@ from radar_mjx.progress import ProgressLog
 from radar_mjx.records import RunCounters
 from radar_mjx.starts import start_subtasks
 from radar_mjx.storage import EpisodeStore
-from radar_mjx.task_group import H, HOME_STEPS, SUBTASK_SLACK_S, TaskGroup
+from radar_mjx.chunk import H, HOME_STEPS
+from radar_mjx.task_group import SUBTASK_SLACK_S, TaskGroup
 
 
 class Factory:
@@ -318,10 +319,10 @@ class Factory:
 
     def _physics_only_s(self) -> float | None:
         """Seconds the ticks spent stepping the physics (part of physics_and_control; first tick
-        included): `cpu` only, where MuJoCo C steps between the jitted control calls; None on `mjx`."""
-        if self.engine != "cpu":
-            return None
-        return round(sum(g.physics_s for g in self.groups), 2)
+        included) where it steps on the host between the jitted control calls (steppers.HostStepper);
+        None where it is fused with control."""
+        times = [g.physics_s for g in self.groups]
+        return None if any(t is None for t in times) else round(sum(times), 2)
 
     def _summary(self, state: list[GroupState], wall: float, interrupted: bool) -> dict:
         fsms = [s.fsm for s in state]

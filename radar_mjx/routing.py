@@ -33,7 +33,8 @@ from radar_mjx.envs import predicates, scene as scene_lib
 from radar_mjx.planner.rounds import PlanOutcome, ResolvedPlan, ResolvedStep
 from radar_mjx.planner.vqa import VqaOutcome
 from radar_mjx.records import Parked, Pending, RunCounters, Span, Verdict
-from radar_mjx.task_group import H, HOME_TOL_RAD, SubtaskIds, subtask_ids
+from radar_mjx.chunk import H
+from radar_mjx.task_group import HOME_TOL_RAD, SubtaskIds, subtask_ids
 
 CELLS = ("tp", "fp", "fn", "tn", "no_verdict")   # label quality: a verdict against the held predicate
 

@@ -21,7 +21,8 @@ from radar_mjx.carry import PD, Carry, GroupState, copy_rows, scatter_fields, wh
 from radar_mjx.datasets.library import Library
 from radar_mjx.envs import shapes
 from radar_mjx.envs.tasks import dest_kind
-from radar_mjx.task_group import HOME_LIFT_M, HOME_STEPS, SubtaskStart, TaskGroup, ee_pose
+from radar_mjx.chunk import HOME_LIFT_M, HOME_STEPS, ee_pose
+from radar_mjx.task_group import SubtaskStart, TaskGroup
 
 
 def ranked_demos(library: Library, task, step) -> tuple[str, ...]:

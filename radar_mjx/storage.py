@@ -20,7 +20,8 @@ from radar_mjx.datasets.run_folder import RunWriter
 from radar_mjx.envs import engines as engines_lib, predicates, scene as scene_lib
 from radar_mjx.episodes import EpisodeMeta, assemble_episode, objects_meta, robot_state, versions
 from radar_mjx.records import RunCounters
-from radar_mjx.task_group import H, TaskGroup
+from radar_mjx.chunk import H
+from radar_mjx.task_group import TaskGroup
 
 
 @dataclasses.dataclass

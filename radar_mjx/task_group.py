@@ -1,55 +1,36 @@
-"""One task group's tick: all worlds of one task, its scene, engine and jit-compiled device functions.
+"""One task group: all worlds of one task, its scene, engine, executor and the Stepper that ticks it.
 
-One tick is one executor chunk of H = 8 control steps for every world of the group:
-
-    cloud = observe(sim)  (segmented, masked)
-    exec  = begin/act(demo, cloud)   -> H EE targets
-    for H steps: q* = ik(targets); physics(q*, 4); goal hold counter + settle window; subtask end
-
-Worlds that wait for the VLM hold their pose (masked), the others keep stepping. On the `mjx`
-engine the H control steps are one `lax.scan` inside one jit (observation, executor, IK, physics
-substeps, subtask-end detection, and the write of the chunk's records into the group's episode
-buffer, which stays on the device: episode_buffer.py); on `cpu` the same jitted functions run around
-MuJoCo C stepping and the records go into a numpy buffer.
-Worlds of different tasks have different models, so each task is a group (`TaskGroup`) with its
-own engine. A forward plan that starts away from home first runs a homing motion (lift, then a
-joint move home; part of the episode): `control` carries it out, routing decides it.
+One tick is one executor chunk of H = 8 control steps for every world of the group (chunk.py:
+observe, executor begin/act, H x (IK, physics, hold/settle), the records into the group's episode
+buffer). How it runs depends only on the engine, and is chosen once, here: steppers.FusedStepper
+(MJX: the whole tick and the buffer write in one jit on the device) or steppers.HostStepper (MuJoCo
+C: the same jitted pieces around host physics, a numpy buffer). Worlds of different tasks have
+different models, so each task is a group (`TaskGroup`) with its own engine. The group also spawns
+and respawns its worlds and begins their subtasks (`begin_subtasks`, the one way a subtask begins,
+in the factory and in evaluation).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import time
 from collections.abc import Sequence
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from radar_mjx import episode_buffer, sharding
+from radar_mjx import episode_buffer
 from radar_mjx.carry import PD, Carry, scatter_fields
+from radar_mjx.chunk import H, HOME_LIFT_M, HOME_LIFT_STEPS, HOME_STEPS, ChunkStatic, ee_pose  # noqa: F401 (re-exported)
 from radar_mjx.envs import engines as engines_lib
-from radar_mjx.envs import compose, ik, kinematics, observation, predicates, scene as scene_lib, spawn, tasks as tasks_lib
-from radar_mjx.envs.math import make_pose, min_jerk, quat_to_mat
+from radar_mjx.envs import compose, kinematics, predicates, scene as scene_lib, spawn, tasks as tasks_lib
 from radar_mjx.envs.tasks import INITIAL, Subtask
 from radar_mjx.policy import protocol
-from radar_mjx.policy.protocol import ExecObs
+from radar_mjx.steppers import make_stepper
 
-H = 8                      # executor chunk: control steps per act() call and per factory tick
-NUM_POINTS = 512           # observed cloud size
-SETTLE_STEPS = 45          # 0.9 s after the executor is done: the goal must hold for the last HOLD_STEPS
 SUBTASK_SLACK_S = 8.0      # a subtask times out this long after its demo's duration
 OUT_OF_BOUNDS_M = 1.5      # m from the robot base: an object this far is a physics failure
-HOME_LIFT_STEPS = 24       # homing before a forward plan that starts away from home: straight up ...
-HOME_LIFT_M = 0.08         # ... by this much (clear of what the hand just released), then
-HOME_MOVE_STEPS = 56       # a minimum-jerk joint move to the home posture; 80 steps = 10 chunks, 1.6 s
-HOME_STEPS = HOME_LIFT_STEPS + HOME_MOVE_STEPS
 HOME_TOL_RAD = 0.15        # no homing when every arm joint is this close to home
-
-
-def ee_pose(ro) -> jax.Array:
-    """TCP poses [..., 4, 4] (world frame, m) of a Readout."""
-    return make_pose(quat_to_mat(ro.tcp_quat), ro.tcp_pos)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -148,15 +129,21 @@ class TaskGroup:
         self.seed = seed
         self.resets = np.zeros(self.w, np.int64)
         self.renderer = None          # envs.render.WorldRenderer, made when a backend needs images
-        self.physics_s = 0.0          # cpu: seconds spent in engine.step by tick (mjx: physics is fused, not timed)
-        self._build_functions()
+        self.static = ChunkStatic(info=self.info, spec=self.spec, task=task, chain=self.chain,
+                                  plan_steps=tuple(self.plan_steps), executor=self.executor,
+                                  mask_objects=mask_objects, w=self.w, engine=self.engine)
+        self.stepper = make_stepper(engine, self.static, mesh)
+        self._readout = jax.jit(lambda sd: predicates.readout(self.info, sd))
+
+    @property
+    def physics_s(self) -> float | None:
+        """Seconds the ticks spent in host physics alone (None where physics is fused with control)."""
+        return self.stepper.physics_s
 
     def place(self, tree):
         """Shard a pytree's world-axis leaves over the mesh (a no-op on one device, and for leaves
         already placed so). Host routing rebuilds carry leaves from numpy; this puts them back."""
-        if self.mesh is None:
-            return tree
-        return sharding.shard_worlds(tree, self.mesh, self.w)
+        return self.stepper.place(tree)
 
     # spawn / reset
     def spawn_init(self, rows: np.ndarray) -> engines_lib.SimInit:
@@ -173,8 +160,7 @@ class TaskGroup:
     def start(self) -> tuple[object, Carry]:
         """Spawn every world, let it settle (spawn.reset_settled) at home, and place it:
         (sim, carry). cpu physics stays on the host; mjx physics and the carry go on the mesh."""
-        sim = spawn.reset_settled(self.engine, self.spawn_init(np.arange(self.w)))
-        sim = self.place(sim) if self.engine_name == "mjx" else sim
+        sim = self.stepper.place_sim(spawn.reset_settled(self.engine, self.spawn_init(np.arange(self.w))))
         c = self.initial_carry(jnp.asarray(self.engine.sensordata(sim)))
         return sim, self.place(c.replace(finite=jnp.asarray(self.engine.is_finite(sim))))
 
@@ -184,9 +170,7 @@ class TaskGroup:
         the respawned arm straight back to where it was)."""
         rows = np.nonzero(mask)[0]
         self.resets[rows] += 1
-        sim = self.engine.reset_where(sim, mask, self.spawn_init(rows))
-        if self.engine_name == "mjx":
-            sim = self.place(sim)
+        sim = self.stepper.place_sim(self.engine.reset_where(sim, mask, self.spawn_init(rows)))
         home = jnp.asarray(mask)
         sd = jnp.asarray(self.engine.sensordata(sim))
         c = c.replace(sd=sd, ro=self._readout(sd), finite=jnp.asarray(self.engine.is_finite(sim)),
@@ -217,107 +201,6 @@ class TaskGroup:
         if self.renderer is not None:
             self.renderer.close()
             self.renderer = None
-
-    def _build_functions(self):
-        info, spec, task, chain, w = self.info, self.spec, self.task, self.chain, self.w
-        steps = self.plan_steps
-
-        def observe(sd, key):
-            pos, quat = info.body_poses(sd, spec.tracked_bodies)
-            return observation.observe_batch(spec, pos, quat, jax.random.split(key, w), num_points=NUM_POINTS)
-
-        def select(cloud, ids):
-            """Per world: masked cloud with the world's relevant ids [W, K] (0 = unused)."""
-            def one(c, rel, k):
-                return observation.mask_objects(c, rel, k, NUM_POINTS)
-            return jax.vmap(one)(cloud, ids, jax.random.split(jax.random.PRNGKey(0), w))
-
-        executor = self.executor
-        mask_objects = self.mask_objects
-
-        def chunk_begin(c, key, params=None):
-            """Observation + executor begin/act at the start of a chunk -> (carry, targets, grips, run, cloud).
-            A homing world begins its subtask when homing is over; the worlds not running keep their
-            executor state."""
-            ro = predicates.readout(info, c.sd)
-            full = observe(c.sd, key)
-            seen = select(full, c.relevant)
-            obj_id, dest_id, seen_ids = c.obj_id, c.dest_id, seen.object_id
-            if not mask_objects:   # the ablation: every valid point is the reference, no object is named
-                obj_id, dest_id = jnp.full_like(obj_id, -1), jnp.full_like(dest_id, -1)
-                seen_ids = jnp.where(seen.valid, -1, 0).astype(seen_ids.dtype)
-            obs = ExecObs(points=seen.points, object_id=seen_ids, valid=seen.valid, ee=ee_pose(ro),
-                          grip=c.grip, obj_id=obj_id, dest_id=dest_id, anchor_pts=c.anchor_pts,
-                          anchor_ok=c.anchor_ok)
-            ready = c.homing == 0
-            ex = executor.begin(params, c.ex, c.begin & ready, obs)
-            run = c.active & ~c.exec_done & ready
-            ex, tg, gr, done = executor.act(params, ex, obs, run, jax.random.fold_in(key, 1))
-            c = c.replace(ex=ex, begin=c.begin & ~ready, exec_done=c.exec_done | (run & done))
-            return c, tg, gr, run, full
-
-        def control(c, tg, gr, run):
-            """IK for one control step: ctrl [W, nu] (held pose where the world is not running; the
-            homing motion where it is homing: lift by IK, then a joint-space move to Q_HOME)."""
-            homing = c.homing
-            lifting = homing > HOME_MOVE_STEPS
-            moving = (homing > 0) & ~lifting
-            target = jnp.where(lifting[:, None, None], c.home_lift, tg)
-            q_ik, _, _ = ik.solve_batch(chain, c.q_cmd, target, iters=8)
-            u = min_jerk(jnp.clip((HOME_MOVE_STEPS - homing + 1) / HOME_MOVE_STEPS, 0.0, 1.0))[:, None]
-            q_home = jnp.asarray(scene_lib.Q_HOME, c.q_cmd.dtype)
-            q_move = c.home_from + u * (q_home - c.home_from)
-            q = jnp.where(moving[:, None], q_move, jnp.where((run | lifting)[:, None], q_ik, c.q_cmd))
-            g = jnp.where(homing > 0, 1.0, jnp.where(run, gr, c.grip))
-            ctrl = jnp.concatenate([q, (g * scene_lib.GRIPPER_OPEN)[:, None]], -1)
-            return c.replace(q_cmd=q, grip=g, homing=jnp.maximum(homing - 1, 0),
-                        home_from=jnp.where(lifting[:, None], q, c.home_from)), ctrl
-
-        def post(c, sd):
-            """Goal hold counter and settle window after one control step."""
-            ro = predicates.readout(info, sd)
-            holds = jnp.stack([predicates.subtask_holds(task, info, s, ro, c.init_ro) for s in steps], -1)
-            mine = jnp.take_along_axis(holds, c.goal[:, None], 1)[:, 0] & predicates.settled(info, ro)
-            working = c.active
-            hold = jnp.where(working, predicates.hold_update(c.hold, mine), c.hold)
-            settle = jnp.where(working & c.exec_done, c.settle + 1, c.settle)
-            nsub = jnp.where(working, c.nsub + 1, c.nsub)
-            ended = working & ((settle >= SETTLE_STEPS) | (nsub >= c.max_steps))
-            return c.replace(sd=sd, ro=ro, hold=hold, settle=settle, nsub=nsub, ended=c.ended | ended,
-                        active=working & ~ended)
-
-        self._chunk_begin = jax.jit(chunk_begin)
-        self._control = jax.jit(control)
-        self._post = jax.jit(post)
-        self._observe = jax.jit(observe)
-        self._readout = jax.jit(lambda sd: predicates.readout(info, sd))
-
-        if self.engine_name == "mjx":
-            engine = self.engine              # MjxEngine.step is traceable: its substep loop, inlined here
-
-            def physics(d, ctrl):
-                return engine.step(d, ctrl, scene_lib.N_SUBSTEPS)
-
-            def fused(c, sim, buf, slot, key, params=None):
-                c, tg, gr, run, full = chunk_begin(c, key, params)
-
-                def body(carry, j):
-                    c, sim = carry
-                    c, ctrl = control(c, tg[:, j], gr[:, j], run)
-                    sim = physics(sim, ctrl)
-                    c = post(c, sim.sensordata)
-                    return (c, sim), (sim.sensordata, ctrl)
-
-                (c, sim), (sds, ctrls) = jax.lax.scan(body, (c, sim), jnp.arange(H))
-                c = c.replace(finite=engine.is_finite(sim))
-                state = jnp.concatenate([sim.time[:, None], sim.qpos, sim.qvel, sim.act], axis=1)
-                rec = episode_buffer.Chunks(sd=jnp.moveaxis(sds, 0, 1), ctrl=jnp.moveaxis(ctrls, 0, 1), target=tg,
-                                            grip=gr, points=full.points.astype(jnp.float16),
-                                            ids=full.object_id.astype(jnp.int16), state=state)
-                return c, sim, episode_buffer.write(buf, slot, rec)
-
-            # The buffer is donated: XLA writes the tick's slot in place instead of copying [W, C, ...].
-            self._fused = jax.jit(fused, donate_argnums=(2,))
 
     def begin_subtasks(self, c: Carry, rows: np.ndarray, starts: Sequence[SubtaskStart], library) -> tuple[Carry, Begun]:
         """Carry c with worlds rows [n] set to begin starts[j] at the next tick: their executor
@@ -362,43 +245,12 @@ class TaskGroup:
                      finite=jnp.ones(w, bool))
 
     def new_buffer(self, c: Carry, sim, capacity: int) -> episode_buffer.Chunks:
-        """A zeroed episode buffer [W, capacity, ...] for this group's records (episode_buffer.py): on
-        the device (and the mesh) for `mjx`, numpy for `cpu`."""
-        fdt = jnp.zeros(()).dtype                  # what the jitted executor emits (float32 unless x64)
-        if self.engine_name == "mjx":
-            sd_dt = st_dt = np.dtype(self.engine.sensordata(sim).dtype)
-            nstate = 1 + self.m.nq + self.m.nv + self.m.na
-        else:
-            sd_dt = st_dt = np.dtype(np.float64)
-            nstate = self.engine.full_state(sim).shape[1]
-        one = episode_buffer.spec(self.w, H, self.m.nsensordata, self.m.nu, NUM_POINTS, nstate, sd_dt, fdt, st_dt)
-        if self.engine_name == "mjx":
-            return self.place(episode_buffer.allocate(one, capacity, on_device=True))
-        return episode_buffer.allocate(one, capacity, on_device=False)
+        """A zeroed episode buffer [W, capacity, ...] for this group's records (episode_buffer.py):
+        on the device (and the mesh) where the tick is fused, numpy where physics runs on the host."""
+        return self.stepper.new_buffer(c, sim, capacity)
 
     def tick(self, c: Carry, sim, buf: episode_buffer.Chunks, chunk: int, key):
         """One chunk of H control steps for every world: (carry, sim, buffer), the chunk's records
-        written into slot chunk % C of the episode buffer (episode_buffer.Chunks [W, C, ...]). On `mjx`
-        all of it stays on the device (the buffer is donated: do not use the one passed in again)."""
-        params = self.executor.params
-        slot = chunk % buf.sd.shape[1]
-        if self.engine_name == "mjx":
-            return self._fused(c, sim, buf, jnp.int32(slot), key, params)
-        c, tg, gr, run, full = self._chunk_begin(c, key, params)
-        tg, gr = np.asarray(tg), np.asarray(gr)    # sliced per step on the host: a device slice is a dispatch
-        sds, ctrls = [], []
-        for j in range(H):
-            c, ctrl = self._control(c, tg[:, j], gr[:, j], run)
-            ctrl_np = np.asarray(ctrl, np.float64)
-            t0 = time.perf_counter()
-            sim = self.engine.step(sim, ctrl_np, scene_lib.N_SUBSTEPS)
-            self.physics_s += time.perf_counter() - t0
-            sd = np.asarray(self.engine.sensordata(sim))
-            c = self._post(c, jnp.asarray(sd))
-            sds.append(sd.copy())   # the engine may reuse its sensordata array
-            ctrls.append(ctrl_np)
-        c = c.replace(finite=self.place(jnp.asarray(self.engine.is_finite(sim))))   # sharded like the carry
-        rec = episode_buffer.Chunks(sd=np.stack(sds, 1), ctrl=np.stack(ctrls, 1), target=tg, grip=gr,
-                                    points=np.asarray(full.points, np.float16),
-                                    ids=np.asarray(full.object_id, np.int16), state=self.engine.full_state(sim))
-        return c, sim, episode_buffer.write_host(buf, slot, rec)
+        written into slot chunk % C of the episode buffer (episode_buffer.Chunks [W, C, ...]). A
+        device buffer is donated: do not use the one passed in again."""
+        return self.stepper.tick(c, sim, buf, chunk, key, self.executor.params)

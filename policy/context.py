@@ -30,7 +30,7 @@ import numpy as np
 
 from radar_mjx.policy import waypoints
 from radar_mjx.policy.config import IPConfig
-from radar_mjx.policy.rows import first_matches
+from radar_mjx.envs.rows import first_matches
 
 
 GRIP_SNAP = 0.08

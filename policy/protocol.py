@@ -25,6 +25,11 @@ from typing import Any, Protocol
 import jax
 
 
+ANCHOR_POINTS = 128
+"""A = the points of ExecObs.anchor_pts (an object's cloud at plan start): what the factory's carry
+holds per world, and what the retargeting executor reads per reference object."""
+
+
 @dataclasses.dataclass(frozen=True)
 class ExecObs:
     """What an executor sees at the start of a chunk, W worlds (world frame, metres).
@@ -34,7 +39,7 @@ class ExecObs:
     ee [W, 4, 4]: TCP poses; grip [W]: the gripper command now (1 open);
     obj_id, dest_id [W] int32: the subtask's object and destination (0 = back to its initial place);
     anchor_pts [W, A, 3], anchor_ok [W, A]: the object's cloud at plan start, the destination where
-      dest_id is 0.
+      dest_id is 0 (A = ANCHOR_POINTS).
     """
 
     points: jax.Array

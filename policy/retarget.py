@@ -48,7 +48,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from radar_mjx.envs.math import min_jerk, so3_exp, so3_log
-from radar_mjx.policy.rows import first_matches, update_rows
+from radar_mjx.envs.rows import first_matches
+from radar_mjx.policy.rows import update_rows
 
 REF_OBJ, REF_DEST, REF_PAIR = 0, 1, 2
 YAW_COARSE = 36          # 10 deg grid, on COARSE_POINTS of each cloud

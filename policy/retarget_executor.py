@@ -19,13 +19,13 @@ import numpy as np
 from radar_mjx.datasets.library import demo_waypoints
 from radar_mjx.envs import scene as scene_lib
 from radar_mjx.policy import cross_shape
-from radar_mjx.policy.protocol import ExecObs
+from radar_mjx.policy.protocol import ANCHOR_POINTS, ExecObs
 from radar_mjx.policy.retarget import (Adapt, DemoContext, RetargetState, _select_cloud, _world_begin, batched_act,
                                        batched_begin, demo_refs)
 from radar_mjx.policy.rows import set_rows
 
 L = 16                     # demo waypoints
-PD = 128                   # demo / observed points per reference object
+PD = ANCHOR_POINTS         # demo / observed points per reference object (the anchor cloud's size)
 
 
 @functools.lru_cache(maxsize=None)

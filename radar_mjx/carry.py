@@ -18,8 +18,10 @@ import numpy as np
 
 from radar_mjx.envs.predicates import Readout
 from radar_mjx.fsm import FsmState, Streaks, init_streaks
-from radar_mjx.policy.rows import pad_rows, write_batches
-from radar_mjx.policy.retarget_executor import PD  # noqa: F401  (demo/anchor points per object)
+from radar_mjx.envs.rows import scatter_rows, write_batches
+from radar_mjx.policy.protocol import ANCHOR_POINTS
+
+PD = ANCHOR_POINTS   # points of a world's anchor cloud (the executor protocol's ExecObs.anchor_pts)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -176,11 +178,6 @@ def where_worlds(mask: jax.Array, new, old):
 
 
 @jax.jit
-def _scatter_fields(leaves: dict, dst: jax.Array, vals: dict) -> dict:
-    return {k: leaves[k].at[dst].set(vals[k], mode="drop") for k in leaves}
-
-
-@jax.jit
 def _copy_fields(leaves: dict, dst: jax.Array, sources: dict) -> dict:
     src = jnp.minimum(dst, sources[next(iter(sources))].shape[0] - 1)   # a padding entry reads a row it drops
     return {k: leaves[k].at[dst].set(sources[k][src].astype(leaves[k].dtype), mode="drop") for k in leaves}
@@ -188,15 +185,9 @@ def _copy_fields(leaves: dict, dst: jax.Array, sources: dict) -> dict:
 
 def scatter_leaves(leaves: dict, idx: np.ndarray, vals: dict) -> dict:
     """{name: leaf [W, ...]} with rows idx [n] of each leaf set to vals[name] [n, ...] (numpy, cast to the
-    leaf's dtype), one jitted scatter per `policy.rows.write_batches` batch: one compiled shape per field
-    set for the whole run, whatever n is. Values computed on the device go through `copy_rows`."""
-    idx = np.asarray(idx)
-    w = next(iter(leaves.values())).shape[0]
-    out = {k: leaves[k] for k in vals}
-    vals = {k: np.asarray(v, out[k].dtype) for k, v in vals.items()}
-    for pos, dst in write_batches(idx, w):
-        out = _scatter_fields(out, jnp.asarray(dst), {k: pad_rows(v[pos], len(dst)) for k, v in vals.items()})
-    return out
+    leaf's dtype; envs.rows.scatter_rows: one compiled shape per field set for the whole run, whatever n
+    is). Values computed on the device go through `copy_rows`."""
+    return scatter_rows({k: leaves[k] for k in vals}, idx, vals)
 
 
 def scatter_fields(c: Carry, idx: np.ndarray, **vals: np.ndarray) -> Carry:

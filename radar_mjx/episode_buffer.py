@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from radar_mjx.policy.rows import first_matches
+from radar_mjx.envs.rows import first_matches
 
 SLACK_TICKS_PER_SUBTASK = 2   # the tick the verdict is routed in, and the one the next subtask begins at
 

@@ -27,7 +27,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from radar_mjx.policy.rows import first_matches
+from radar_mjx.envs.rows import first_matches
 
 A_PLAN, B_FORWARD, C_REVERSE = 0, 1, 2
 

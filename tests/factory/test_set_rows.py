@@ -1,11 +1,12 @@
-"""policy.rows.set_rows / carry.scatter_leaves / carry.copy_rows: per-world rows of device-side leaves replaced."""
+"""policy.rows.set_rows / carry.scatter_leaves / carry.copy_rows (envs.rows.scatter_rows): per-world rows of device-side leaves replaced."""
 
 import jax.numpy as jnp
 import numpy as np
 
 from radar_mjx import carry as carry_lib
 from radar_mjx.carry import scatter_leaves
-from radar_mjx.policy.rows import set_rows, write_batches, write_rows
+from radar_mjx.envs.rows import write_batches, write_rows
+from radar_mjx.policy.rows import set_rows
 
 
 def test_set_rows_replaces_exactly_the_given_rows():

@@ -5,7 +5,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from radar_mjx.policy.rows import default_rows, first_matches, update_rows
+from radar_mjx.envs.rows import first_matches
+from radar_mjx.policy.rows import default_rows, update_rows
 
 
 def _fn(x, y):

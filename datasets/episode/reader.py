@@ -22,20 +22,25 @@ from .model import (_FORMAT_RECORD, _MAGIC, _META_RECORD, _POINT_DTYPE, _POINT_F
 
 
 # --------------------------------------------------------------------------- reading
+def _check_magic(path: str, f) -> None:
+    """MCAP magic at both ends (a cut or incomplete file fails here, naming the problem)."""
+    size = os.fstat(f.fileno()).st_size
+    head = f.read(len(_MAGIC))
+    if head != _MAGIC:
+        raise EpisodeFormatError(path, "not an MCAP file (bad magic at the start)")
+    f.seek(max(0, size - len(_MAGIC)))
+    if size < 2 * len(_MAGIC) + 8 or f.read(len(_MAGIC)) != _MAGIC:
+        raise EpisodeFormatError(path, "truncated: no MCAP magic at the end "
+                                       "(incomplete write or cut file)")
+    f.seek(0)
+
+
 class _Opened:
     """A checked file: summary, metadata, channels by topic, format record. Nothing decoded yet."""
 
     def __init__(self, path: str, f, validate_crcs: bool):
         self.path = path
-        size = os.fstat(f.fileno()).st_size
-        head = f.read(len(_MAGIC))
-        if head != _MAGIC:
-            raise EpisodeFormatError(path, "not an MCAP file (bad magic at the start)")
-        f.seek(max(0, size - len(_MAGIC)))
-        if size < 2 * len(_MAGIC) + 8 or f.read(len(_MAGIC)) != _MAGIC:
-            raise EpisodeFormatError(path, "truncated: no MCAP magic at the end "
-                                           "(incomplete write or cut file)")
-        f.seek(0)
+        _check_magic(path, f)
         self.reader = make_reader(f, validate_crcs=validate_crcs)
         self.header = self.reader.get_header()
         summary = self.reader.get_summary()
@@ -44,6 +49,14 @@ class _Opened:
                                            "(not written by write_episode, or damaged)")
         self.summary = summary
         self.records = {m.name: m.metadata for m in self.reader.iter_metadata()}
+        fmt = self._format_record()
+        self.meta = self._episode_meta()
+        self._check_channels(fmt)
+        self._check_counts()
+
+    def _format_record(self) -> dict[str, str]:
+        """The format record, checked: format name and version, step counts, scene hash."""
+        path = self.path
         fmt = self.records.get(_FORMAT_RECORD)
         if fmt is None:
             raise EpisodeFormatError(path, f"missing metadata record {_FORMAT_RECORD!r} "
@@ -61,7 +74,11 @@ class _Opened:
             raise EpisodeFormatError(path, f"unknown format version {self.version} (this reader "
                                            f"supports {list(sc.SUPPORTED_FORMAT_VERSIONS)})")
         self.scene_sha = fmt.get("scene_xml_sha256", "")
+        return fmt
 
+    def _episode_meta(self) -> dict:
+        """The episode metadata record, each value JSON, validated (model.validate_meta)."""
+        path = self.path
         raw = self.records.get(_META_RECORD)
         if raw is None:
             raise EpisodeFormatError(path, f"missing metadata record {_META_RECORD!r}")
@@ -70,10 +87,13 @@ class _Opened:
         except ValueError as e:
             raise EpisodeFormatError(path, f"metadata {_META_RECORD!r}: a value is not JSON ({e})")
         try:
-            self.meta = validate_meta(meta)
+            return validate_meta(meta)
         except ValueError as e:
             raise EpisodeFormatError(path, f"metadata {_META_RECORD!r}: {e}")
 
+    def _check_channels(self, fmt: dict[str, str]) -> None:
+        """One channel per topic, the message encoding, and every topic's schema."""
+        path, summary = self.path, self.summary
         self.channels = {}
         for ch in summary.channels.values():
             if ch.topic in self.channels:
@@ -98,7 +118,11 @@ class _Opened:
             if not self.codec.schema_matches(name, schema.data):
                 what = "JSON schema" if self.encoding == "json" else "FileDescriptorSet"
                 raise EpisodeFormatError(path, f"topic {topic}: schema data is not the {what} of {name!r}")
-        counts = summary.statistics.channel_message_counts
+
+    def _check_counts(self) -> None:
+        """Every topic's message count agrees with num_steps (and the replay's state period)."""
+        path = self.path
+        counts = self.summary.statistics.channel_message_counts
         self.counts = {topic: int(counts.get(ch.id, 0)) for topic, ch in self.channels.items()}
         self.has_replay = "/replay" in self.channels
         T = self.num_steps
@@ -230,7 +254,7 @@ def _read(path: str, f, validate_crcs: bool) -> Episode:
 
 
 def _decode(path: str, o: _Opened, validate_crcs: bool, where: list[str]) -> Episode:
-    T, Tp = o.num_steps, o.num_point_steps
+    T = o.num_steps
     by_id = {ch.id: t for t, ch in o.channels.items()}
     msgs: dict[str, list] = {t: [] for t in o.channels}
     for _schema, channel, message in o.reader.iter_messages(log_time_order=False):
@@ -291,6 +315,23 @@ def _decode(path: str, o: _Opened, validate_crcs: bool, where: list[str]) -> Epi
     if len(act_shape) == 2:
         action_ee, action_grip = action_ee[:, 0], action_grip[:, 0]
 
+    points, point_ids, points_step = _decode_points(o, msgs["/points"], dec, step_ns, fail)
+    replay = _decode_replay(o, dec.replay(datas("/replay")), T, fail) if o.has_replay else None
+    scene_xml = _scene_attachment(o, validate_crcs, fail)
+    try:
+        return Episode(
+            meta=o.meta, time_s=time_s, ee_pose=ee_pose, gripper=gripper, grip_cmd=grip_cmd,
+            joint_pos=joint_pos, joint_names=joint_names, body_pos=body_pos,
+            body_quat=body_quat, body_names=body_names, points=points, point_ids=point_ids,
+            points_step=points_step, action_ee=action_ee, action_grip=action_grip,
+            replay=replay, scene_xml=scene_xml)
+    except ValueError as e:
+        raise EpisodeFormatError(path, f"decoded episode is inconsistent: {e}") from e
+
+
+def _decode_points(o: _Opened, msgs: list, dec, step_ns: list[int], fail):
+    """The /points clouds: (points [Tp, P, 3], point_ids [Tp, P] int32, points_step [Tp] int64)."""
+    Tp = o.num_point_steps
     P = int(o.channel_md("/points", "num_points"))
     pdtype = o.channel_md("/points", "dtype")
     if pdtype not in ("float32", "float16"):
@@ -299,7 +340,7 @@ def _decode(path: str, o: _Opened, validate_crcs: bool, where: list[str]) -> Epi
     points = np.empty((Tp, P, 3), np.float32)
     point_ids = np.empty((Tp, P), np.int32)
     points_step = np.empty(Tp, np.int64)
-    for k, ((t, _), (fields, stride, raw)) in enumerate(zip(msgs["/points"], dec.points(datas("/points")))):
+    for k, ((t, _), (fields, stride, raw)) in enumerate(zip(msgs, dec.points([d for _t, d in msgs]))):
         if t not in ns_to_step:
             fail(f"topic /points: cloud {k} at {t} ns is not at a step time")
         if fields != _POINT_FIELDS or stride != _POINT_DTYPE.itemsize:
@@ -317,45 +358,39 @@ def _decode(path: str, o: _Opened, validate_crcs: bool, where: list[str]) -> Epi
         if not np.array_equal(narrowed.astype(np.float32), points):
             fail("topic /points: dtype says float16 but values are not float16")
         points = narrowed
+    return points, point_ids, points_step
 
-    replay = None
-    if o.has_replay:
-        md = o.replay_md
-        K, nu, ns_ = md["state_every_k"], md["nu"], md["nstate"]
-        chunks = dec.replay(datas("/replay"))
-        states = np.empty((len(chunks), ns_))
-        ctrl_parts = []
-        for j, (index, step, n, s, c) in enumerate(chunks):
-            if index != j or step != j * K or n != max(0, min(K, T - j * K)):
-                fail(f"topic /replay: chunk {j} has index/step/num_steps "
-                     f"{index}/{step}/{n}, expected {j}/{j * K}/{max(0, min(K, T - j * K))}")
-            if s.size != ns_ or c.size != n * nu:
-                fail(f"inconsistent lengths: /replay chunk {j} has {s.size} state and {c.size} "
-                     f"ctrl values, expected {ns_} and {n} x {nu}")
-            states[j] = s
-            ctrl_parts.append(c.reshape(n, nu))
-        replay = Replay(
-            ctrl=np.concatenate(ctrl_parts, 0) if ctrl_parts else np.empty((0, nu)),
-            states=states, state_every_k=K, state_spec=md["state_spec"],
-            substeps=md["substeps"],
-            mocap_pos=np.array(md["mocap_pos"], np.float64).reshape(-1, 3),
-            mocap_quat=np.array(md["mocap_quat"], np.float64).reshape(-1, 4))
 
-    scene_xml = None
+def _decode_replay(o: _Opened, chunks: list, T: int, fail) -> Replay:
+    """The /replay chunks (decoded messages) as a Replay, checked against the channel metadata."""
+    md = o.replay_md
+    K, nu, ns_ = md["state_every_k"], md["nu"], md["nstate"]
+    states = np.empty((len(chunks), ns_))
+    ctrl_parts = []
+    for j, (index, step, n, s, c) in enumerate(chunks):
+        if index != j or step != j * K or n != max(0, min(K, T - j * K)):
+            fail(f"topic /replay: chunk {j} has index/step/num_steps "
+                 f"{index}/{step}/{n}, expected {j}/{j * K}/{max(0, min(K, T - j * K))}")
+        if s.size != ns_ or c.size != n * nu:
+            fail(f"inconsistent lengths: /replay chunk {j} has {s.size} state and {c.size} "
+                 f"ctrl values, expected {ns_} and {n} x {nu}")
+        states[j] = s
+        ctrl_parts.append(c.reshape(n, nu))
+    return Replay(
+        ctrl=np.concatenate(ctrl_parts, 0) if ctrl_parts else np.empty((0, nu)),
+        states=states, state_every_k=K, state_spec=md["state_spec"],
+        substeps=md["substeps"],
+        mocap_pos=np.array(md["mocap_pos"], np.float64).reshape(-1, 3),
+        mocap_quat=np.array(md["mocap_quat"], np.float64).reshape(-1, 4))
+
+
+def _scene_attachment(o: _Opened, validate_crcs: bool, fail) -> str | None:
+    """The scene.xml attachment (its SHA-256 checked against the format record), or None."""
     if _SCENE_ATTACHMENT in [a.name for a in o.summary.attachment_indexes]:
         att = next(a for a in o.reader.iter_attachments() if a.name == _SCENE_ATTACHMENT)
         if validate_crcs and hashlib.sha256(att.data).hexdigest() != o.scene_sha:
             fail("attachment scene.xml: SHA-256 differs from the format record (corrupt)")
-        scene_xml = att.data.decode("utf-8")
-    elif o.scene_sha:
+        return att.data.decode("utf-8")
+    if o.scene_sha:
         fail("missing attachment scene.xml (the format record lists one)")
-
-    try:
-        return Episode(
-            meta=o.meta, time_s=time_s, ee_pose=ee_pose, gripper=gripper, grip_cmd=grip_cmd,
-            joint_pos=joint_pos, joint_names=joint_names, body_pos=body_pos,
-            body_quat=body_quat, body_names=body_names, points=points, point_ids=point_ids,
-            points_step=points_step, action_ee=action_ee, action_grip=action_grip,
-            replay=replay, scene_xml=scene_xml)
-    except ValueError as e:
-        raise EpisodeFormatError(path, f"decoded episode is inconsistent: {e}") from e
+    return None

@@ -8,7 +8,8 @@ parse + validate (+ re-plan of refused worlds) for every world at once; a *VQA r
 question + answer + decode for every world. Each is timed over repeated rounds after one
 warm-up round, host side (the oracle runs on the CPU; no device work is involved). Rows are
 given without noise and with 5% error rates (false positive, false negative, wrong object).
-Prints a table and writes JSON with the machine and versions.
+Prints a table, how a round's host time grows with the world count (each count's time per round over
+the smallest count's), and writes JSON with the machine and versions.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ import platform
 import sys
 import time
 
-from _common import write_json
+from _common import int_list, write_json
 
 
 def build_worlds(n: int, seed: int):
@@ -78,10 +79,7 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default="benchmarks/results/planner.json")
     args = ap.parse_args()
-    try:
-        counts = [int(x) for x in args.worlds.split(",")]
-    except ValueError:
-        ap.error(f"--worlds must be comma-separated integers, got {args.worlds!r}")
+    counts = int_list(ap, args.worlds, "--worlds")
     if any(c <= 0 for c in counts):
         ap.error("--worlds must be positive")
 
@@ -123,12 +121,25 @@ def main() -> int:
                    "requests_per_round": dict(zip(("ground", "plan", "vqa_question", "vqa_answer", "decode"), rpr)),
                    "mean_stage_latency_s": {s: summ[s]["mean_latency_s"] for s in summ},
                    "rejections": summ["plan"]["rejections"]}
+            row["host_s_per_plan_round"] = round(tp / np_, 5)
+            row["host_s_per_vqa_round"] = round(tv / nv, 5)
             rows.append(row)
             print(f"| {n} | {noise:.2f} | {row['plan_rounds_per_s']:.2f} | {row['plan_worlds_per_s']:.0f} "
                   f"| {row['vqa_rounds_per_s']:.2f} | {row['vqa_worlds_per_s']:.0f} | {ok:.3f} "
                   f"| {', '.join(f'{x:g}' for x in rpr)} |", flush=True)
+    # How a round's host time grows with the world count: each row's over the smallest count's.
+    scaling = []
+    for noise in (0.0, 0.05):
+        mine = [r for r in rows if r["noise"] == noise]
+        base = min(mine, key=lambda r: r["worlds"])
+        for r in mine:
+            scaling.append({"noise": noise, "worlds": r["worlds"], "over_worlds": base["worlds"],
+                            "plan_round_time_ratio": round(r["host_s_per_plan_round"] / base["host_s_per_plan_round"], 3),
+                            "vqa_round_time_ratio": round(r["host_s_per_vqa_round"] / base["host_s_per_vqa_round"], 3)})
+            print(f"noise {noise:.2f}: {r['worlds']} / {base['worlds']} worlds: plan round x"
+                  f"{scaling[-1]['plan_round_time_ratio']:.2f}, VQA round x{scaling[-1]['vqa_round_time_ratio']:.2f}")
     out = {
-        "benchmark": "planner", "backend": "scene-oracle", "seed": args.seed,
+        "benchmark": "planner", "backend": "scene-oracle", "seed": args.seed, "scaling": scaling,
         "machine": platform.node(), "processor": platform.processor() or platform.machine(),
         "cpu_count": os.cpu_count(), "python": sys.version.split()[0], "numpy": np.__version__,
         "jax": jax.__version__, "jax_backend": jax.default_backend(), "mujoco": mujoco.__version__,

@@ -18,7 +18,10 @@ pass validation and some are refused). Every stage draws from one seeded numpy G
 request order, the same number of draws whatever the rates, so runs that differ only in a
 rate corrupt the same worlds.
 
-Predicates run once per (scene, subtask) group over a stacked [G, ...] Readout, not per world.
+Predicates run once per (scene, subtask) group over a stacked [G, ...] Readout, in one jitted call,
+not per world; a reply (a grounding, a plan, an answer, a decoding) is built once per distinct
+content and shared by every world it answers, so a round's host time follows the number of
+distinct answers, not of worlds.
 """
 
 from __future__ import annotations
@@ -73,23 +76,34 @@ def _groups(keys: Sequence) -> dict:
     return out
 
 
-HOLDS_ROWS = 64   # worlds per predicate call: one shape, so its ops compile once, not once per group size
+HOLDS_ROWS = 64   # the smallest batch of a predicate call; larger groups round up to a power of two
+
+
+_HOLDS_FNS: dict = {}   # (scene objects, subtask) -> jitted predicate
+
+
+def _holds_fn(info, sub: Subtask):
+    """predicates.subtask_holds of one (scene, subtask), jitted: one compile per batch size."""
+    key = (info.objects, sub)
+    if key not in _HOLDS_FNS:
+        spec = scene_spec(info.objects)
+        _HOLDS_FNS[key] = jax.jit(lambda ro, init: predicates.subtask_holds(spec, info, sub, ro, init))
+    return _HOLDS_FNS[key]
 
 
 def _holds(info, sub: Subtask, ro: Readout, init: Readout) -> np.ndarray:
-    """[G] bool: subtask goal holds, batched over a stacked group (numpy Readouts [G, ...]), in
-    batches of HOLDS_ROWS worlds (the last padded with repeats of its last world)."""
-    spec, g = scene_spec(info.objects), len(ro.finger)
-    out = []
-    for start in range(0, g, HOLDS_ROWS):
-        def part(r: Readout) -> Readout:
-            def rows(a):
-                a = np.asarray(a)[start:start + HOLDS_ROWS]
-                return np.pad(a, [(0, HOLDS_ROWS - len(a))] + [(0, 0)] * (a.ndim - 1), mode="edge")
-            return jax.tree.map(rows, r)
-        h = np.asarray(predicates.subtask_holds(spec, info, sub, part(ro), part(init)), bool)
-        out.append(np.broadcast_to(h, (HOLDS_ROWS,)))
-    return np.concatenate(out)[:g]
+    """[G] bool: subtask goal holds, batched over a stacked group (numpy Readouts [G, ...]) in one
+    jitted call on the host's CPU device, the group padded (repeats of its last world) to
+    max(HOLDS_ROWS, the next power of two): a few compiled shapes per (scene, subtask), whatever the
+    group size."""
+    g = len(ro.finger)
+    n = max(HOLDS_ROWS, 1 << max(0, g - 1).bit_length())
+    rows = np.minimum(np.arange(n), g - 1)
+    part = lambda r: jax.tree.map(lambda a: np.asarray(a)[rows], r)  # noqa: E731
+    # On the host's CPU device: on an accelerator the call would wait behind the factory's tick in its queue.
+    with jax.default_device(jax.devices("cpu")[0]):
+        h = np.asarray(_holds_fn(info, sub)(part(ro), part(init)), bool)
+    return np.broadcast_to(h, (n,))[:g]
 
 
 def truth(infos, goals: Sequence[tuple[Subtask, ...]], ros: Sequence[Readout],
@@ -209,18 +223,23 @@ class SceneOracle:
                 held = (ro.finger <= predicates.OPEN_FINGERS) & (
                     np.linalg.norm(centre - ro.tcp_pos, axis=-1) < predicates.FREE_HAND_DIST)
                 on[held, a] = "gripper"
+            state = np.full((len(idx), len(objects)), "n/a", dtype=object)
+            art = ["none"] * len(objects)
+            for k, o in enumerate(objects):
+                if o.articulated:
+                    lid = np.asarray(ro.lid)[:, k]
+                    closed = np.asarray(predicates.articulation_holds(o, lid, False), bool)
+                    opened = np.asarray(predicates.articulation_holds(o, lid, True), bool)
+                    state[:, k] = np.where(closed, "closed", np.where(opened, "open", "ajar"))
+                    art[k] = articulation_kind(o)
+            replies: dict[tuple, Reply] = {}   # identical groundings are answered once
             for j, i in enumerate(idx):
-                objs = []
-                for k, o in enumerate(objects):
-                    if o.articulated:
-                        lid = ro.lid[j, k]
-                        state = ("closed" if predicates.articulation_holds(o, lid, False)
-                                 else "open" if predicates.articulation_holds(o, lid, True) else "ajar")
-                        art = articulation_kind(o)
-                    else:
-                        state, art = "n/a", "none"
-                    objs.append(GroundedObject(segment_id(k), o.label, o.shape, art, state, str(on[j, k])))
-                out[i] = Reply(schema.to_json(Grounding(tuple(objs))))
+                key = tuple(on[j]) + tuple(state[j])
+                if key not in replies:
+                    objs = [GroundedObject(segment_id(k), o.label, o.shape, art[k], str(state[j, k]), str(on[j, k]))
+                            for k, o in enumerate(objects)]
+                    replies[key] = Reply(schema.to_json(Grounding(tuple(objs))))
+                out[i] = replies[key]
         return out
 
     # --- stage 2: task choice + decomposition ------------------------------------------------
@@ -244,6 +263,7 @@ class SceneOracle:
                 for j, i in enumerate(idx):
                     feasibility[i][tid] = bool(ok[j])
         out = []
+        plans: dict[tuple, Reply] = {}   # identical plans (scene, task, forward, library) are written once
         for i, r in enumerate(reqs):
             # Fixed draws per world whatever the rates: one uniform + one index per step (max 2 steps).
             u = self.rng.random(2)
@@ -254,12 +274,16 @@ class SceneOracle:
                 out.append(Reply(schema.to_json(plan)))
                 continue
             task = (r.world.registry or TASKS)[choice.task_id]
-            out.append(Reply(schema.to_json(self._decompose(r, task, u, pick))))
+            forward = self._forward(r, task, u, pick)
+            key = (id(r.world.info), id(r.world.registry), task.id, forward, id(r.library))
+            if key not in plans:
+                plans[key] = Reply(schema.to_json(self._decompose(r, task, forward)))
+            out.append(plans[key])
         return out
 
-    def _decompose(self, r: PlanRequest, task: TaskSpec, u: np.ndarray, pick: np.ndarray) -> Plan:
+    def _forward(self, r: PlanRequest, task: TaskSpec, u: np.ndarray, pick: np.ndarray) -> tuple[Subtask, ...]:
+        """The task's forward chain for one world, a step's object swapped with probability wrong_object."""
         info = r.world.info
-        spec = scene_spec(info.objects)
         sid = {o.name: segment_id(k) for k, o in enumerate(info.objects)}
         grounded = [o.id for o in r.grounding.objects]
         names = {segment_id(k): o.name for k, o in enumerate(info.objects)}
@@ -271,6 +295,12 @@ class SceneOracle:
                 if others:
                     obj = names[others[int(pick[j]) % len(others)]]
             forward.append(Subtask(s.skill, obj, s.dest))
+        return tuple(forward)
+
+    def _decompose(self, r: PlanRequest, task: TaskSpec, forward: tuple[Subtask, ...]) -> Plan:
+        info = r.world.info
+        spec = scene_spec(info.objects)
+        sid = {o.name: segment_id(k) for k, o in enumerate(info.objects)}
 
         def step(s: Subtask) -> Step:
             rel = (sid[s.obj],) + ((sid[s.dest],) if s.dest and s.dest != INITIAL else ())
@@ -294,15 +324,24 @@ class SceneOracle:
         u = self.rng.random(len(reqs))
         cfg = self.config
         claim = np.where(ok, u >= cfg.false_negative, u < cfg.false_positive)
-        return [Reply(json.dumps({"answer": vqa.answer_for(c.info, predicates.final_subtasks(c.goal), per[i],
-                                                           bool(claim[i]))}))
-                for i, c in enumerate(checks)]
+        answers: dict[tuple, Reply] = {}   # identical answers are written once
+        out = []
+        for i, c in enumerate(checks):
+            key = (id(c.info), c.goal, tuple(per[i]), bool(claim[i]))
+            if key not in answers:
+                answers[key] = Reply(json.dumps({"answer": vqa.answer_for(c.info, predicates.final_subtasks(c.goal),
+                                                                          per[i], bool(claim[i]))}))
+            out.append(answers[key])
+        return out
 
     async def decode(self, reqs: Sequence[DecodeRequest]) -> list[Reply]:
+        words: dict[str, Reply] = {}   # one reading per distinct answer
         out = []
         for r in reqs:
-            word = vqa.read_answer(r.answer)
-            out.append(Reply(json.dumps({"verdict": word}) if word in schema.VERDICTS else word))
+            if r.answer not in words:
+                word = vqa.read_answer(r.answer)
+                words[r.answer] = Reply(json.dumps({"verdict": word}) if word in schema.VERDICTS else word)
+            out.append(words[r.answer])
         return out
 
     async def aclose(self) -> None:

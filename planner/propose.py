@@ -70,19 +70,10 @@ def ucb_score(success_rate: float, n_i: int, n_total: int, cfg: ProposalConfig) 
     return 1.0 - abs(success_rate - cfg.zone_center) + cfg.ucb_weight * bonus
 
 
-def propose(task_ids: Sequence[str], stats: SuccessStats, rng: np.random.Generator,
-            cfg: ProposalConfig = ProposalConfig(), registry: Mapping[str, TaskSpec] = TASKS,
-            shuffle_ties: bool = False) -> tuple[Candidate, ...]:
-    """Rank candidate tasks, best first (ties keep registry order, or with `shuffle_ties` a random
-    order: a scene's open proposals start untried and equal, and the worlds planning together should
-    not all take the first one).
-
-    Draws one uniform (and one index when it fires) from `rng` per call, plus one permutation with
-    shuffle_ties, so the same seed and call order give the same rankings.
-    """
+def rank(task_ids: Sequence[str], stats: SuccessStats, cfg: ProposalConfig = ProposalConfig(),
+         registry: Mapping[str, TaskSpec] = TASKS) -> tuple[Candidate, ...]:
+    """Candidate tasks by UCB score, best first (ties keep the order of task_ids); draws nothing."""
     n_total = stats.total_attempts()
-    if shuffle_ties and len(task_ids) > 1:
-        task_ids = [task_ids[i] for i in rng.permutation(len(task_ids))]
     cands = []
     for tid in task_ids:
         n = stats.attempts(tid)
@@ -90,8 +81,30 @@ def propose(task_ids: Sequence[str], stats: SuccessStats, rng: np.random.Generat
         score = ucb_score(s / n if n else 0.0, n, n_total, cfg)
         cands.append(Candidate(tid, registry[tid].instruction, round(score, 6), s, n))
     order = sorted(range(len(cands)), key=lambda i: -cands[i].score)
-    ranked = [cands[i] for i in order]
+    return tuple(cands[i] for i in order)
+
+
+def explore(ranked: Sequence[Candidate], rng: np.random.Generator,
+            cfg: ProposalConfig = ProposalConfig()) -> tuple[Candidate, ...]:
+    """`ranked` with, with probability epsilon, a uniformly random candidate moved to the front:
+    one uniform (and one index when it fires) from `rng`."""
+    ranked = list(ranked)
     if ranked and rng.random() < cfg.epsilon:
         j = int(rng.integers(len(ranked)))
         ranked.insert(0, ranked.pop(j))
     return tuple(ranked)
+
+
+def propose(task_ids: Sequence[str], stats: SuccessStats, rng: np.random.Generator,
+            cfg: ProposalConfig = ProposalConfig(), registry: Mapping[str, TaskSpec] = TASKS,
+            shuffle_ties: bool = False) -> tuple[Candidate, ...]:
+    """Rank candidate tasks, best first (ties keep registry order, or with `shuffle_ties` a random
+    order: a scene's open proposals start untried and equal, and the worlds planning together should
+    not all take the first one), then `explore`.
+
+    Draws one uniform (and one index when it fires) from `rng` per call, plus one permutation with
+    shuffle_ties, so the same seed and call order give the same rankings.
+    """
+    if shuffle_ties and len(task_ids) > 1:
+        task_ids = [task_ids[i] for i in rng.permutation(len(task_ids))]
+    return explore(rank(task_ids, stats, cfg, registry), rng, cfg)

@@ -32,7 +32,7 @@ from radar_mjx.envs.scene import SceneInfo
 from radar_mjx.envs.tasks import INITIAL, TASKS, Subtask
 from radar_mjx.planner import schema
 from radar_mjx.planner.backend import Candidate, GroundRequest, PlanRequest, VlmBackend, call_stage, make_backend
-from radar_mjx.planner.propose import ProposalConfig, propose, scene_tasks
+from radar_mjx.planner.propose import ProposalConfig, explore, propose, rank, scene_tasks
 from radar_mjx.planner.schema import Grounding, Plan, segment_id, segment_index
 from radar_mjx.planner.stats import RoundLog, RoundStats, SuccessStats
 from radar_mjx.planner.validate import DemoCatalog, as_catalog, validate_grounding, validate_plan
@@ -121,6 +121,19 @@ class VqaRound:
     outcomes: tuple[VqaOutcome, ...]
     rounds: tuple[RoundStats, ...]
     latency_s: float
+
+
+class _PlanWork:
+    """Per-world progress of one plan round (n worlds): grounding, candidates, accepted plan,
+    refusal reasons, feedback for the next attempt, attempts used."""
+
+    def __init__(self, n: int):
+        self.grounding: list[Grounding | None] = [None] * n
+        self.cands: list[tuple[Candidate, ...] | None] = [None] * n
+        self.plans: list[ResolvedPlan | None] = [None] * n
+        self.reasons: list[list[str]] = [[] for _ in range(n)]
+        self.feedback = [""] * n
+        self.used = [0] * n
 
 
 class _Tee:
@@ -243,87 +256,109 @@ class Planner:
         """Async plan round (for callers running their own event loop)."""
         t0 = time.perf_counter()
         sink = _Tee(self.log)
-        n = len(states)
-        grounding: list[Grounding | None] = [None] * n
-        cands: list[tuple[Candidate, ...] | None] = [None] * n
-        plans: list[ResolvedPlan | None] = [None] * n
-        reasons: list[list[str]] = [[] for _ in range(n)]
-        feedback = [""] * n
-        used = [0] * n
-        pending = list(range(n))
+        r = _PlanWork(len(states))
+        pending = list(range(len(states)))
         for attempt in range(1, self.config.max_plan_attempts + 1):
             if not pending:
                 break
             for i in pending:
-                used[i] = attempt
-            # Ground the worlds without an accepted grounding: one round.
-            g_idx = [i for i in pending if grounding[i] is None]
-            reqs = [GroundRequest(states[i], tuple(segment_id(k) for k in range(len(states[i].info.objects))),
-                                  attempt, feedback[i]) for i in g_idx]
-            replies, dt = await call_stage(self.backend.ground, reqs)
-            rej: dict = {}
-            for i, r in zip(g_idx, replies):
-                if r.text is None:
-                    reasons[i].append(f"ground: {r.error}")
-                    continue
-                p = schema.parse_grounding(r.text)
-                if p.ok:
-                    p = validate_grounding(p.value, len(states[i].info.objects))
-                if not p.ok:
-                    _count(rej, p.rejection.code)
-                    reasons[i].append(f"ground: {p.rejection}")
-                    feedback[i] = str(p.rejection)
-                    continue
-                grounding[i] = p.value
-                feedback[i] = ""
-            if reqs:
-                sink.add(RoundStats("ground", attempt, len(reqs), dt, _errors(replies), rej,
-                                    sum(r.retries for r in replies)))
-            # Propose (once per world) and plan every grounded pending world: one round.
-            p_idx = []
-            for i in pending:
-                if grounding[i] is None:
-                    continue
-                if cands[i] is None:
-                    info = states[i].info
-                    present = [info.objects[segment_index(s)] for s in grounding[i].ids]
-                    registry = states[i].registry or TASKS
-                    ids = scene_tasks(present, registry=registry, allowed=states[i].tasks)
-                    cands[i] = propose(ids, self.stats, self.rng, self.config.proposal, registry=registry,
-                                       shuffle_ties=states[i].open_tasks)
-                if not cands[i]:
-                    reasons[i].append("plan: no_candidates: no task of the scene fits the grounded objects")
-                    continue
-                p_idx.append(i)
-            reqs = [PlanRequest(states[i], grounding[i], cands[i], self.library, attempt, feedback[i]) for i in p_idx]
-            replies, dt = await call_stage(self.backend.plan, reqs)
-            rej = {}
-            done = set()
-            for i, r in zip(p_idx, replies):
-                if r.text is None:
-                    reasons[i].append(f"plan: {r.error}")
-                    continue
-                p = schema.parse_plan(r.text)
-                if p.ok:
-                    p = validate_plan(p.value, grounding[i], states[i].info.objects,
-                                      [c.task_id for c in cands[i]], self.library, open_tasks=states[i].open_tasks)
-                if not p.ok:
-                    _count(rej, p.rejection.code)
-                    reasons[i].append(f"plan: {p.rejection}")
-                    feedback[i] = str(p.rejection)
-                    if p.rejection.code == "no_feasible_task":
-                        done.add(i)          # asking again will not make a task feasible
-                    continue
-                plans[i] = resolve(p.value, grounding[i], states[i].info, open_tasks=states[i].open_tasks)
-                done.add(i)
-            if reqs:
-                sink.add(RoundStats("plan", attempt, len(reqs), dt, _errors(replies), rej,
-                                    sum(r.retries for r in replies)))
-            no_cands = {i for i in pending if cands[i] is not None and not cands[i]}
+                r.used[i] = attempt
+            await self._ground_stage(states, r, pending, attempt, sink)
+            done = await self._plan_stage(states, r, pending, attempt, sink)
+            no_cands = {i for i in pending if r.cands[i] is not None and not r.cands[i]}
             pending = [i for i in pending if i not in done and i not in no_cands]
-        outcomes = tuple(PlanOutcome(s.world, plans[i] is not None, plans[i], grounding[i], cands[i] or (), used[i],
-                                     tuple(reasons[i])) for i, s in enumerate(states))
+        outcomes = tuple(PlanOutcome(s.world, r.plans[i] is not None, r.plans[i], r.grounding[i], r.cands[i] or (),
+                                     r.used[i], tuple(r.reasons[i])) for i, s in enumerate(states))
         return PlanRound(outcomes, tuple(sink.rounds), time.perf_counter() - t0)
+
+    async def _ground_stage(self, states, r: "_PlanWork", pending: list[int], attempt: int, sink) -> None:
+        """Ground the worlds without an accepted grounding: one round; identical replies are parsed
+        and validated once."""
+        g_idx = [i for i in pending if r.grounding[i] is None]
+        reqs = [GroundRequest(states[i], tuple(segment_id(k) for k in range(len(states[i].info.objects))),
+                              attempt, r.feedback[i]) for i in g_idx]
+        replies, dt = await call_stage(self.backend.ground, reqs)
+        rej: dict = {}
+        parsed: dict[tuple, schema.Result] = {}
+        for i, rep in zip(g_idx, replies):
+            if rep.text is None:
+                r.reasons[i].append(f"ground: {rep.error}")
+                continue
+            key = (rep.text, len(states[i].info.objects))
+            if key not in parsed:
+                p = schema.parse_grounding(rep.text)
+                parsed[key] = validate_grounding(p.value, len(states[i].info.objects)) if p.ok else p
+            p = parsed[key]
+            if not p.ok:
+                _count(rej, p.rejection.code)
+                r.reasons[i].append(f"ground: {p.rejection}")
+                r.feedback[i] = str(p.rejection)
+                continue
+            r.grounding[i] = p.value
+            r.feedback[i] = ""
+        if reqs:
+            sink.add(RoundStats("ground", attempt, len(reqs), dt, _errors(replies), rej,
+                                sum(x.retries for x in replies)))
+
+    def _candidates(self, st: WorldState, grounding: Grounding, ranked: dict) -> tuple[Candidate, ...]:
+        """The ranked candidate tasks of one grounded world (propose): the scene's tasks and their
+        ranking are computed once per distinct (scene, grounding, registry); each world draws its
+        own exploration (and tie order, for open proposals) from the planner's rng."""
+        registry = st.registry or TASKS
+        key = (id(st.info), grounding.ids, id(st.registry), st.tasks)
+        if key not in ranked:
+            present = [st.info.objects[segment_index(s)] for s in grounding.ids]
+            ids = scene_tasks(present, registry=registry, allowed=st.tasks)
+            ranked[key] = (ids, rank(ids, self.stats, self.config.proposal, registry=registry))
+        ids, order = ranked[key]
+        if st.open_tasks and len(ids) > 1:
+            return propose(ids, self.stats, self.rng, self.config.proposal, registry=registry, shuffle_ties=True)
+        return explore(order, self.rng, self.config.proposal)
+
+    async def _plan_stage(self, states, r: "_PlanWork", pending: list[int], attempt: int, sink) -> set[int]:
+        """Propose (once per world) and plan every grounded pending world: one round; identical
+        replies to identical requests are parsed, validated and resolved once. Returns the worlds done."""
+        p_idx, ranked = [], {}
+        for i in pending:
+            if r.grounding[i] is None:
+                continue
+            if r.cands[i] is None:
+                r.cands[i] = self._candidates(states[i], r.grounding[i], ranked)
+            if not r.cands[i]:
+                r.reasons[i].append("plan: no_candidates: no task of the scene fits the grounded objects")
+                continue
+            p_idx.append(i)
+        reqs = [PlanRequest(states[i], r.grounding[i], r.cands[i], self.library, attempt, r.feedback[i]) for i in p_idx]
+        replies, dt = await call_stage(self.backend.plan, reqs)
+        rej: dict = {}
+        done: set[int] = set()
+        checked: dict[tuple, tuple] = {}
+        for i, rep in zip(p_idx, replies):
+            if rep.text is None:
+                r.reasons[i].append(f"plan: {rep.error}")
+                continue
+            st, cand_ids = states[i], tuple(c.task_id for c in r.cands[i])
+            key = (rep.text, id(r.grounding[i]), cand_ids, id(st.info), st.open_tasks)
+            if key not in checked:
+                p = schema.parse_plan(rep.text)
+                if p.ok:
+                    p = validate_plan(p.value, r.grounding[i], st.info.objects, list(cand_ids), self.library,
+                                      open_tasks=st.open_tasks)
+                checked[key] = (p, resolve(p.value, r.grounding[i], st.info, open_tasks=st.open_tasks) if p.ok else None)
+            p, plan = checked[key]
+            if not p.ok:
+                _count(rej, p.rejection.code)
+                r.reasons[i].append(f"plan: {p.rejection}")
+                r.feedback[i] = str(p.rejection)
+                if p.rejection.code == "no_feasible_task":
+                    done.add(i)          # asking again will not make a task feasible
+                continue
+            r.plans[i] = plan
+            done.add(i)
+        if reqs:
+            sink.add(RoundStats("plan", attempt, len(reqs), dt, _errors(replies), rej,
+                                sum(x.retries for x in replies)))
+        return done
 
     async def avqa_round(self, checks: Sequence[VqaCheck]) -> VqaRound:
         """Async VQA round (for callers running their own event loop)."""

@@ -175,11 +175,12 @@ async def run_vqa(backend: VlmBackend, checks: Sequence[VqaCheck], log: RoundLog
     replies, dt = await call_stage(backend.vqa_answer, [AnswerRequest(checks[i], question[i]) for i in idx])
     answer: list[str | None] = [None] * n
     rej = {}
+    parsed: dict[str, schema.Result] = {}   # identical replies are parsed once
     for i, r in zip(idx, replies):
         if r.text is None:
             fail[i] = f"vqa_answer: {r.error}"
             continue
-        p = schema.parse_answer(r.text)
+        p = parsed[r.text] if r.text in parsed else parsed.setdefault(r.text, schema.parse_answer(r.text))
         if not p.ok:
             rej[p.rejection.code] = rej.get(p.rejection.code, 0) + 1
             fail[i] = f"vqa_answer: {p.rejection}"
@@ -191,11 +192,12 @@ async def run_vqa(backend: VlmBackend, checks: Sequence[VqaCheck], log: RoundLog
     replies, dt = await call_stage(backend.decode, [DecodeRequest(checks[i], question[i], answer[i]) for i in idx])
     out: list[VqaOutcome | None] = [None] * n
     rej = {}
+    decided: dict = {}
     for i, r in zip(idx, replies):
         if r.text is None:
             fail[i] = f"decode: {r.error}"
             continue
-        d = schema.parse_decision(r.text)
+        d = decided[r.text] if r.text in decided else decided.setdefault(r.text, schema.parse_decision(r.text))
         if not d.parsed:
             rej["unparsed_decision"] = rej.get("unparsed_decision", 0) + 1
         out[i] = VqaOutcome(checks[i].world, d.value, True, question[i], answer[i], d.raw,

@@ -1,4 +1,5 @@
-"""Shared helpers of the benchmark scripts: atomic JSON output and the machine/version record."""
+"""Shared helpers of the benchmark scripts: atomic JSON output, the machine/version record, comma-list
+flags and seeded worlds of a task on an engine."""
 
 from __future__ import annotations
 
@@ -23,3 +24,21 @@ def environment() -> dict:
     return {"machine": platform.node(), "processor": platform.processor(), "cpu_count": os.cpu_count(),
             "jax": jax.__version__, "jax_backend": jax.default_backend(), "devices": [str(d) for d in jax.devices()],
             "mujoco": mujoco.__version__, "python": sys.version.split()[0]}
+
+
+def int_list(ap, value: str, flag: str) -> list[int]:
+    """A comma list of integers from a command-line value; a malformed one exits 2 naming the flag."""
+    try:
+        return [int(x) for x in value.split(",")]
+    except ValueError:
+        ap.error(f"{flag} must be a comma list of integers, got {value!r}")
+
+
+def seeded_worlds(task_id: str, engine_name: str, w: int, seed: int):
+    """W seeded worlds of a registry task on an engine: (task, model, SceneInfo, engine, SimInit)."""
+    from radar_mjx.envs import engines, scene, spawn, tasks
+
+    t = tasks.get_task(task_id)
+    m, info, _ = scene.build_scene(t.objects)
+    eng = engines.make_engine(engine_name, m, w)
+    return t, m, info, eng, spawn.seeded_init(t, info, spawn.world_keys(seed, w))

@@ -18,7 +18,7 @@ import subprocess
 import sys
 import time
 
-from _common import environment, write_json
+from _common import environment, int_list, seeded_worlds, write_json
 
 BURNER = "import os, zlib\nos.nice({nice})\nb = os.urandom(1 << 20)\nwhile True:\n    zlib.compress(b, 6)\n"
 
@@ -32,19 +32,13 @@ def main() -> int:
     ap.add_argument("--window-s", type=float, default=3.0)
     ap.add_argument("--out", default="benchmarks/results/cpu_contention.json")
     args = ap.parse_args()
-    try:
-        nices = [int(x) for x in args.nice.split(",")]
-    except ValueError:
-        ap.error(f"--nice must be a comma list of integers, got {args.nice!r}")
+    nices = int_list(ap, args.nice, "--nice")
     if args.worlds < 1 or args.repeats < 1 or args.window_s <= 0:
         ap.error("--worlds and --repeats must be >= 1 and --window-s > 0")
 
-    from radar_mjx.envs import engines, scene, spawn, tasks
+    from radar_mjx.envs import scene
 
-    t = tasks.get_task(args.task)
-    m, info, _ = scene.build_scene(t.objects)
-    eng = engines.make_engine("cpu", m, args.worlds)
-    init = spawn.seeded_init(t, info, spawn.world_keys(0, args.worlds))
+    _, _, _, eng, init = seeded_worlds(args.task, "cpu", args.worlds, 0)
     sim = eng.reset(init)
 
     def rate(window_s: float) -> float:

@@ -20,7 +20,7 @@ import json
 import sys
 import time
 
-from _common import environment, write_json
+from _common import environment, int_list, seeded_worlds, write_json
 
 
 def _block(x):
@@ -34,13 +34,10 @@ def bench_task(tid: str, engine_name: str, w: int, steps: int, seed: int) -> dic
     import jax.numpy as jnp
     import numpy as np
 
-    from radar_mjx.envs import engines, ik, kinematics, observation, predicates, scene, spawn, tasks
+    from radar_mjx.envs import ik, kinematics, observation, predicates, scene
     from radar_mjx.envs.math import down_grasp_rotation, make_pose
 
-    t = tasks.get_task(tid)
-    m, info, _ = scene.build_scene(t.objects)
-    eng = engines.make_engine(engine_name, m, w)
-    init = spawn.seeded_init(t, info, spawn.world_keys(seed, w))
+    t, m, info, eng, init = seeded_worlds(tid, engine_name, w, seed)
     ctrl = init.ctrl
     ctrl_dev = jnp.asarray(ctrl) if engine_name == "mjx" else ctrl
 
@@ -106,7 +103,7 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default="benchmarks/results/physics.json")
     args = ap.parse_args()
-    worlds = [int(x) for x in args.worlds.split(",")]
+    worlds = int_list(ap, args.worlds, "--worlds")
     if min(worlds) <= 0 or args.control_steps <= 0:
         ap.error("--worlds and --control-steps must be positive")
 

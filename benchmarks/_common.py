@@ -26,6 +26,15 @@ def environment() -> dict:
             "mujoco": mujoco.__version__, "python": sys.version.split()[0]}
 
 
+def finish(path: str, out: dict) -> int:
+    """Write the results and end the output with its one-line JSON summary; the exit status (0)."""
+    import json
+
+    write_json(path, out)
+    print(json.dumps({"out": path, "rows": len(out.get("rows", ()))}))
+    return 0
+
+
 def int_list(ap, value: str, flag: str) -> list[int]:
     """A comma list of integers from a command-line value; a malformed one exits 2 naming the flag."""
     try:

@@ -41,7 +41,7 @@ import sys
 import tempfile
 import time
 
-from _common import environment, int_list, seeded_worlds, write_json
+from _common import environment, finish, int_list, seeded_worlds, write_json
 
 
 def raw_physics(task_id: str, engine_name: str, w: int, steps: int, seed: int) -> float:
@@ -216,8 +216,7 @@ def main() -> int:
               f"planner {row['planner_share_of_loop']}), RSS {row['host_max_rss_mb']} MB, device peak "
               f"{row['device_peak_bytes']} B", flush=True)
         write_json(args.out, out)
-    print(json.dumps({"out": args.out, "rows": len(rows)}))
-    return 0
+    return finish(args.out, out)
 
 
 if __name__ == "__main__":

@@ -16,11 +16,10 @@ Prints a markdown table and writes JSON with the machine, devices and versions.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 
-from _common import environment, int_list, seeded_worlds, write_json
+from _common import environment, finish, int_list, seeded_worlds, write_json
 
 
 def _block(x):
@@ -121,8 +120,7 @@ def main() -> int:
             print(f"| {tid} | {w} | {r['physics_steps_per_s']:,.0f} | {r['control_steps_per_s']:,.0f} | "
                   f"{r['env_over_physics']:.2f} | {r['compile_s']:.1f} |", flush=True)
             write_json(args.out, out)
-    print(json.dumps({"out": args.out, "rows": len(rows)}))
-    return 0
+    return finish(args.out, out)
 
 
 if __name__ == "__main__":

@@ -15,13 +15,12 @@ the smallest count's), and writes JSON with the machine and versions.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import sys
 import time
 
-from _common import int_list, write_json
+from _common import finish, int_list
 
 
 def build_worlds(n: int, seed: int):
@@ -145,10 +144,7 @@ def main() -> int:
         "jax": jax.__version__, "jax_backend": jax.default_backend(), "mujoco": mujoco.__version__,
         "openai": _version("openai"), "rows": rows,
     }
-    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-    write_json(args.out, out)
-    print(json.dumps({"out": args.out, "rows": len(rows)}))
-    return 0
+    return finish(args.out, out)
 
 
 if __name__ == "__main__":

@@ -132,6 +132,19 @@ def _log(log: RoundLog | None, stage: str, replies: list[Reply], latency_s: floa
     log.add(RoundStats(stage, 1, len(replies), latency_s, errors, rejections, sum(r.retries for r in replies)))
 
 
+def _parsed(idx: Sequence[int], replies: Sequence[Reply], stage: str, parse, fail: list[str]):
+    """(i, parse(reply text)) for each check i whose stage reply came back (a transport error goes to
+    fail[i]); identical replies are parsed once."""
+    seen: dict[str, object] = {}
+    for i, r in zip(idx, replies):
+        if r.text is None:
+            fail[i] = f"{stage}: {r.error}"
+            continue
+        if r.text not in seen:
+            seen[r.text] = parse(r.text)
+        yield i, seen[r.text]
+
+
 async def run_vqa(backend: VlmBackend, checks: Sequence[VqaCheck], log: RoundLog | None = None,
                   question_cache: dict[str, str] | None = None) -> list[VqaOutcome]:
     """Three batched rounds (question, answer, decode) over `checks`; one outcome per check.
@@ -175,12 +188,7 @@ async def run_vqa(backend: VlmBackend, checks: Sequence[VqaCheck], log: RoundLog
     replies, dt = await call_stage(backend.vqa_answer, [AnswerRequest(checks[i], question[i]) for i in idx])
     answer: list[str | None] = [None] * n
     rej = {}
-    parsed: dict[str, schema.Result] = {}   # identical replies are parsed once
-    for i, r in zip(idx, replies):
-        if r.text is None:
-            fail[i] = f"vqa_answer: {r.error}"
-            continue
-        p = parsed[r.text] if r.text in parsed else parsed.setdefault(r.text, schema.parse_answer(r.text))
+    for i, p in _parsed(idx, replies, "vqa_answer", schema.parse_answer, fail):
         if not p.ok:
             rej[p.rejection.code] = rej.get(p.rejection.code, 0) + 1
             fail[i] = f"vqa_answer: {p.rejection}"
@@ -192,12 +200,7 @@ async def run_vqa(backend: VlmBackend, checks: Sequence[VqaCheck], log: RoundLog
     replies, dt = await call_stage(backend.decode, [DecodeRequest(checks[i], question[i], answer[i]) for i in idx])
     out: list[VqaOutcome | None] = [None] * n
     rej = {}
-    decided: dict = {}
-    for i, r in zip(idx, replies):
-        if r.text is None:
-            fail[i] = f"decode: {r.error}"
-            continue
-        d = decided[r.text] if r.text in decided else decided.setdefault(r.text, schema.parse_decision(r.text))
+    for i, d in _parsed(idx, replies, "decode", schema.parse_decision, fail):
         if not d.parsed:
             rej["unparsed_decision"] = rej.get("unparsed_decision", 0) + 1
         out[i] = VqaOutcome(checks[i].world, d.value, True, question[i], answer[i], d.raw,

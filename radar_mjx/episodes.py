@@ -51,7 +51,7 @@ class PredicateRecord:
                 "hold_steps": self.hold_steps, "dtype": self.dtype}
 
 
-# The manifest row's keys, in order: each is a field or property of EpisodeMeta (one source for both).
+# The manifest row's keys, in order: each is a field of EpisodeMeta (one source for both).
 MANIFEST_KEYS = ("task", "world", "seed", "kind", "loop_index", "fsm_path", "verdict", "ground_truth", "skills",
                  "vqa_received")
 
@@ -65,8 +65,10 @@ class EpisodeMeta:
     world's index in the run; seed; loop_index: B->C->B loop; fsm_path: FSM letters; engine;
     versions; subtask_vqa / subtask_ground_truth: per subtask the Verdict and the held predicate;
     objects: the grounding vocabulary (objects_meta); relevant_ids: the cloud masks' ids;
-    executor; vlm: the backend's name; predicate_record: PredicateRecord; scene: the scene file
-    of a scene-file run ('' otherwise; the key is left out then); episode_index: the writer's."""
+    executor; vlm: the backend's name; predicate_record: PredicateRecord; verdict / ground_truth:
+    every subtask judged a success / held (records.Pending's); vqa_received: every verdict came
+    back; scene: the scene file of a scene-file run ('' otherwise; the key is left out then);
+    episode_index: the writer's."""
 
     kind: str
     task: str
@@ -85,6 +87,9 @@ class EpisodeMeta:
     executor: str
     vlm: str
     predicate_record: PredicateRecord
+    verdict: bool
+    ground_truth: bool
+    vqa_received: bool
     scene: str = ""
     episode_index: int = -1
 
@@ -99,21 +104,8 @@ class EpisodeMeta:
         fields.pop("task", None)
         return cls(kind=p.kind, task=task, skills=p.skills, texts=p.texts, loop_index=p.loop, fsm_path=p.fsm_path,
                    subtask_vqa=p.verdicts, subtask_ground_truth=p.truths, relevant_ids=tuple(sorted(p.relevant)),
-                   predicate_record=rec, **fields)
-
-    @property
-    def verdict(self) -> bool:
-        """Every subtask judged a success (False with none)."""
-        return all(v.verdict for v in self.subtask_vqa) if self.subtask_vqa else False
-
-    @property
-    def ground_truth(self) -> bool:
-        """Every subtask's goal held (False with none)."""
-        return all(self.subtask_ground_truth) if self.subtask_ground_truth else False
-
-    @property
-    def vqa_received(self) -> bool:
-        return all(v.received for v in self.subtask_vqa)
+                   predicate_record=rec, verdict=p.verdict, ground_truth=p.ground_truth,
+                   vqa_received=all(v.received for v in p.verdicts), **fields)
 
     def to_meta(self) -> dict:
         """Episode.meta (JSON values)."""

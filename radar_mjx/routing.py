@@ -117,22 +117,23 @@ class ChainOutcome:
     success: bool
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass
 class RouteResult:
     """What one round means for one group (see the module docstring). fsm, streaks: the new
-    arrays. consumed [n]: rows whose verdict was read (their `ended` flag clears). confusion:
-    {forward|reverse: {cell: count}} of this round's verdicts. pending / parked / plans /
-    forward_start: world -> new value (None: cleared) for the worlds they name."""
+    arrays. consumed [n]: rows whose verdict was read (their `ended` flag clears). The records, in
+    world order: stores, discards, replans, begins, outcomes; respawn (or None). counters: this
+    round's RunCounters; confusion: {forward|reverse: {cell: count}} of its verdicts. pending /
+    parked / plans / forward_start: world -> new value (None: cleared) for the worlds they name."""
 
     fsm: fsm_lib.FsmState
     streaks: fsm_lib.Streaks
     consumed: np.ndarray
-    stores: tuple[Store, ...] = ()
-    discards: tuple[Discard, ...] = ()
-    replans: tuple[Replan, ...] = ()
+    stores: list[Store] = dataclasses.field(default_factory=list)
+    discards: list[Discard] = dataclasses.field(default_factory=list)
+    replans: list[Replan] = dataclasses.field(default_factory=list)
     respawn: Respawn | None = None
-    begins: tuple[BeginSubtask, ...] = ()
-    outcomes: tuple[ChainOutcome, ...] = ()
+    begins: list[BeginSubtask] = dataclasses.field(default_factory=list)
+    outcomes: list[ChainOutcome] = dataclasses.field(default_factory=list)
     counters: RunCounters = dataclasses.field(default_factory=RunCounters)
     confusion: dict = dataclasses.field(default_factory=dict)
     pending: dict = dataclasses.field(default_factory=dict)
@@ -151,10 +152,10 @@ def route(events: RoundEvents, state: GroupState) -> RouteResult:
     inputs = _inputs(events, state, book, w)
     fsm, streaks, routed = fsm_lib.route_step(state.fsm, state.streaks, inputs)
     r = _read(routed)
-    seen = events.seen
-    q_now, obj_now, obj_init = (np.asarray(a) for a in (seen.q_cmd, seen.ro.obj_pos, seen.init_ro.obj_pos))
+    reads = None   # commands and object positions of the tick routed: read once, where a subtask begins
     chunk_now = state.routed_chunk   # a recording that ends now ends before this chunk (not the tick in flight)
-    out = _Records()
+    out = RouteResult(fsm=fsm, streaks=streaks, consumed=np.asarray(events.verdict_rows, np.int64), confusion=confusion,
+                      pending=book.pending, parked=book.parked, plans=book.plans, forward_start=book.forward_start)
     for j, wi in enumerate(r["rows"].tolist()):
         fl = int(r["flags"][j])
         ph, ph0 = int(r["phase"][j]), int(r["phase_before"][j])
@@ -172,21 +173,18 @@ def route(events: RoundEvents, state: GroupState) -> RouteResult:
         if fl & fsm_lib.F_TO_A:
             out.replans.append(Replan(wi, _replan_cause(fl, ph0, events.blow[wi])))
         if fl & fsm_lib.F_BEGIN:
-            ref = obj_now if ph == fsm_lib.B_FORWARD else obj_init   # 'back to initial' goals: the plan start
+            seen = events.seen
+            reads = reads or tuple(np.asarray(a) for a in (seen.q_cmd, seen.ro.obj_pos, seen.init_ro.obj_pos))
+            ref = reads[1] if ph == fsm_lib.B_FORWARD else reads[2]   # 'back to initial' goals: the plan start
             out.begins.append(_begin(wi, ph, ph0, int(r["subtask"][j]), int(r["loop"][j]), book, state,
-                                     q_now[wi], ref[wi]))
-    respawn = None
+                                     reads[0][wi], ref[wi]))
     resp = r["rows"][(r["flags"] & fsm_lib.F_RESPAWN) != 0]
     if len(resp):
-        respawn = Respawn(rows=resp, causes={k: int(n) for k, n in zip(fsm_lib.RESPAWN_CAUSES, r["respawns"])})
+        out.respawn = Respawn(rows=resp, causes={k: int(n) for k, n in zip(fsm_lib.RESPAWN_CAUSES, r["respawns"])})
         out.counters.respawns += len(resp)
-        for k, n in respawn.causes.items():
+        for k, n in out.respawn.causes.items():
             out.counters.respawn_causes[k] += n
-    return RouteResult(fsm=fsm, streaks=streaks, consumed=np.asarray(events.verdict_rows, np.int64),
-                       stores=tuple(out.stores), discards=tuple(out.discards), replans=tuple(out.replans),
-                       respawn=respawn, begins=tuple(out.begins), outcomes=tuple(out.outcomes),
-                       counters=out.counters, confusion=confusion, pending=book.pending, parked=book.parked,
-                       plans=book.plans, forward_start=book.forward_start)
+    return out
 
 
 class _Book:
@@ -207,16 +205,6 @@ class _Book:
 
     def plan(self, wi: int) -> ResolvedPlan | None:
         return self.plans[wi] if wi in self.plans else self.state.plans[wi]
-
-
-@dataclasses.dataclass
-class _Records:
-    stores: list = dataclasses.field(default_factory=list)
-    discards: list = dataclasses.field(default_factory=list)
-    replans: list = dataclasses.field(default_factory=list)
-    begins: list = dataclasses.field(default_factory=list)
-    outcomes: list = dataclasses.field(default_factory=list)
-    counters: RunCounters = dataclasses.field(default_factory=RunCounters)
 
 
 def _judge(events: RoundEvents, book: _Book) -> dict:
@@ -273,7 +261,7 @@ def _read(routed: fsm_lib.Routed) -> dict:
     return out
 
 
-def _storage(wi: int, fl: int, book: _Book, out: _Records, chunk_now: int) -> None:
+def _storage(wi: int, fl: int, book: _Book, out: RouteResult, chunk_now: int) -> None:
     """D / E storage and discards of world wi's events (a finished forward is parked until its
     reverse decides D or E)."""
     dual = bool(fl & fsm_lib.F_STORE_REVERSE)

@@ -131,7 +131,7 @@ def test_reverse_failure_stores_the_forward_only_E():
     r = routing.route(_events(verdicts=[(2, False, True)]), s)
     assert [(x.world, x.pending.fsm_path) for x in r.stores] == [(2, ("A", "B", "C", "E"))]
     assert r.counters.E == 1 and r.pending[2] is None and not r.begins
-    assert r.replans == (routing.Replan(2, "reverse_failed"),)
+    assert r.replans == [routing.Replan(2, "reverse_failed")]
     assert r.confusion == {"reverse": {"tp": 0, "fp": 0, "fn": 0, "tn": 1, "no_verdict": 0}}
 
 
@@ -140,7 +140,7 @@ def test_forward_failure_discards_and_lost_verdict_never_stores():
     s = _state(F.B_FORWARD, pending=[_running("forward"), _running("forward"), None, None])
     r = routing.route(_events(verdicts=[(0, False, True), (1, True, False)]), s)
     assert not r.stores and [d.world for d in r.discards] == [0, 1] and r.counters.discarded_forward == 2
-    assert r.replans == (routing.Replan(0, "forward_failed"), routing.Replan(1, "vlm_no_verdict"))
+    assert r.replans == [routing.Replan(0, "forward_failed"), routing.Replan(1, "vlm_no_verdict")]
     assert r.pending == {0: None, 1: None}
     assert [(o.world, o.kind, o.success) for o in r.outcomes] == [(0, "forward", False), (1, "forward", False)]
     assert r.confusion["forward"]["no_verdict"] == 1 and r.confusion["forward"]["fn"] == 0
@@ -164,7 +164,7 @@ def test_rejected_plan_replans_and_the_second_in_a_row_respawns():
     """A rejected plan keeps the world in A (re-plan next round); MAX_PLAN_REJECTS in a row respawn it."""
     s = _state(F.A_PLAN)
     r = routing.route(_events(plans=[(0, False), (2, True)]), s)
-    assert r.replans == (routing.Replan(0, "plan_rejected"),) and r.respawn is None
+    assert r.replans == [routing.Replan(0, "plan_rejected")] and r.respawn is None
     assert [b.world for b in r.begins] == [2] and np.asarray(r.fsm.phase).tolist() == [0, 0, 1, 0]
     s.apply(r)
     r = routing.route(_events(plans=[(0, False)]), s)
@@ -177,7 +177,7 @@ def test_blow_up_discards_and_respawns():
     s = _state(F.B_FORWARD, pending=[_running("forward"), None, None, None])
     r = routing.route(_events(blow=[0]), s)
     assert [d.world for d in r.discards] == [0] and r.respawn.rows.tolist() == [0]
-    assert r.respawn.causes["physics"] == 1 and r.replans == (routing.Replan(0, "physics_blowup"),)
+    assert r.respawn.causes["physics"] == 1 and r.replans == [routing.Replan(0, "physics_blowup")]
 
 
 def test_next_forward_subtask_extends_the_recording():

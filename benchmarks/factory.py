@@ -71,7 +71,8 @@ def run_factory(args, w: int, dur: float, d: int, wp: int, ov: str, executor: st
     with tempfile.TemporaryDirectory() as tmp:
         cfg = FactoryConfig(worlds=w, task=args.task, episodes=0, duration_s=dur, engine=args.engine,
                             seed=args.seed, out=os.path.join(tmp, "run"), progress=False, devices=str(d),
-                            writer_processes=wp, overlap=ov, executor=executor, gnn_weights=args.gnn_weights)
+                            writer_processes=wp, overlap=ov, executor=executor,
+                            gnn_weights=args.gnn_weights if executor == "gnn" else "")
         cfg.validate()
         run_dir = prepare_run_dir(cfg)
         s = Factory(cfg, run_dir, log=lambda *a: None).run()

@@ -5,13 +5,15 @@ then runs one host round over all groups:
 
     device (jit, all worlds of a group)            host
     -----------------------------------            ----
-    TaskGroup.tick: observe, begin/act,            worlds done -> ONE VQA round (all groups)
-    H x (IK, physics, hold/settle),                worlds in A -> ONE plan round (all groups)
-    the chunk's records -> the group's             routing.route (only the worlds with an
-    episode buffer [W, C, ...]                     event): fsm.transition -> D/E events,
-                                                   respawns, new subtasks
-                                                   storage: a stored world's rows gathered
-                                                   from the buffer -> datasets.RunWriter
+    TaskGroup.tick (chunk.chunk_step, run by       worlds done -> ONE VQA round (all groups)
+    the group's Stepper): observe, begin/act,      worlds in A -> ONE plan round (all groups)
+    H x (IK, physics, hold/settle), the chunk's    routing.route(events, state) -> RouteResult
+    records -> the group's episode buffer          (pure; fsm.route_step jitted: the transition
+    [W, C, ...]                                    and the compaction of the event worlds)
+                                                   Factory._apply: storage.EpisodeStore (a stored
+                                                   world's rows gathered -> datasets.RunWriter),
+                                                   planner statistics, counters, respawns,
+                                                   starts.start_subtasks (new subtasks' rows)
 
 The host round reads only what a tick returned (its carry holds the read-outs and the finite
 flags) and the FSM, which lives on the host's CPU device; its writes (carry scatters, respawns,
@@ -22,8 +24,9 @@ worlds an event names are idle in the tick in flight and begin their next subtas
 
 Worlds that wait for the VLM hold their pose (masked), the others keep stepping. The FSM's rules
 (storage, failure streaks, respawns, path letters) are fsm.py's; the per-world state is
-carry.Carry (device) and carry.GroupState (host); episodes are assembled by episodes.py and
-written by datasets/run_folder.py (run folder layout there; config: config.py).
+carry.Carry (device) and carry.GroupState (host, its records in records.py); episodes are
+assembled by episodes.py and written by datasets/run_folder.py (run folder layout there;
+config: config.py).
 """
 
 from __future__ import annotations

@@ -21,7 +21,7 @@ import numpy as np
 
 from radar_mjx import episode_buffer
 from radar_mjx.carry import PD, Carry, scatter_fields
-from radar_mjx.chunk import H, HOME_LIFT_M, HOME_LIFT_STEPS, HOME_STEPS, ChunkStatic, ee_pose  # noqa: F401 (re-exported)
+from radar_mjx.chunk import H, HOME_LIFT_M, HOME_LIFT_STEPS, HOME_STEPS, ChunkStatic  # noqa: F401 (re-exported)
 from radar_mjx.envs import engines as engines_lib
 from radar_mjx.envs import compose, kinematics, predicates, scene as scene_lib, spawn, tasks as tasks_lib
 from radar_mjx.envs.tasks import INITIAL, Subtask

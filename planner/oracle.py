@@ -43,7 +43,7 @@ from radar_mjx.planner.backend import (AnswerRequest, DecodeRequest, GroundReque
                                        Reply, register_backend)
 from radar_mjx.planner.schema import GroundedObject, Grounding, Plan, Step, TaskProposal, segment_id
 from radar_mjx.planner.validate import DemoCatalog
-from radar_mjx.planner.worlds import stack
+from radar_mjx.planner.worlds import stack_of
 
 
 @dataclasses.dataclass(frozen=True)
@@ -106,18 +106,18 @@ def _holds(info, sub: Subtask, ro: Readout, init: Readout) -> np.ndarray:
     return np.broadcast_to(h, (n,))[:g]
 
 
-def truth(infos, goals: Sequence[tuple[Subtask, ...]], ros: Sequence[Readout],
-          inits: Sequence[Readout]) -> tuple[np.ndarray, list[list[bool]]]:
-    """Ground truth of n goals (predicates.plan_holds), batched per (scene, goal).
+def truth(checks: Sequence) -> tuple[np.ndarray, list[list[bool]]]:
+    """Ground truth of n VqaChecks' goals (predicates.plan_holds), batched per (scene, goal).
 
     Returns (holds [n] bool, per-world list of the truth of each of
     predicates.final_subtasks(goal), in order).
     """
-    n = len(goals)
+    n = len(checks)
     per: list[list[bool]] = [[] for _ in range(n)]
-    for (objects, goal), idx in _groups([(i.objects, g) for i, g in zip(infos, goals)]).items():
-        info = infos[idx[0]]
-        ro, init = stack([ros[i] for i in idx]), stack([inits[i] for i in idx])
+    for (objects, goal), idx in _groups([(c.info.objects, c.goal) for c in checks]).items():
+        info = checks[idx[0]].info
+        group = [checks[i] for i in idx]
+        ro, init = stack_of(group), stack_of(group, "init", "init_batch")
         for s in predicates.final_subtasks(goal):
             h = _holds(info, s, ro, init)
             for j, i in enumerate(idx):
@@ -127,9 +127,7 @@ def truth(infos, goals: Sequence[tuple[Subtask, ...]], ros: Sequence[Readout],
 
 def oracle_truth(checks) -> np.ndarray:
     """[n] bool: does each VqaCheck's goal hold (the scene-oracle's ground truth)?"""
-    t, _ = truth([c.info for c in checks], [c.goal for c in checks], [c.readout for c in checks],
-                 [c.init for c in checks])
-    return t
+    return truth(checks)[0]
 
 
 def rank_demos(library: DemoCatalog | None, skill: str, obj: ObjectSpec, dest_kind: str) -> tuple[str, ...]:
@@ -206,7 +204,7 @@ class SceneOracle:
         out: list[Reply | None] = [None] * len(reqs)
         for objects, idx in _groups([r.world.info.objects for r in reqs]).items():
             info = reqs[idx[0]].world.info
-            ro = stack([reqs[i].world.readout for i in idx])
+            ro = stack_of([reqs[i].world for i in idx])
             on = np.full((len(idx), len(objects)), "table", dtype=object)
             for a, oa in enumerate(objects):
                 if not oa.movable:
@@ -250,7 +248,7 @@ class SceneOracle:
         for (objects, _), idx in _groups([(r.world.info.objects, id(r.world.registry)) for r in reqs]).items():
             info = reqs[idx[0]].world.info
             registry = reqs[idx[0]].world.registry or TASKS
-            ro = stack([reqs[i].world.readout for i in idx])
+            ro = stack_of([reqs[i].world for i in idx])
             cache: dict[Subtask, np.ndarray] = {}
 
             def holds(sub: Subtask) -> np.ndarray:
@@ -319,8 +317,7 @@ class SceneOracle:
 
     async def vqa_answer(self, reqs: Sequence[AnswerRequest]) -> list[Reply]:
         checks = [r.check for r in reqs]
-        ok, per = truth([c.info for c in checks], [c.goal for c in checks], [c.readout for c in checks],
-                        [c.init for c in checks])
+        ok, per = truth(checks)
         u = self.rng.random(len(reqs))
         cfg = self.config
         claim = np.where(ok, u >= cfg.false_negative, u < cfg.false_positive)

@@ -33,6 +33,8 @@ class WorldState:
     registry: the tasks those ids name ({id: TaskSpec}; None = the ten registry tasks, envs.tasks.TASKS).
     open_tasks: the scene proposes its own tasks (a scene file in propose mode): the plan may be any
     consistent chain of afforded subtasks over the scene's objects (envs.compose), not only a candidate.
+    batch, row: the batched Readout `readout` was taken from and its row (world_states sets them), so
+    that a round re-stacks many worlds with one gather per field (`stack_of`).
     """
 
     world: int
@@ -43,6 +45,8 @@ class WorldState:
     tasks: tuple[str, ...] | None = None
     registry: Mapping[str, TaskSpec] | None = None
     open_tasks: bool = False
+    batch: Readout | None = None
+    row: int = 0
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -54,6 +58,8 @@ class VqaCheck:
     goal: the subtasks (scene object names) whose goals must hold; the scene-oracle answers
     from `predicates.plan_holds(goal)`. One subtask for a per-step check.
     readout: the final state; init: the state when the plan started (for 'back to initial').
+    batch, init_batch, row: the batched Readouts `readout` / `init` were taken from and their row
+    (vqa_checks sets them; `stack_of`).
     image: final RGB [H, W, 3] uint8 or None. init_image: RGB at plan start (sent before the
     final image, so a model can judge 'back where it started'), or None.
     """
@@ -66,6 +72,9 @@ class VqaCheck:
     init: Readout
     image: np.ndarray | None = None
     init_image: np.ndarray | None = None
+    batch: Readout | None = None
+    init_batch: Readout | None = None
+    row: int = 0
 
 
 def to_numpy(ro: Readout) -> Readout:
@@ -83,6 +92,16 @@ def stack(ros: Sequence[Readout]) -> Readout:
     return Readout(**{f.name: np.stack([getattr(r, f.name) for r in ros]) for f in dataclasses.fields(Readout)})
 
 
+def stack_of(items: Sequence, field: str = "readout", batch: str = "batch") -> Readout:
+    """The Readouts `field` of WorldStates / VqaChecks stacked [n, ...]: where all were taken from one
+    batched Readout (their `batch`), one gather per field; otherwise `stack`."""
+    b = getattr(items[0], batch, None) if items else None
+    if b is not None and all(getattr(x, batch) is b for x in items):
+        rows = np.array([x.row for x in items])
+        return Readout(**{f.name: getattr(b, f.name)[rows] for f in dataclasses.fields(Readout)})
+    return stack([getattr(x, field) for x in items])
+
+
 def world_states(info: SceneInfo, ro: Readout, worlds: Sequence[int], *, rows: Sequence[int] | None = None,
                  images: np.ndarray | None = None, marks: np.ndarray | None = None,
                  tasks: tuple[str, ...] | None = None, registry: Mapping[str, TaskSpec] | None = None,
@@ -95,7 +114,7 @@ def world_states(info: SceneInfo, ro: Readout, worlds: Sequence[int], *, rows: S
     ro = to_numpy(ro)
     rows = worlds if rows is None else rows
     return [WorldState(int(w), info, take(ro, int(r)), None if images is None else images[i],
-                       None if marks is None else marks[i], tasks, registry, open_tasks)
+                       None if marks is None else marks[i], tasks, registry, open_tasks, batch=ro, row=int(r))
             for i, (w, r) in enumerate(zip(worlds, rows))]
 
 
@@ -109,5 +128,6 @@ def vqa_checks(info: SceneInfo, ro: Readout, init: Readout, worlds: Sequence[int
     ro, init = to_numpy(ro), to_numpy(init)
     rows = worlds if rows is None else rows
     return [VqaCheck(int(w), info, c, tuple(g), take(ro, int(r)), take(init, int(r)),
-                     None if images is None else images[i], None if init_images is None else init_images[i])
+                     None if images is None else images[i], None if init_images is None else init_images[i],
+                     batch=ro, init_batch=init, row=int(r))
             for i, (w, r, c, g) in enumerate(zip(worlds, rows, commands, goals))]

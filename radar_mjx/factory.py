@@ -130,17 +130,7 @@ class Factory:
         cfg = self.cfg
         t_start = time.perf_counter()
         key = jax.random.PRNGKey(cfg.seed)
-        state = []
-        for g in self.groups:
-            sim, c = g.start()
-            # The FSM lives on the host's CPU device: only routing reads and writes it, every round, and
-            # on an accelerator each read would wait for the tick in the device's queue.
-            fsm = jax.device_put(fsm_lib.init(g.w), jax.devices("cpu")[0])
-            static = GroupStatic(task_id=g.task.id, object_names=tuple(o.name for o in g.task.objects),
-                                 plan_steps=tuple(g.plan_steps), mask_objects=g.mask_objects)
-            state.append(GroupState(c=c, sim=sim, fsm=fsm, static=static,
-                                    buf=g.new_buffer(c, sim, self.buffer_chunks + self.overlap),
-                                    lag=int(self.overlap), seen=c, seen_sim=sim))
+        state = [self._start(g) for g in self.groups]
         bar = None
         if cfg.progress:
             from tqdm import tqdm
@@ -160,15 +150,7 @@ class Factory:
             while not self.stop:
                 timeline.tick(self.control_steps, self.counts, state)   # the first row: before the compile
                 t0 = time.perf_counter()
-                for g, s in zip(self.groups, state):   # every group's tick is dispatched (async on mjx) before
-                    key, k = jax.random.split(key)     # the host round reads any of them
-                    before = (s.c, s.sim)
-                    s.c, s.sim, s.buf = g.tick(s.c, s.sim, s.buf, s.chunk, k)
-                    s.chunk += 1
-                    # With overlap the host round reads the tick before this one (done, or next in the
-                    # device's queue) while this one runs; routing writes into this one's carry.
-                    s.seen, s.seen_sim = before if self.overlap else (s.c, s.sim)
-                jax.block_until_ready([s.seen.ended for s in state])
+                key = self._tick(state, key)
                 self.control_steps += H
                 dt = time.perf_counter() - t0
                 if first:
@@ -206,6 +188,32 @@ class Factory:
         summary = self._summary(state, wall, interrupted=self.stop_reason == "interrupted")
         write_json_atomic(os.path.join(self.run_dir, "summary.json"), summary)
         return summary
+
+    def _start(self, g: TaskGroup) -> GroupState:
+        """Group g's worlds spawned and settled, its episode buffer, FSM and host book."""
+        sim, c = g.start()
+        # The FSM lives on the host's CPU device: only routing reads and writes it, every round, and
+        # on an accelerator each read would wait for the tick in the device's queue.
+        fsm = jax.device_put(fsm_lib.init(g.w), jax.devices("cpu")[0])
+        static = GroupStatic(task_id=g.task.id, object_names=tuple(o.name for o in g.task.objects),
+                             plan_steps=tuple(g.plan_steps), mask_objects=g.mask_objects)
+        return GroupState(c=c, sim=sim, fsm=fsm, static=static,
+                          buf=g.new_buffer(c, sim, self.buffer_chunks + self.overlap),
+                          lag=int(self.overlap), seen=c, seen_sim=sim)
+
+    def _tick(self, state: list[GroupState], key):
+        """Dispatch every group's tick (async on mjx) before the host round reads any of them; wait
+        for the ticks that round reads. Returns the next key."""
+        for g, s in zip(self.groups, state):
+            key, k = jax.random.split(key)
+            before = (s.c, s.sim)
+            s.c, s.sim, s.buf = g.tick(s.c, s.sim, s.buf, s.chunk, k)
+            s.chunk += 1
+            # With overlap the host round reads the tick before this one (done, or next in the
+            # device's queue) while this one runs; routing writes into this one's carry.
+            s.seen, s.seen_sim = before if self.overlap else (s.c, s.sim)
+        jax.block_until_ready([s.seen.ended for s in state])
+        return key
 
     def _progress(self, bar, state: list[GroupState], t_start: float) -> None:
         stored = self.counts.stored

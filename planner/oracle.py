@@ -18,7 +18,10 @@ pass validation and some are refused). Every stage draws from one seeded numpy G
 request order, the same number of draws whatever the rates, so runs that differ only in a
 rate corrupt the same worlds.
 
-Predicates run once per (scene, subtask) group over a stacked [G, ...] Readout, not per world.
+Predicates run once per (scene, subtask) group over a stacked [G, ...] Readout, in one jitted call,
+not per world; a reply (a grounding, a plan, an answer, a decoding) is built once per distinct
+content and shared by every world it answers, so a round's host time follows the number of
+distinct answers, not of worlds.
 """
 
 from __future__ import annotations
@@ -34,13 +37,13 @@ import numpy as np
 from radar_mjx.envs import predicates, shapes
 from radar_mjx.envs.objects import ObjectSpec
 from radar_mjx.envs.predicates import Readout
-from radar_mjx.envs.tasks import INITIAL, TASKS, Subtask, TaskSpec, lifo_reverse, subtask_text
+from radar_mjx.envs.tasks import INITIAL, TASKS, Subtask, TaskSpec, dest_kind, lifo_reverse, subtask_text
 from radar_mjx.planner import schema, vqa
 from radar_mjx.planner.backend import (AnswerRequest, DecodeRequest, GroundRequest, PlanRequest, QuestionRequest,
                                        Reply, register_backend)
 from radar_mjx.planner.schema import GroundedObject, Grounding, Plan, Step, TaskProposal, segment_id
 from radar_mjx.planner.validate import DemoCatalog
-from radar_mjx.planner.worlds import stack
+from radar_mjx.planner.worlds import stack_of
 
 
 @dataclasses.dataclass(frozen=True)
@@ -73,37 +76,48 @@ def _groups(keys: Sequence) -> dict:
     return out
 
 
-HOLDS_ROWS = 64   # worlds per predicate call: one shape, so its ops compile once, not once per group size
+HOLDS_ROWS = 64   # the smallest batch of a predicate call; larger groups round up to a power of two
+
+
+_HOLDS_FNS: dict = {}   # (scene objects, subtask) -> jitted predicate
+
+
+def _holds_fn(info, sub: Subtask):
+    """predicates.subtask_holds of one (scene, subtask), jitted: one compile per batch size."""
+    key = (info.objects, sub)
+    if key not in _HOLDS_FNS:
+        spec = scene_spec(info.objects)
+        _HOLDS_FNS[key] = jax.jit(lambda ro, init: predicates.subtask_holds(spec, info, sub, ro, init))
+    return _HOLDS_FNS[key]
 
 
 def _holds(info, sub: Subtask, ro: Readout, init: Readout) -> np.ndarray:
-    """[G] bool: subtask goal holds, batched over a stacked group (numpy Readouts [G, ...]), in
-    batches of HOLDS_ROWS worlds (the last padded with repeats of its last world)."""
-    spec, g = scene_spec(info.objects), len(ro.finger)
-    out = []
-    for start in range(0, g, HOLDS_ROWS):
-        def part(r: Readout) -> Readout:
-            def rows(a):
-                a = np.asarray(a)[start:start + HOLDS_ROWS]
-                return np.pad(a, [(0, HOLDS_ROWS - len(a))] + [(0, 0)] * (a.ndim - 1), mode="edge")
-            return jax.tree.map(rows, r)
-        h = np.asarray(predicates.subtask_holds(spec, info, sub, part(ro), part(init)), bool)
-        out.append(np.broadcast_to(h, (HOLDS_ROWS,)))
-    return np.concatenate(out)[:g]
+    """[G] bool: subtask goal holds, batched over a stacked group (numpy Readouts [G, ...]) in one
+    jitted call on the host's CPU device, the group padded (repeats of its last world) to
+    max(HOLDS_ROWS, the next power of two): a few compiled shapes per (scene, subtask), whatever the
+    group size."""
+    g = len(ro.finger)
+    n = max(HOLDS_ROWS, 1 << max(0, g - 1).bit_length())
+    rows = np.minimum(np.arange(n), g - 1)
+    part = lambda r: jax.tree.map(lambda a: np.asarray(a)[rows], r)  # noqa: E731
+    # On the host's CPU device: on an accelerator the call would wait behind the factory's tick in its queue.
+    with jax.default_device(jax.devices("cpu")[0]):
+        h = np.asarray(_holds_fn(info, sub)(part(ro), part(init)), bool)
+    return np.broadcast_to(h, (n,))[:g]
 
 
-def truth(infos, goals: Sequence[tuple[Subtask, ...]], ros: Sequence[Readout],
-          inits: Sequence[Readout]) -> tuple[np.ndarray, list[list[bool]]]:
-    """Ground truth of n goals (predicates.plan_holds), batched per (scene, goal).
+def truth(checks: Sequence) -> tuple[np.ndarray, list[list[bool]]]:
+    """Ground truth of n VqaChecks' goals (predicates.plan_holds), batched per (scene, goal).
 
     Returns (holds [n] bool, per-world list of the truth of each of
     predicates.final_subtasks(goal), in order).
     """
-    n = len(goals)
+    n = len(checks)
     per: list[list[bool]] = [[] for _ in range(n)]
-    for (objects, goal), idx in _groups([(i.objects, g) for i, g in zip(infos, goals)]).items():
-        info = infos[idx[0]]
-        ro, init = stack([ros[i] for i in idx]), stack([inits[i] for i in idx])
+    for (objects, goal), idx in _groups([(c.info.objects, c.goal) for c in checks]).items():
+        info = checks[idx[0]].info
+        group = [checks[i] for i in idx]
+        ro, init = stack_of(group), stack_of(group, "init", "init_batch")
         for s in predicates.final_subtasks(goal):
             h = _holds(info, s, ro, init)
             for j, i in enumerate(idx):
@@ -113,24 +127,7 @@ def truth(infos, goals: Sequence[tuple[Subtask, ...]], ros: Sequence[Readout],
 
 def oracle_truth(checks) -> np.ndarray:
     """[n] bool: does each VqaCheck's goal hold (the scene-oracle's ground truth)?"""
-    t, _ = truth([c.info for c in checks], [c.goal for c in checks], [c.readout for c in checks],
-                 [c.init for c in checks])
-    return t
-
-
-def dest_kind(objects: tuple[ObjectSpec, ...], s: Subtask) -> str:
-    """The motion class a demo must share with subtask `s` (demo ranking's first criterion): the
-    destination's kind, 'initial' for a return to the start pose, '' for lid skills; an imported
-    destination counts as the built-in kind whose demos move the same way (container, target_pad,
-    cube for a flat top)."""
-    if s.dest == INITIAL:
-        return INITIAL
-    d = next((o for o in objects if o.name == s.dest), None)
-    if d is None:
-        return ""
-    if not d.imported:
-        return d.kind
-    return "container" if d.region() is not None else "target_pad" if "target" in d.tags else "cube"
+    return truth(checks)[0]
 
 
 def rank_demos(library: DemoCatalog | None, skill: str, obj: ObjectSpec, dest_kind: str) -> tuple[str, ...]:
@@ -207,7 +204,7 @@ class SceneOracle:
         out: list[Reply | None] = [None] * len(reqs)
         for objects, idx in _groups([r.world.info.objects for r in reqs]).items():
             info = reqs[idx[0]].world.info
-            ro = stack([reqs[i].world.readout for i in idx])
+            ro = stack_of([reqs[i].world for i in idx])
             on = np.full((len(idx), len(objects)), "table", dtype=object)
             for a, oa in enumerate(objects):
                 if not oa.movable:
@@ -224,18 +221,23 @@ class SceneOracle:
                 held = (ro.finger <= predicates.OPEN_FINGERS) & (
                     np.linalg.norm(centre - ro.tcp_pos, axis=-1) < predicates.FREE_HAND_DIST)
                 on[held, a] = "gripper"
+            state = np.full((len(idx), len(objects)), "n/a", dtype=object)
+            art = ["none"] * len(objects)
+            for k, o in enumerate(objects):
+                if o.articulated:
+                    lid = np.asarray(ro.lid)[:, k]
+                    closed = np.asarray(predicates.articulation_holds(o, lid, False), bool)
+                    opened = np.asarray(predicates.articulation_holds(o, lid, True), bool)
+                    state[:, k] = np.where(closed, "closed", np.where(opened, "open", "ajar"))
+                    art[k] = articulation_kind(o)
+            replies: dict[tuple, Reply] = {}   # identical groundings are answered once
             for j, i in enumerate(idx):
-                objs = []
-                for k, o in enumerate(objects):
-                    if o.articulated:
-                        lid = ro.lid[j, k]
-                        state = ("closed" if predicates.articulation_holds(o, lid, False)
-                                 else "open" if predicates.articulation_holds(o, lid, True) else "ajar")
-                        art = articulation_kind(o)
-                    else:
-                        state, art = "n/a", "none"
-                    objs.append(GroundedObject(segment_id(k), o.label, o.shape, art, state, str(on[j, k])))
-                out[i] = Reply(schema.to_json(Grounding(tuple(objs))))
+                key = tuple(on[j]) + tuple(state[j])
+                if key not in replies:
+                    objs = [GroundedObject(segment_id(k), o.label, o.shape, art[k], str(state[j, k]), str(on[j, k]))
+                            for k, o in enumerate(objects)]
+                    replies[key] = Reply(schema.to_json(Grounding(tuple(objs))))
+                out[i] = replies[key]
         return out
 
     # --- stage 2: task choice + decomposition ------------------------------------------------
@@ -246,7 +248,7 @@ class SceneOracle:
         for (objects, _), idx in _groups([(r.world.info.objects, id(r.world.registry)) for r in reqs]).items():
             info = reqs[idx[0]].world.info
             registry = reqs[idx[0]].world.registry or TASKS
-            ro = stack([reqs[i].world.readout for i in idx])
+            ro = stack_of([reqs[i].world for i in idx])
             cache: dict[Subtask, np.ndarray] = {}
 
             def holds(sub: Subtask) -> np.ndarray:
@@ -259,6 +261,7 @@ class SceneOracle:
                 for j, i in enumerate(idx):
                     feasibility[i][tid] = bool(ok[j])
         out = []
+        plans: dict[tuple, Reply] = {}   # identical plans (scene, task, forward, library) are written once
         for i, r in enumerate(reqs):
             # Fixed draws per world whatever the rates: one uniform + one index per step (max 2 steps).
             u = self.rng.random(2)
@@ -269,12 +272,16 @@ class SceneOracle:
                 out.append(Reply(schema.to_json(plan)))
                 continue
             task = (r.world.registry or TASKS)[choice.task_id]
-            out.append(Reply(schema.to_json(self._decompose(r, task, u, pick))))
+            forward = self._forward(r, task, u, pick)
+            key = (id(r.world.info), id(r.world.registry), task.id, forward, id(r.library))
+            if key not in plans:
+                plans[key] = Reply(schema.to_json(self._decompose(r, task, forward)))
+            out.append(plans[key])
         return out
 
-    def _decompose(self, r: PlanRequest, task: TaskSpec, u: np.ndarray, pick: np.ndarray) -> Plan:
+    def _forward(self, r: PlanRequest, task: TaskSpec, u: np.ndarray, pick: np.ndarray) -> tuple[Subtask, ...]:
+        """The task's forward chain for one world, a step's object swapped with probability wrong_object."""
         info = r.world.info
-        spec = scene_spec(info.objects)
         sid = {o.name: segment_id(k) for k, o in enumerate(info.objects)}
         grounded = [o.id for o in r.grounding.objects]
         names = {segment_id(k): o.name for k, o in enumerate(info.objects)}
@@ -286,6 +293,12 @@ class SceneOracle:
                 if others:
                     obj = names[others[int(pick[j]) % len(others)]]
             forward.append(Subtask(s.skill, obj, s.dest))
+        return tuple(forward)
+
+    def _decompose(self, r: PlanRequest, task: TaskSpec, forward: tuple[Subtask, ...]) -> Plan:
+        info = r.world.info
+        spec = scene_spec(info.objects)
+        sid = {o.name: segment_id(k) for k, o in enumerate(info.objects)}
 
         def step(s: Subtask) -> Step:
             rel = (sid[s.obj],) + ((sid[s.dest],) if s.dest and s.dest != INITIAL else ())
@@ -304,20 +317,28 @@ class SceneOracle:
 
     async def vqa_answer(self, reqs: Sequence[AnswerRequest]) -> list[Reply]:
         checks = [r.check for r in reqs]
-        ok, per = truth([c.info for c in checks], [c.goal for c in checks], [c.readout for c in checks],
-                        [c.init for c in checks])
+        ok, per = truth(checks)
         u = self.rng.random(len(reqs))
         cfg = self.config
         claim = np.where(ok, u >= cfg.false_negative, u < cfg.false_positive)
-        return [Reply(json.dumps({"answer": vqa.answer_for(c.info, predicates.final_subtasks(c.goal), per[i],
-                                                           bool(claim[i]))}))
-                for i, c in enumerate(checks)]
+        answers: dict[tuple, Reply] = {}   # identical answers are written once
+        out = []
+        for i, c in enumerate(checks):
+            key = (id(c.info), c.goal, tuple(per[i]), bool(claim[i]))
+            if key not in answers:
+                answers[key] = Reply(json.dumps({"answer": vqa.answer_for(c.info, predicates.final_subtasks(c.goal),
+                                                                          per[i], bool(claim[i]))}))
+            out.append(answers[key])
+        return out
 
     async def decode(self, reqs: Sequence[DecodeRequest]) -> list[Reply]:
+        words: dict[str, Reply] = {}   # one reading per distinct answer
         out = []
         for r in reqs:
-            word = vqa.read_answer(r.answer)
-            out.append(Reply(json.dumps({"verdict": word}) if word in schema.VERDICTS else word))
+            if r.answer not in words:
+                word = vqa.read_answer(r.answer)
+                words[r.answer] = Reply(json.dumps({"verdict": word}) if word in schema.VERDICTS else word)
+            out.append(words[r.answer])
         return out
 
     async def aclose(self) -> None:

@@ -39,6 +39,7 @@ from .library import file_sha256
 LEDGER = "ledger.jsonl"
 MANIFEST = "manifest.jsonl"
 EPISODES = "episodes"
+FAILURES = "failures.jsonl"   # one row per attempt that stored nothing (radar_mjx/outcomes.py)
 QUARANTINE = "quarantine"
 DROPPED = "dropped"
 _TMP_INFIX = ".tmp-"

@@ -38,7 +38,14 @@ class FactoryConfig:
     """Affordance library folder (default: the shipped one), e.g. one grown by `radar-mjx library
     record --scene` with demos of a scene's own articulations."""
     episodes: int = 64
-    """Stop after this many stored episodes (0: no limit)."""
+    """Stop after exactly this many stored episodes (0: no limit), spread over the run's tasks (--balance)."""
+    balance: Literal["on", "off"] = "on"
+    """How --episodes N is shared: `on`, every task of the run gets N // tasks episodes and the rest go
+    one each to the tasks that get there first (a full task stores no more; radar_mjx/quotas.py); `off`,
+    the first N stored, whatever their task (the order of earlier versions)."""
+    episode_stages: Annotated[tuple[int, ...], tyro.conf.Suppress] = ()
+    """(Not a flag.) The --episodes totals of a run extended by --resume, in order (resume_config
+    writes them; quotas.py): the re-derived run meets each stage's quotas before the next one's."""
     duration_s: Annotated[float, tyro.conf.arg(aliases=("--duration",))] = 420.0
     """Stop after this many seconds of wall time, compile included (0: no limit)."""
     max_control_steps: int = 0
@@ -89,8 +96,8 @@ class FactoryConfig:
     rerun_worlds: str = "0,1"
     """Comma-separated world indices for --rerun."""
     report: bool = True
-    """Write RUN/report.html (the plots of `radar-mjx report`) when the run ends; skipped with a warning
-    where matplotlib is not installed (`pip install "radar-mjx[report]"`)."""
+    """Write RUN/report.html (the plots of `radar-mjx report`) when the run ends (`--no-report` skips it;
+    matplotlib is a default dependency, and a report that cannot be drawn only warns)."""
     writer_processes: int = -1
     """Processes that encode MCAP episodes (-1: auto = min(8, max(1, CPUs - 2)), 0 on a one-CPU
     machine; 0 = encode in the writer thread). Files are identical either way. The processes run at a
@@ -167,6 +174,10 @@ class FactoryConfig:
             raise UsageError(f"--gnn-weights: no such file {self.gnn_weights}")
         if self.writer_processes < -1:
             raise UsageError(f"--writer-processes must be -1 (auto), 0 or a positive count, got {self.writer_processes}")
+
+    def quota_stages(self) -> tuple[int, ...]:
+        """The episode totals the quotas go through (quotas.Quotas): the resumed stages, else (episodes,)."""
+        return tuple(self.episode_stages) or (self.episodes,)
 
     def openai_config(self):
         """The resolved OpenAIConfig of --vlm openai (flags, then RADAR_VLM_URL / RADAR_VLM_MODEL);
@@ -250,7 +261,8 @@ def scene_tasks(path: str):
 # Settings that decide what a run generates: a resumed run must keep the ones in its config.json.
 CONTENT_FIELDS = ("worlds", "task", "scene", "engine", "vlm", "vqa_false_positive", "vqa_false_negative", "gate",
                   "executor", "gnn_weights", "seed", "devices",   # devices: the per-task world split depends on the count
-                  "mcap_encoding")                                # the bytes a resume compares by sha256
+                  "mcap_encoding",                                # the bytes a resume compares by sha256
+                  "balance")                                      # which episodes the quotas keep
 
 
 # config.json keys of older runs -> the field's name now (the CLI keeps the old flag as an alias).
@@ -273,6 +285,7 @@ def resume_config(cfg: FactoryConfig) -> FactoryConfig:
         if old in saved and new not in saved:
             saved[new] = saved.pop(old)
     saved.setdefault("mcap_encoding", "json")   # runs made before the flag existed wrote JSON
+    saved.setdefault("balance", "off")          # ... and stored first come
     if saved.get("merged_from"):
         raise UsageError(f"--resume: {run} was made by `radar-mjx runs merge`; resume its source runs instead")
     if cfg.out and os.path.abspath(cfg.out) != run:
@@ -289,8 +302,26 @@ def resume_config(cfg: FactoryConfig) -> FactoryConfig:
                              "a resumed run keeps the settings that decide its content")
         kw[n] = saved[n] if (n in saved and given == dflt) else given
     out = dataclasses.replace(default, **kw, out=run, resume=run)
+    out = dataclasses.replace(out, episode_stages=resumed_stages(saved, out.episodes))
     out.validate()
     return out
+
+
+def resumed_stages(saved: dict, episodes: int) -> tuple[int, ...]:
+    """The quota stages of a resumed run (quotas.py): the run's own (config.json), plus `episodes`
+    where it extends them. UsageError for a smaller total, or a total after a run without one."""
+    prev = tuple(int(n) for n in saved.get("episode_stages") or ()) or (int(saved.get("episodes", 0)),)
+    last = prev[-1]
+    if episodes == last:
+        return prev
+    if last == 0:
+        raise UsageError(f"--episodes {episodes}: the run was made with no episode limit (--episodes 0), and a "
+                         "resume re-derives it from its start; extend it with --duration-s / --max-control-steps, "
+                         "or start a new run and `radar-mjx runs merge` the two")
+    if episodes and episodes < last:
+        raise UsageError(f"--episodes {episodes} is fewer than the run's {last} (config.json); a resumed run keeps "
+                         "what it stored (`radar-mjx runs drop` removes episodes)")
+    return prev + (episodes,)
 
 
 def prepare_run_dir(cfg: FactoryConfig) -> str:

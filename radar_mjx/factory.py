@@ -53,6 +53,7 @@ from radar_mjx.planner.worlds import vqa_checks, world_states
 from radar_mjx.policy import executor as gnn_exec
 from radar_mjx.progress import ProgressLog
 from radar_mjx.records import RunCounters
+from radar_mjx.run_book import RunBook
 from radar_mjx.starts import start_subtasks
 from radar_mjx.storage import EpisodeStore
 from radar_mjx.chunk import H, HOME_STEPS
@@ -121,6 +122,8 @@ class Factory:
                                     executor=self.executor_name, log=log)
         self.control_steps = 0
         self.confusion: dict[str, dict[str, dict[str, int]]] = {}   # task -> forward/reverse -> tp/fp/fn/tn
+        # --episodes quotas and per-task outcomes (failures.jsonl): run_book.py
+        self.book = RunBook(run_dir, self.groups, cfg.quota_stages(), balance=cfg.balance == "on", seed=cfg.seed)
 
     # run ---------------------------------------------------------------------------------------
     def run(self) -> dict:
@@ -174,12 +177,11 @@ class Factory:
                 else:
                     self.timing["physics_and_control"] += dt
                 self._host_round(state)
-                stored = self.counts.stored
                 if bar is not None:
                     self._progress(bar, state, t_start)
                 if self.stop_reason:
                     break
-                if cfg.episodes and stored >= cfg.episodes:
+                if self.book.quotas.met:
                     self.stop_reason = "episodes"
                 elif cfg.duration_s and time.perf_counter() - t_start >= cfg.duration_s:
                     self.stop_reason = "duration"
@@ -192,6 +194,7 @@ class Factory:
             t_drain = time.perf_counter()
             self.writer.finalize()
             self.timing["drain"] = time.perf_counter() - t_drain
+            self.book.finish(self.groups, state)
             timeline.tick(self.control_steps, self.counts, state, final=True)
             self.planner.save_stats(os.path.join(self.run_dir, "planner_stats.json"))
             self.planner.close()
@@ -228,7 +231,9 @@ class Factory:
             ro = c.ro
             blow = g.blown_up(c)
             blows.append(blow)
-            need_v = np.nonzero(ended & (phase > 0) & ~blow)[0]
+            held = self.book.held(g, s, phase)   # worlds of tasks whose quota is full
+            wait = blow if held is None else blow | held
+            need_v = np.nonzero(ended & (phase > 0) & ~wait)[0]
             if len(need_v):
                 steps = [g.plan_steps[int(x)] for x in np.asarray(c.goal)[need_v]]
                 texts = [tasks_lib.subtask_text(g.task, st) for st in steps]
@@ -239,11 +244,11 @@ class Factory:
                 checks += vqa_checks(g.info, ro, c.init_ro, g.world_ids[need_v].tolist(), texts,
                                      [(st,) for st in steps], rows=need_v.tolist(), images=img, init_images=init_img)
                 owners_v += [(gi, int(w)) for w in need_v]
-            need_p = np.nonzero((phase == fsm_lib.A_PLAN) & ~blow)[0]
+            need_p = np.nonzero((phase == fsm_lib.A_PLAN) & ~wait)[0]
             if len(need_p):
                 fr = g.render(s.seen_sim, need_p) if self.planner.needs_images else None
                 plan_states += world_states(g.info, ro, g.world_ids[need_p].tolist(), rows=need_p.tolist(),
-                                            tasks=tuple(g.registry), images=None if fr is None else fr.rgb,
+                                            tasks=self.book.open_tasks(g), images=None if fr is None else fr.rgb,
                                             marks=None if fr is None else fr.marks, registry=g.registry,
                                             open_tasks=g.open_tasks)
                 owners_p += [(gi, int(w)) for w in need_p]
@@ -280,7 +285,10 @@ class Factory:
     def _route(self, g: TaskGroup, s: GroupState, events: routing.RoundEvents) -> None:
         """Route group g's share of the round (routing.route) and apply the result (a seam tests wrap)."""
         if not events.empty:
-            self._apply(g, s, routing.route(events, s))
+            r = routing.route(events, s)
+            failures = self.book.routed(g, s, events, r)
+            self._apply(g, s, r)
+            self.book.applied(g, s, r, failures)
 
     def _apply(self, g: TaskGroup, s: GroupState, r: routing.RouteResult) -> None:
         """Carry out one group's RouteResult: the book and counters, the planner's statistics, the
@@ -294,8 +302,7 @@ class Factory:
         for o in r.outcomes:
             (s.fwd_ok if o.kind == "forward" else s.rev_ok).append(o.success)
             (self.planner.record_forward if o.kind == "forward" else self.planner.record_reverse)(o.task_id, o.success)
-        for rec in r.stores:
-            self.storage.store(g, s, rec)
+        self.book.store(g, s, r.stores, self.storage, self.writer)   # admitted against the quotas
         for d in r.discards:
             self.writer.discard(d.reason)
         if r.respawn is not None:
@@ -361,4 +368,4 @@ class Factory:
             "stop_reason": self.stop_reason or ("stopped" if self.stop else ""),
             "resumed": None if self.recovery is None else {**self.writer.resume_counts,
                                                            "recovery": self.recovery.report()},
-        }
+        } | self.book.summary()

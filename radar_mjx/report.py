@@ -59,13 +59,23 @@ class RunFiles:
     manifest: list[dict]     # manifest.jsonl rows
     planner_stats: dict      # planner_stats.json
     progress: list[dict]     # progress.jsonl rows (progress.py)
+    failures: list[dict] | None = None   # failures.jsonl rows (outcomes.py); None: the run has no such file
 
 
 def read_run(run: str) -> RunFiles:
     """Read the files of run folder `run` (check_run_folder first for a user-facing error)."""
     return RunFiles(run=os.path.abspath(run), config=_json(os.path.join(run, "config.json")),
                     summary=_json(os.path.join(run, "summary.json")), manifest=load_manifest(run),
-                    planner_stats=_json(os.path.join(run, "planner_stats.json")), progress=read_progress(run))
+                    planner_stats=_json(os.path.join(run, "planner_stats.json")), progress=read_progress(run),
+                    failures=_failures(run))
+
+
+def _failures(run: str) -> list[dict] | None:
+    """failures.jsonl rows (a torn last line left out); None where the run has none (made before it)."""
+    from radar_mjx.datasets.ledger import FAILURES, read_jsonl
+
+    path = os.path.join(run, FAILURES)
+    return read_jsonl(path)[0] if os.path.exists(path) else None
 
 
 def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -401,7 +411,8 @@ def write_run_report(run_dir: str, warn) -> str | None:
     try:
         import matplotlib  # noqa: F401
     except ImportError:
-        warn('radar-mjx generate: no report.html: matplotlib is not installed (pip install "radar-mjx[report]")')
+        warn("radar-mjx generate: no report.html: matplotlib, a dependency of radar-mjx, is not installed "
+             "(reinstall: pip install -e .)")
         return None
     try:
         from radar_mjx.report_render import write_html

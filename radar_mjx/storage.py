@@ -37,23 +37,24 @@ class EpisodeStore:
     executor: str
     log: object = print
 
-    def store(self, g: TaskGroup, s: GroupState, rec) -> None:
-        """Queue routing.Store `rec` (world row, Pending, end chunk) of group g with the writer, unless gated."""
+    def store(self, g: TaskGroup, s: GroupState, rec) -> str:
+        """Queue routing.Store `rec` (world row, Pending, end chunk) of group g with the writer, unless gated.
+        Returns what became of it: "stored", or why not ("gated", "empty", "too_long"; outcomes.CAUSES)."""
         p, wi, end_chunk = rec.pending, rec.world, rec.end_chunk
         if self.gate == "ground-truth" and p.verdict and not p.ground_truth:
             self.counters.gated += 1
             self.writer.discard("gated")
-            return
+            return "gated"
         n_chunks = end_chunk - p.start_chunk
         if n_chunks <= 0:
-            return
+            return "empty"
         if not episode_buffer.fits(p.start_chunk, end_chunk, s.capacity):
             if not self.counters.too_long:
                 self.log(f"radar-mjx generate: a {p.kind} recording of {n_chunks * H} control steps outgrew the "
                          f"episode buffer ({s.capacity * H} steps) and is not stored; raise --episode-buffer-s")
             self.counters.too_long += 1
             self.writer.discard("too_long")
-            return
+            return "too_long"
         rows = episode_buffer.take(s.buf, wi, p.start_chunk, end_chunk)   # device copies start now (mjx)
         self.counters.stored += 1
         meta = EpisodeMeta.of(p, task=g.task.id, world=int(g.world_ids[wi]), seed=self.seed, engine=g.engine_name,
@@ -64,6 +65,7 @@ class EpisodeStore:
         held = rows.nbytes * (n_chunks + 1) // rows.sd.shape[0]
         self.writer.add(lambda idx: _build(g, rows, n_chunks, mocap, dataclasses.replace(meta, episode_index=idx)),
                         nbytes=held)
+        return "stored"
 
 
 def _build(g: TaskGroup, rows: episode_buffer.Chunks, n_chunks: int, mocap, meta: EpisodeMeta):

@@ -89,7 +89,8 @@ def run(cfg: GenerateConfig) -> dict:
         s["report"] = write_run_report(run_dir, warn=lambda m: print(m, file=sys.stderr))
         if s["report"]:
             print(f"radar-mjx generate: report: {s['report']}", file=sys.stderr)
-    keys = ("run", "worlds", "tasks", "engine", "executor", "executor_reason", "episodes_stored", "dual_storage_D",
+    keys = ("run", "worlds", "tasks", "engine", "executor", "executor_reason", "episodes_stored", "in_flight_dropped",
+            "quotas", "dual_storage_D",
             "single_storage_E", "discarded_forward", "forward_success", "reverse_success", "physics_steps_per_s",
             "episodes_per_s", "wall_s", "interrupted", "stop_reason", "resumed", "rerun", "export", "report")
     return {k: s[k] for k in keys if k in s}

@@ -1,4 +1,8 @@
-"""`radar-mjx inspect RUN`: summarise a run folder (counts per task and outcome, yield, throughput).
+"""`radar-mjx inspect RUN`: summarise a run folder (a table per task, then the run's counts, yield, throughput).
+
+Per task (radar_mjx/task_table.py): forwards begun, forward and reverse success (judged by the VQA),
+stored D / E / reverse episodes, false successes, dropped recordings and the top failure causes
+(failures.jsonl, radar_mjx/outcomes.py).
 
     radar-mjx inspect runs/20261213-150000
 """
@@ -12,7 +16,8 @@ from typing import Annotated
 
 import tyro
 
-from radar_mjx.report import check_run_folder, read_run, task_stats, totals
+from radar_mjx.report import check_run_folder, read_run, totals
+from radar_mjx.task_table import format_table, task_rows
 
 
 @dataclasses.dataclass(frozen=True)
@@ -41,10 +46,8 @@ def mcap_encodings(run: str) -> str | None:
 def run(cfg: InspectConfig) -> dict:
     data = read_run(cfg.run)     # the numbers `radar-mjx report` plots (radar_mjx/report.py)
     rows, summary, tot = data.manifest, data.summary, totals(data)
-    print(f"{'task':<18} {'forward D':>9} {'forward E':>9} {'reverse':>8}  verdict/ground-truth agreement")
-    for t in sorted(task_stats(data), key=lambda t: t.task):
-        if t.stored:
-            print(f"{t.task:<18} {t.forward_dual:>9} {t.forward_single:>9} {t.reverse:>8}  {t.agree}/{t.stored}")
+    per_task = task_rows(data)
+    print(format_table(per_task))   # the columns: README "A run folder", radar_mjx/task_table.py
     missing, partial = [], []
     if cfg.check_files:
         missing = [r["file"] for r in rows if not os.path.exists(os.path.join(cfg.run, r["file"]))]
@@ -59,5 +62,6 @@ def run(cfg: InspectConfig) -> dict:
            "missing_files": len(missing), "unlisted_files": len(partial),
            "forward_success": tot.forward_success, "reverse_success": tot.reverse_success,
            "yield": tot.yield_ if summary else None,
-           "physics_steps_per_s": tot.physics_steps_per_s, "episodes_per_s": tot.episodes_per_s, "wall_s": tot.wall_s}
+           "physics_steps_per_s": tot.physics_steps_per_s, "episodes_per_s": tot.episodes_per_s, "wall_s": tot.wall_s,
+           "per_task": [r.to_json() for r in per_task]}
     return out

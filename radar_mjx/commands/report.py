@@ -6,8 +6,8 @@
 
 Figures: stored episodes, success and yield per task, forward vs reverse success, VQA verdict vs
 ground truth (all tasks, per task), episodes over time, time by phase, memory over time; plus a
-summary table, a per-task table, the run's config.json and the versions. Needs matplotlib
-(`pip install "radar-mjx[report]"`). The file (or folder) appears complete or not at all.
+summary table, a per-task table, the run's config.json and the versions. Draws with matplotlib (a
+default dependency). The file (or folder) appears complete or not at all.
 """
 
 from __future__ import annotations
@@ -57,7 +57,8 @@ def run(cfg: ReportConfig) -> dict:
     try:
         import matplotlib  # noqa: F401  (report_render imports it where it draws)
     except ImportError as e:
-        raise EnvironmentProblem(f"radar-mjx report needs matplotlib ({e}); pip install \"radar-mjx[report]\"") from None
+        raise EnvironmentProblem(f"radar-mjx report needs matplotlib ({e}), a dependency of radar-mjx: "
+                                 "reinstall it (pip install -e .)") from None
     from radar_mjx import report_render
     from radar_mjx.report import build_report, read_run
 

@@ -4,6 +4,8 @@
     <run>/ledger.jsonl        append-only: a commit row per episode, fsynced BEFORE its rename (ledger.py)
     <run>/manifest.jsonl      one row per stored episode (written after the file is in place)
     <run>/episodes/*.mcap     one file per stored trajectory (atomic: temp name, then rename)
+    <run>/failures.jsonl      append-only: one row per attempt that stored nothing, with its cause
+                              (radar_mjx/outcomes.py; a resumed run rewrites it from its first row)
     <run>/planner_stats.json  per-task / per-skill success statistics
     <run>/summary.json        counts, yield, throughput, time by phase
     <run>/progress.jsonl      append-only timeline: a row every few seconds of the loop (wall time, control

@@ -15,7 +15,7 @@ import time
 from factory_common import ARGS, assert_consistent, assert_crash_consistent, manifest
 
 from radar_mjx import cli
-from radar_mjx.datasets.ledger import load_state
+from radar_mjx.datasets.ledger import FAILURES, load_state, read_jsonl
 
 
 def _spawn(args):
@@ -57,6 +57,7 @@ def test_sigkill_at_random_points_then_resume_gives_the_uninterrupted_manifest(r
     assert cli.main(["generate", "--resume", out, "--no-progress"]) == 0
     assert_consistent(out)
     assert manifest(out) == manifest(run_a)
+    assert read_jsonl(os.path.join(out, FAILURES))[0] == read_jsonl(os.path.join(run_a, FAILURES))[0]   # re-derived too
 
 
 def test_resume_refuses_content_flags_that_differ(run_a, tmp_path, capsys):

@@ -205,3 +205,10 @@ def test_small_balanced_run_stores_exactly_n_over_every_task_and_every_number_ag
         assert (row["stored_D"], row["stored_E"], row["stored_reverse"]) == (
             c["stored_forward_D"], c["stored_forward_E"], c["stored_reverse"])
     assert any(line.startswith(ids[0]) for line in printed)
+    # the FSM's own failure counts (summary.json `failures`) are the same events
+    by = {k: _counts([r for r in fails if r["kind"] == k], lambda r: r["cause"]) for k in ("forward", "reverse")}
+    judged_bad = ("timeout", "vqa_fail", "vqa_false_negative")
+    assert s["failures"]["forward_failed"] == sum(by["forward"][x] for x in judged_bad)
+    assert s["failures"]["reverse_failed"] == sum(by["reverse"][x] for x in judged_bad)
+    assert s["failures"]["vlm_no_verdict"] == by["forward"]["no_verdict"] + by["reverse"]["no_verdict"]
+    assert s["forward_attempts"] == sum(c["forward_judged"] for c in s["per_task"].values())

@@ -1,11 +1,21 @@
 """The --episodes quotas without a factory (radar_mjx/quotas.py): exact totals, every task represented,
 D pairs at the last slot, first-come extras, balance off, and the stages of an extended run."""
 
+import json
+import os
 import random
+import shutil
+import types
 
+import numpy as np
 import pytest
 
+from factory_common import manifest
+
+from radar_mjx import cli
 from radar_mjx import quotas as Q
+from radar_mjx.datasets.ledger import FAILURES
+from radar_mjx.run_book import RunBook
 from radar_mjx.config import resumed_stages
 from radar_mjx.errors import UsageError
 from radar_mjx.records import Pending
@@ -134,3 +144,52 @@ def test_resume_stages_extend_and_refuse_to_shrink():
         resumed_stages({"episodes": 64}, 10)
     with pytest.raises(UsageError, match="no episode limit"):
         resumed_stages({"episodes": 0}, 10)
+
+
+class _Group:
+    """The parts of a TaskGroup RunBook reads: its task registry, world count and ids."""
+
+    def __init__(self, ids, w=4):
+        self.registry = dict.fromkeys(ids)
+        self.w = w
+        self.world_ids = np.arange(w)
+
+
+class _Plan:
+    def __init__(self, task_id):
+        self.task_id = task_id
+
+
+def test_full_tasks_hold_their_worlds_and_leave_the_open_tasks_to_plan(tmp_path):
+    """A group of one full task holds every world; a scene's proposals group holds only the worlds
+    in B / C whose plan's task is full, and its worlds in A are offered the open tasks only."""
+    one, props = _Group(["x"]), _Group(["a", "b"])
+    book = RunBook(str(tmp_path), [one, props], (3,), balance=True, seed=0)
+    s = types.SimpleNamespace(plans=[_Plan("a"), _Plan("b"), None, _Plan("a")])
+    phase = np.array([1, 2, 0, 0])
+    assert book.held(one, s, phase) is None and book.held(props, s, phase) is None
+    assert book.open_tasks(props) == ("a", "b")
+    book.quotas.record("a")          # 3 over x, a, b: one each
+    assert book.held(props, s, phase).tolist() == [True, False, False, False]
+    assert book.open_tasks(props) == ("b",)
+    book.quotas.record("x")
+    assert book.held(one, s, phase).all()
+    book.finish([], [])
+    assert os.path.exists(tmp_path / FAILURES)
+
+
+@pytest.mark.slow
+def test_resume_with_more_episodes_re_derives_the_first_stage_then_extends(run_a, tmp_path):
+    """--resume RUN --episodes 4 on a finished run of 2: the re-derived run meets 2's quota exactly as
+    the run did (its episodes verified by sha256, none mismatched), then stores 2 more."""
+    out = str(tmp_path / "ext")
+    shutil.copytree(run_a, out)
+    assert cli.main(["generate", "--resume", out, "--episodes", "4", "--no-progress", "--no-report"]) == 0
+    with open(os.path.join(out, "summary.json")) as f:
+        s = json.load(f)
+    assert s["resumed"]["verified"] == len(manifest(run_a)) == 2 and s["resumed"]["mismatched"] == 0
+    assert s["quotas"]["stages"] == [2, 4] and s["episodes_stored"] == 4
+    rows = manifest(out)
+    assert rows[:2] == manifest(run_a) and len(rows) == 4
+    with open(os.path.join(out, "config.json")) as f:
+        assert json.load(f)["episode_stages"] == [2, 4]

@@ -5,8 +5,9 @@ import os
 from radar_mjx.datasets.episode import read_episode
 from radar_mjx.datasets.ledger import load_state, read_jsonl
 
-# 2 worlds of one task, stopped after 2 stored episodes (the tick that stores them stores 4: two D pairs,
-# at control step 800 with seed 0). The step bound is a guard by work, never by the machine's speed.
+# 2 worlds of one task, stopped after exactly 2 stored episodes (the tick that stores them finishes two D
+# pairs at control step 800 with seed 0: world 0's is stored, world 1's dropped by the quota, radar_mjx/quotas.py).
+# The step bound is a guard by work, never by the machine's speed.
 ARGS = ["--worlds", "2", "--task", "container_block", "--episodes", "2", "--duration-s", "0",
         "--max-control-steps", "6000", "--no-progress", "--no-report"]
 

@@ -19,6 +19,12 @@ from radar_mjx.envs import headless
 # and mujoco picks its backend when first imported: choose EGL now, before any test imports it.
 headless.prefer_headless()
 
+# Caches that libraries keep under ~/.cache (matplotlib's font list, Mesa's shader cache) go to a fresh
+# folder per session too: the default suite leaves nothing under ~/.cache. The LeRobot environments are
+# the exception on purpose (tests/datasets/lerobot_env.py keeps them under ~/.cache/radar-mjx).
+if "XDG_CACHE_HOME" not in os.environ:
+    os.environ["XDG_CACHE_HOME"] = tempfile.mkdtemp(prefix="radar-mjx-test-cache-")
+
 if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="radar-mjx-jax-cache-")
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")

@@ -1,4 +1,6 @@
-"""Child of test_lerobot_loader.py, run in the lerobot virtual environment (not by pytest).
+"""Child of test_lerobot_loader.py, run in a lerobot virtual environment (not by pytest). One script for
+every checked release (0.4.4 and 0.6.1: `lerobot.datasets.lerobot_dataset.LeRobotDataset` and its `meta`
+read our export the same way in both).
 
     python lerobot_check.py ROOT EXPECTED.npz BACKEND REPORT.json
 

@@ -6,7 +6,8 @@ interpreter that release needs, under ~/.cache/radar-mjx/lerobot-venv-<version> 
 overrides the folder). ~7.5 min and ~7.5 GB each the first time on the 2-core VM (torch comes with its
 CUDA libraries from PyPI); pip's own cache is bypassed so the download is not stored twice.
 
-    python tests/datasets/lerobot_env.py --build [VERSION]    # .ci/run's background builds
+    python tests/datasets/lerobot_env.py --build [VERSION]    # .ci/run's background builds (default: all)
+    python tests/datasets/lerobot_env.py --versions           # the checked releases, one line
 
 Building is atomic (a temporary folder renamed at the end, MARKER written last) and one builder at a
 time per release (a lock file beside it): a test arriving while .ci/run's build runs waits for it.
@@ -151,8 +152,11 @@ def _build(version: str, venv: Path) -> None:
 
 
 def main(argv: list[str]) -> int:
+    if argv == ["--versions"]:
+        print(" ".join(VERSIONS))
+        return 0
     if not argv or argv[0] != "--build" or len(argv) > 2 or (argv[1:] and argv[1] not in VERSIONS):
-        print(f"usage: lerobot_env.py --build [{'|'.join(VERSIONS)}]", file=sys.stderr)
+        print(f"usage: lerobot_env.py --versions | --build [{'|'.join(VERSIONS)}]", file=sys.stderr)
         return 2
     for version in argv[1:] or VERSIONS:
         try:

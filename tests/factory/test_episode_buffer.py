@@ -95,6 +95,7 @@ def test_capacity_covers_the_longest_forward_and_reverse_at_their_timeouts():
     assert eb.capacity_chunks([(t.forward, t.reverse)], lib, 8, 0.02, 8.0, 80) == expect
 
 
+@pytest.mark.slow
 def test_a_recording_longer_than_the_buffer_is_counted_not_stored(tmp_path, capsys):
     """--episode-buffer-s 2: every recording outgrows 2 s of control; the run ends at its step bound with
     nothing stored, each such recording counted as too_long, and says so once."""

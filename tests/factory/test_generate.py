@@ -61,6 +61,7 @@ def test_rerun_mcap_check_passes(run_a):
         assert res.returncode == 0, res.stdout + res.stderr
 
 
+@pytest.mark.slow
 def test_same_seed_same_manifest(run_a, tmp_path):
     """Seeded and deterministic: a second run gives the same manifest (file hashes included)."""
     out = str(tmp_path / "b")
@@ -85,6 +86,7 @@ def test_bad_flags_exit_2_and_write_nothing(tmp_path, capsys, args, msg):
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_sigint_leaves_manifest_consistent_with_files(tmp_path):
     """Ctrl-C finishes the files being written; every manifest row has its file and vice versa. The
     signal goes to the whole process group, as a terminal's Ctrl-C does, so the encoder process
@@ -111,6 +113,7 @@ def test_sigint_leaves_manifest_consistent_with_files(tmp_path):
         read_episode(os.path.join(out, r["file"]))
 
 
+@pytest.mark.slow
 def test_physics_blowup_resets_world_and_counts_cause(tmp_path, monkeypatch):
     """A world reported non-finite is reset, its episode discarded, the cause counted; the run goes on."""
     from radar_mjx import config, factory

@@ -5,12 +5,14 @@ import json
 import os
 
 import jax
+import pytest
 from factory_common import assert_consistent
 
 from radar_mjx import cli
 from radar_mjx.policy import checkpoint, config, model
 
 
+@pytest.mark.slow
 def test_generate_runs_the_gnn_policy_in_the_loop(tmp_path, capsys):
     cfg = config.tiny()
     weights = tmp_path / "tiny_untrained.npz"

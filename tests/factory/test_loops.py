@@ -22,6 +22,7 @@ def looped(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_loop_forward_starts_with_the_homing_motion(looped):
     rows = [r for r in manifest(looped) if r["kind"] == "forward" and r["loop_index"] >= 1]
     assert rows, "no forward episode of a second loop was stored"
@@ -40,6 +41,7 @@ def test_loop_forward_starts_with_the_homing_motion(looped):
         assert z[task_group.HOME_LIFT_STEPS] > z[0] + 0.5 * task_group.HOME_LIFT_M
 
 
+@pytest.mark.slow
 def test_first_forward_from_home_does_not_home(looped):
     rows = [r for r in manifest(looped) if r["kind"] == "forward" and r["loop_index"] == 0]
     ep = read_episode(os.path.join(looped, rows[0]["file"]))

@@ -41,6 +41,7 @@ def test_default_run_writes_protobuf_and_records_it(run_a, capsys):
     assert json.loads(capsys.readouterr().out.splitlines()[-1])["mcap_encoding"] == "protobuf"
 
 
+@pytest.mark.slow
 def test_json_flag_writes_the_same_episodes_in_json(run_a, run_json):
     """--mcap-encoding json stores the very episodes of the default run (arrays and meta equal, bit
     for bit), as JSON files; manifest rows differ only in the file fields."""
@@ -59,6 +60,7 @@ def test_json_flag_writes_the_same_episodes_in_json(run_a, run_json):
         assert rj["bytes"] > ra["bytes"]      # the binary encoding is the smaller one
 
 
+@pytest.mark.slow
 def test_json_episode_replays_exactly(run_json):
     """replay reads a JSON episode and re-simulates it with zero deviation (protobuf: test_replay.py)."""
     r = replay_episode(os.path.join(run_json, manifest(run_json)[0]["file"]))

@@ -8,6 +8,7 @@ import json
 import os
 
 import numpy as np
+import pytest
 
 from factory_common import ARGS, manifest
 
@@ -17,6 +18,7 @@ from radar_mjx.datasets.episode import read_episode
 OUTCOME = ("task", "world", "kind", "fsm_path", "verdict", "ground_truth", "num_steps", "skills")
 
 
+@pytest.mark.slow
 def test_routing_one_tick_behind_keeps_outcomes_and_exact_replays(run_a, tmp_path, capsys):
     out = str(tmp_path / "overlap")
     assert cli.main(["generate", *ARGS, "--overlap", "on", "--out", out]) == 0

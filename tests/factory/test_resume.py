@@ -12,6 +12,8 @@ import subprocess
 import sys
 import time
 
+import pytest
+
 from factory_common import ARGS, assert_consistent, assert_crash_consistent, manifest
 
 from radar_mjx import cli
@@ -35,6 +37,7 @@ def _kill_when(proc, ready, delay_s, timeout_s=180):
     return proc.returncode
 
 
+@pytest.mark.slow
 def test_sigkill_at_random_points_then_resume_gives_the_uninterrupted_manifest(run_a, tmp_path, capsys):
     seed = int(os.environ.get("RADAR_KILL_SEED", time.time_ns() % 100000))
     rng = random.Random(seed)

@@ -36,6 +36,7 @@ forward = ["pick_place(can, bin)"]
 """
 
 
+@pytest.mark.slow
 def test_scene_with_an_imported_object_runs_end_to_end(tmp_path, monkeypatch):
     """2 worlds of a can (a catalog entry no demo was recorded on) put into the container: the cup's demo
     is retrieved by shape and imitated; episodes carry the scene; stored successes hold; replay agrees."""

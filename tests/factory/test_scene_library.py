@@ -5,6 +5,8 @@ them, and `generate --library` runs the factory on that library; misuse exits 2 
 import json
 import os
 
+import pytest
+
 from radar_mjx import cli
 from radar_mjx.datasets.library import DEFAULT_ROOT, Library
 from radar_mjx.envs import scene_file, shapes
@@ -14,6 +16,7 @@ from radar_mjx.planner.oracle import dest_kind
 SCENE = "examples/scenes/drawer_and_block.toml"
 
 
+@pytest.mark.slow
 def test_record_the_drawer_then_retrieve_and_generate_with_it(tmp_path, capsys):
     root = str(tmp_path / "lib")
     assert cli.main(["library", "record", "--scene", SCENE, "--root", root, "--task", "open_lid.cabinet",

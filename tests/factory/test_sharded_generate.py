@@ -4,19 +4,21 @@ FSM paths and lengths, and trajectories equal to float precision. (Not bit-ident
 program is a different XLA compile, and with one world per device its float rounding differs at
 1e-7, which the closed loop carries to ~1e-4 m in the EE pose over an episode.)"""
 
-import numpy as np
-
 import json
 import os
 import subprocess
 import sys
 import textwrap
 
+import numpy as np
+import pytest
+
 from factory_common import ARGS, manifest
 
 from radar_mjx.datasets.episode import read_episode
 
 
+@pytest.mark.slow
 def test_generate_sharded_over_two_devices_equals_the_one_device_run(run_a, tmp_path):
     out = str(tmp_path / "sharded")
     code = textwrap.dedent(f"""

@@ -57,6 +57,7 @@ SCHEDULE = {"plan": ["hallucinated", "not_lifo", "5xx", "malformed", "truncated"
                for st in ("grounding", "vqa_question", "vqa_answer", "decision")}}
 
 
+@pytest.mark.slow
 def test_every_fault_kind_in_one_run_never_crashes(tmp_path):
     srv = FaultyServer(schedule=SCHEDULE, stall_s=1.0)
     try:
@@ -77,6 +78,7 @@ def test_every_fault_kind_in_one_run_never_crashes(tmp_path):
     _stored_on_received_verdicts_only(out)
 
 
+@pytest.mark.slow
 def test_server_disappearing_mid_run_ends_the_run_cleanly(tmp_path, capsys):
     """The server dies after 12 requests (mid-reverse). After --vlm-max-failed-rounds request rounds
     without an answer the run ends by itself (no signal, no wall-time bound): exit 0, the reason in the

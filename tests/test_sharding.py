@@ -36,6 +36,7 @@ def test_process_worlds_split_contiguously_and_refuse_ragged_splits():
         sharding.process_worlds(7, 0, 2)
 
 
+@pytest.mark.slow
 def test_sharded_fsm_and_retarget_step_equal_the_single_device_result():
     """The factory's device functions (FSM transition, retargeting act) run SPMD on 4 devices with
     the world axis sharded, give the single-device numbers, and leave every world's shard where

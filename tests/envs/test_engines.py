@@ -3,7 +3,8 @@
 The scene is built here from envs/assets/panda.xml: a floor plane (the table top, z = 0), two free
 5 cm boxes, one mocap "tray" (static furniture whose pose is set per world) and pose sensors. MJX on
 this CPU is ~1000x slower than MuJoCo C and compiles for 20-50 s, so the MJX part is 2 worlds and 40
-substeps, sharing one engine (one compile) through a module fixture.
+substeps, sharing one engine (one compile) through a module fixture; that parity test is marked slow,
+and the default suite checks parity on a small scene of boxes, a servo and a tray instead.
 """
 
 from __future__ import annotations
@@ -411,12 +412,59 @@ def test_mjx_refuses_unsupported_sensor_naming_it():
         MjxEngine(spec.compile(), 2)
 
 
+# Two free boxes (one dropped from 2 cm) on the table, a slider pushed by a position servo, a mocap tray:
+# contacts, an actuator, mocap and sensors at a fraction of the Panda scene's MJX compile.
+_SMALL_XML = """<mujoco><option timestep="0.005" integrator="implicitfast" iterations="5" ls_iterations="8"/>
+<worldbody><geom name="table" type="plane" size="1 1 .01"/>
+<body name="box0" pos="0.5 -0.1 0.045"><freejoint/><geom type="box" size=".025 .025 .025" mass=".1"/></body>
+<body name="box1" pos="0.5 0.1 0.025"><freejoint/><geom type="box" size=".025 .025 .025" mass=".1"/></body>
+<body name="pusher" pos="0.3 0 0.03"><joint name="slide" type="slide" axis="1 0 0" range="-0.2 0.3"/>
+<geom type="box" size=".02 .05 .02" mass=".5"/></body>
+<body name="tray" pos="0.4 0.3 0.02" mocap="true"><geom type="box" size=".06 .06 .02"/></body></worldbody>
+<actuator><position name="push" joint="slide" kp="200" kv="20"/></actuator>
+<sensor><framepos name="box0_pos" objtype="xbody" objname="box0"/><framepos name="box1_pos" objtype="xbody"
+objname="box1"/><framepos name="tray_pos" objtype="xbody" objname="tray"/><jointpos name="slide_pos" joint="slide"/>
+</sensor></mujoco>"""
+
+
+def test_mjx_matches_cpu_on_a_small_scene():
+    """The default suite's MJX parity check (the Panda scene's below is marked slow): over 40 substeps
+    with a different servo target per world, cpu and mjx agree within _TOLERANCE on sensors, qpos and
+    time; reset_where resets only the masked world, as on cpu."""
+    pytest.importorskip("mujoco.mjx")
+    m, W = mujoco.MjModel.from_xml_string(_SMALL_XML), 2
+    mj, cpu = make_engine("mjx", m, W), CpuEngine(m, W, nthread=2)
+    base = default_init(m, W, m.qpos0.copy())
+    pos = base.mocap_pos.copy()
+    pos[1, 0, :2] = (0.45, 0.25)                                  # the worlds' trays differ
+    init = SimInit(qpos=base.qpos, mocap_pos=pos, mocap_quat=base.mocap_quat, ctrl=np.zeros((W, m.nu)))
+    s_mjx, s_cpu = mj.reset(init), cpu.reset(init)
+    for k in range(40 // _NSUB):
+        ctrl = np.array([[0.1], [0.15]]) * np.sin(np.pi * (k + 1) / 8)
+        s_mjx, s_cpu = mj.step(s_mjx, ctrl, _NSUB), cpu.step(s_cpu, ctrl, _NSUB)
+        _assert_close(mj.sensordata(s_mjx), cpu.sensordata(s_cpu), f"sensordata at step {k}")
+        _assert_close(mj.qpos(s_mjx), cpu.qpos(s_cpu), f"qpos at step {k}")
+        _assert_close(mj.time(s_mjx), cpu.time(s_cpu), f"time at step {k}", 1e-5)
+    assert np.asarray(mj.is_finite(s_mjx)).all()
+    _assert_close(np.asarray(mj.mocap(s_mjx)[0]), pos, "mocap_pos", 1e-6)
+    # the slider and the dropped box really moved, or the comparison proves little
+    q0 = np.asarray(cpu.qpos(cpu.reset(init)))
+    moved = np.abs(np.asarray(cpu.qpos(s_cpu)) - q0)
+    assert np.all(moved[:, -1] > 0.01) and np.all(moved[:, 2] > 0.01), moved
+    mask = np.array([True, False])
+    r_mjx, r_cpu = mj.reset_where(s_mjx, mask, init), cpu.reset_where(s_cpu, mask, init)
+    _assert_close(mj.full_state(r_mjx)[1], mj.full_state(s_mjx)[1], "unmasked world", 0.0)
+    _assert_close(mj.full_state(r_mjx)[:, : 1 + m.nq], cpu.full_state(r_cpu)[:, : 1 + m.nq],
+                  "full_state after reset_where")
+
+
 @pytest.fixture(scope="module")
 def mjx_engine():
     pytest.importorskip("mujoco.mjx")
     return make_engine("mjx", _scene(), 2)
 
 
+@pytest.mark.slow
 def test_mjx_matches_cpu_on_the_same_controls(mjx_engine):
     """cpu and mjx agree within _TOLERANCE on boxes, TCP, hand and joints over 40 substeps."""
     m, W = _scene(), 2

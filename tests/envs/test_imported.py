@@ -114,6 +114,7 @@ def test_goals_are_derived_from_the_relation(imported_scene):
     assert holds(Subtask("close_lid", "cabinet")) and not holds(Subtask("open_lid", "cabinet"))
 
 
+@pytest.mark.slow
 def test_expert_opens_and_closes_an_imported_drawer(imported_scene):
     """open (pinch the handle, pull it along the slide), then the LIFO reverse close, on MuJoCo C."""
     t = dataclasses.replace(imported_scene.base, id="open_cabinet", forward=(Subtask("open_lid", "cabinet"),))
@@ -121,6 +122,7 @@ def test_expert_opens_and_closes_an_imported_drawer(imported_scene):
     assert res.forward.all() and res.reverse.all(), res.summary()
 
 
+@pytest.mark.slow
 def test_expert_pinches_the_example_drawers_bar_handle():
     """The example cabinet's handle is a bar 8 cm long and 1 cm thick (JointFrame.handle_half): the
     expert closes the fingers across its thickness from a partial opening, pulls the drawer open and

@@ -3,6 +3,7 @@ counted), bfloat16 weights split into parts when needed, and the IP-S weights in
 
 import jax
 import numpy as np
+import pytest
 
 from radar_mjx.policy import checkpoint, config, model
 
@@ -44,6 +45,7 @@ def test_bf16_weights_split_into_parts_under_the_limit(tmp_path):
     np.testing.assert_array_equal(back["policy"]["b"], params["policy"]["b"])
 
 
+@pytest.mark.slow
 def test_ip_s_bf16_weights_ship_in_one_small_file(tmp_path):
     """The default IP-S model's bfloat16 weights: every file < 16 MiB, all files <= 40 MB."""
     cfg = config.IPConfig()

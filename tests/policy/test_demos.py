@@ -33,6 +33,7 @@ def test_respace_keeps_steps_within_one_spacing():
     assert np.all(steps <= 0.01 + 1e-9) and np.median(steps) > 0.009
 
 
+@pytest.mark.slow
 def test_sample_batch_layout_and_targets(tiny_cfg):
     """Real-demo records have the pseudo layout; targets are T_t^-1 T_t+j clipped at the demo end."""
     real = demos.to_device(_line_demo_set(tiny_cfg))
@@ -87,6 +88,7 @@ def test_library_episodes_become_a_demo_set_training_can_sample(tiny_cfg, tmp_pa
     assert np.isfinite(np.asarray(b["T_gt"])).all() and b["cur"]["points"].shape == (2, 2, P, 3)
 
 
+@pytest.mark.slow
 def test_compact_task_data_pads_to_the_model_and_mixes_with_pseudo_batches(tiny_cfg, tiny_batch, tiny_params,
                                                                            tmp_path):
     """A demo set stored with fewer cloud points (compact task data) loads padded to the model's

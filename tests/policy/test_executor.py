@@ -45,6 +45,7 @@ def _obs(W, P, seed=1):
                    anchor_ok=jnp.zeros((W, 128), bool))
 
 
+@pytest.mark.slow
 def test_gnn_act_shapes_and_finiteness(ex, tiny_cfg):
     """act() returns EE targets [W, H, 4, 4] (rigid, finite, inside the normalisation box around the
     current pose), gripper commands [W, H] in [0, 1], done [W] bool."""
@@ -62,6 +63,7 @@ def test_gnn_act_shapes_and_finiteness(ex, tiny_cfg):
     assert np.all(np.linalg.norm(np.asarray(rel[..., :3, 3]), axis=-1) <= bound)
 
 
+@pytest.mark.slow
 def test_gnn_begin_reencodes_only_the_masked_worlds_and_act_keeps_the_idle_ones(ex, tiny_cfg):
     """set_context + begin with mask [F, T, F]: only world 1's cache changes; act with running
     [T, F, T] moves only those worlds' policy grip."""
@@ -90,6 +92,7 @@ def test_make_refuses_what_it_cannot_build(tiny_params, tiny_cfg):
         protocol.make("scripted")
 
 
+@pytest.mark.slow
 def test_retarget_context_rows_travel_only_to_their_worlds():
     """A library demo's context row goes to world 1 only; begin registers it there, act follows it
     with targets [W, H, 4, 4] and commands in [0, 1]; a world not running keeps its state."""

@@ -48,6 +48,7 @@ def test_demo_context_keeps_only_the_subtasks_objects_and_the_grip_toggles(lib, 
     assert ctx.points.shape == (tiny_cfg.n_demos, L, P, 3) and bool(ctx.mask.all())
 
 
+@pytest.mark.slow
 def test_run_executor_drives_the_gnn_policy_closed_loop(lib, tiny_cfg, tiny_params):
     """Two worlds of push_block, two policy calls: targets reach the engine, the result is the
     GNN's, shapes are right and the physics stays finite."""
@@ -64,6 +65,7 @@ def test_run_executor_drives_the_gnn_policy_closed_loop(lib, tiny_cfg, tiny_para
     assert np.all((gr >= 0.0) & (gr <= 1.0))                     # continuous commands in [0, 1]
 
 
+@pytest.mark.slow
 def test_run_executor_runs_the_lifo_reverse_after_the_forward(lib):
     """close_box with the retargeting executor: the forward closes the lid, the reverse (open_lid,
     judged against the plan-start readout) opens it again; the summary reports both rates."""

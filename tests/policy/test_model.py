@@ -44,6 +44,7 @@ def apply_fn(tiny2_params, tiny2_cfg):
     return jax.jit(lambda b: model.apply(tiny2_params, b, cfg=tiny2_cfg))
 
 
+@pytest.mark.slow
 def test_masked_demo_does_not_reach_the_output(apply_fn, tiny_batch):
     """With demo_mask = [True, False], changing the second demo changes nothing; unmasked, it does."""
     task, cur = _one(tiny_batch)

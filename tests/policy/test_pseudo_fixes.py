@@ -17,6 +17,7 @@ def lid_bank():
     return pseudo.bank_to_device(meshes.build(n_meshes=len(meshes.KINDS), n_surface=128, n_queries=64, seed=1))
 
 
+@pytest.mark.slow
 def test_training_clouds_have_random_valid_counts(tiny_bank, tiny_cfg, tiny_pcfg):
     """Live and demo clouds keep a random number of valid points within [lo, hi] (they held
     every visible point up to P before), and the counts spread over that range."""
@@ -28,6 +29,7 @@ def test_training_clouds_have_random_valid_counts(tiny_bank, tiny_cfg, tiny_pcfg
     assert len(np.unique(dem)) >= 5 and len(np.unique(cur)) >= 3
 
 
+@pytest.mark.slow
 def test_no_task_is_cut_by_the_buffer(tiny_bank, tiny_cfg):
     """The default 256-step buffer and 25-step grip holds: every task marked ok has all its demos
     within t_max (nothing cut mid-motion; long plans start closer), and almost all tasks are ok."""
@@ -38,6 +40,7 @@ def test_no_task_is_cut_by_the_buffer(tiny_bank, tiny_cfg):
     assert ok.mean() >= 0.9, ok.mean()
 
 
+@pytest.mark.slow
 def test_long_plan_starts_closer_instead_of_overrunning(tiny_bank, tiny_cfg):
     """A plan whose first move alone overruns the buffer is shortened there: its length fits, the
     first waypoint is still reached, and the first step is still <= 1 cm / 3 deg."""
@@ -55,6 +58,7 @@ def test_long_plan_starts_closer_instead_of_overrunning(tiny_bank, tiny_cfg):
     np.testing.assert_allclose(T[n0], demo["T1"][0], atol=1e-5)
 
 
+@pytest.mark.slow
 def test_grip_toggle_holds_the_pose(tiny_bank, tiny_cfg):
     """A grasp closes and then holds still for grip_hold_steps steps before lifting."""
     pcfg = pseudo.PseudoConfig(t_max=256, grip_hold_steps=7)

@@ -3,6 +3,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from radar_mjx.policy import executor
 
@@ -18,6 +19,7 @@ def _ctx(cfg, W, seed):
             "mask": jnp.ones((W, N), bool)}
 
 
+@pytest.mark.slow
 def test_recache_rows_equals_full_encoding_for_beginners_only(tiny_cfg, tiny_params):
     """Rows that begin get exactly the full re-encoding of their new context; the others keep
     their old cache bit for bit (5 worlds, 3 begin, 2 rows per pass: a partial last pass)."""

@@ -5,6 +5,7 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from radar_mjx.policy import retarget as rt
 
@@ -38,6 +39,7 @@ def _T(yaw, t):
     return T
 
 
+@pytest.mark.slow
 def test_register_recovers_known_transform():
     """A demo cloud moved by a known yaw + translation is registered within 5 mm and 3 degrees."""
     src = _slab_cloud() + np.array([0.5, 0.1, 0.0], np.float32)
@@ -64,6 +66,7 @@ def test_register_with_empty_cloud_is_identity():
     np.testing.assert_allclose(np.asarray(est), np.eye(4), atol=1e-6)
 
 
+@pytest.mark.slow
 def test_executor_maps_demo_waypoints_into_the_scene():
     """With the object moved by T, the executor's targets are the demo waypoints moved by T."""
     W, L, Pd = 2, 4, 128
@@ -153,6 +156,7 @@ def test_pair_transform_keeps_rotation_when_object_is_at_destination():
     np.testing.assert_allclose(T[:3, :3], rot, atol=1e-5)
 
 
+@pytest.mark.slow
 def test_executor_uses_gripper_symmetry():
     """With the hand turned 170 deg from the demo's, the demo is mapped half a turn about the
     TCP z axis (an equivalent grasp for a parallel gripper), so the wrist turns 10 deg, not 170."""

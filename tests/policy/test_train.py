@@ -1,6 +1,8 @@
 """Contract tests for policy/train.py and checkpoint.py: overfit one batch, resume, checkpoint files.
 
 Both training tests use the same shapes, so the jitted training chunk compiles once per session.
+The training tests are marked slow (that compile takes minutes on the 2-core VM). Their time budgets
+are guards far above what they need, so a loaded machine does not end training before --steps.
 """
 
 import json
@@ -22,7 +24,7 @@ def _tc(ckpt_dir, bank_path, **kw):
     base = dict(ckpt_dir=str(ckpt_dir), model="tiny", compute_dtype="float32", mesh_bank=bank_path,
                 tasks_per_step=1, samples_per_task=2, t_max=256, pretrain_steps=0, pretrain_batch=2,
                 pretrain_queries=32, steps_per_call=25, eval_tasks=0, moments_dtype="float32",
-                time_budget_s=600.0, ckpt_every_s=1e9, grip_hold_steps=4)
+                time_budget_s=3600.0, ckpt_every_s=1e9, grip_hold_steps=4)
     base.update(kw)
     return train.TrainConfig(**base)
 
@@ -31,6 +33,7 @@ def _log(ckpt_dir):
     return [json.loads(line) for line in open(ckpt_dir / "log.jsonl")]
 
 
+@pytest.mark.slow
 def test_overfit_one_batch_loss_falls_tenfold(tmp_path, bank_path):
     """Tiny config, one fixed batch (same data, k and noise): the L1 loss falls at least 10x in 200 steps."""
     tc = _tc(tmp_path, bank_path, steps=200, lr=3e-3, lr_final=1e-3, warmup_steps=10, weight_decay=0.0,
@@ -42,6 +45,7 @@ def test_overfit_one_batch_loss_falls_tenfold(tmp_path, bank_path):
     assert last < first / 10, (first, last)
 
 
+@pytest.mark.slow
 def test_resume_continues_the_step_count(tmp_path, bank_path):
     """A second call resumes phase, step, optimizer and key from the checkpoint and runs on to --steps;
     pretraining runs first and hands over to the policy phase."""
@@ -83,6 +87,7 @@ def test_checkpoint_round_trip_shards_and_bf16(tmp_path):
     assert checkpoint.latest(tmp_path) == path
 
 
+@pytest.mark.slow
 def test_train_policy_command_trains_resumes_and_ships(tmp_path, bank_path, monkeypatch, capsys):
     """`radar-mjx train-policy` (same tiny shapes as above, so no new compile): trains to --steps,
     writes a checkpoint and weights, and --ship installs the weights where GNNExecutor looks."""
@@ -95,7 +100,7 @@ def test_train_policy_command_trains_resumes_and_ships(tmp_path, bank_path, monk
     args = ["train-policy", "--ckpt-dir", str(tmp_path / "run"), "--model", "tiny", "--compute-dtype", "float32",
             "--mesh-bank", bank_path, "--tasks-per-step", "1", "--samples-per-task", "2", "--t-max", "256",
             "--grip-hold-steps", "4", "--pretrain-steps", "0", "--pretrain-batch", "2", "--pretrain-queries", "32", "--steps-per-call", "25",
-            "--eval-tasks", "0", "--moments-dtype", "float32", "--time-budget-s", "600", "--ckpt-every-s", "1e9",
+            "--eval-tasks", "0", "--moments-dtype", "float32", "--time-budget-s", "3600", "--ckpt-every-s", "1e9",
             "--steps", "25", "--ship"]
     assert cli.main(args) == 0
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
@@ -114,6 +119,7 @@ def test_train_policy_command_rejects_bad_flags_with_exit_2(tmp_path, capsys):
     assert not (tmp_path / "x").exists()
 
 
+@pytest.mark.slow
 def test_cli_trains_tiny_end_to_end_then_resumes_from_committed_weights(tmp_path, bank_path, capsys):
     """The GPU-window command on the tiny config: from scratch it writes bf16 weights (< 16 MiB
     per file) into --weights-dir and ends with a JSON line (steps, samples, losses, validation
@@ -122,7 +128,7 @@ def test_cli_trains_tiny_end_to_end_then_resumes_from_committed_weights(tmp_path
     whole test takes well under a minute, on a loaded one (load 5-6) a few minutes."""
     common = ["--model", "tiny", "--compute-dtype", "float32", "--mesh-bank", bank_path, "--tasks-per-step", "1",
               "--samples-per-task", "2", "--t-max", "256", "--grip-hold-steps", "4", "--pretrain-steps", "0",
-              "--steps-per-call", "25", "--eval-tasks", "1", "--time-budget-s", "500", "--compile-reserve-s", "5",
+              "--steps-per-call", "25", "--eval-tasks", "1", "--time-budget-s", "3600", "--compile-reserve-s", "5",
               "--lr", "3e-3", "--lr-final", "1e-3", "--warmup-steps", "5"]
     w1 = tmp_path / "w1"
     assert train.main(common + ["--ckpt-dir", str(tmp_path / "run1"), "--weights-dir", str(w1), "--steps", "25",

@@ -1,5 +1,8 @@
 """Suite-wide test settings, applied before anything imports JAX or mujoco.
 
+Markers: `slow` and `lerobot` tests are left out of the default `python -m pytest`; tests/README.md
+says which marker a new test gets and how to run them.
+
 JAX's persistent compilation cache is on, in a fresh folder per session, so a program that
 another test or a CLI subprocess already compiled (every factory run builds the same jitted
 tick anew; the resume and fault tests start `generate` subprocesses) is loaded instead of

@@ -4,7 +4,7 @@ The scene is built here from envs/assets/panda.xml: a floor plane (the table top
 5 cm boxes, one mocap "tray" (static furniture whose pose is set per world) and pose sensors. MJX on
 this CPU is ~1000x slower than MuJoCo C and compiles for 20-50 s, so the MJX part is 2 worlds and 40
 substeps, sharing one engine (one compile) through a module fixture; that parity test is marked slow,
-and the default suite checks parity on a small scene of boxes, a servo and a tray instead.
+and the default suite checks parity on a small scene of balls, a servo and a tray instead.
 """
 
 from __future__ import annotations
@@ -412,18 +412,20 @@ def test_mjx_refuses_unsupported_sensor_naming_it():
         MjxEngine(spec.compile(), 2)
 
 
-# Two free boxes (one dropped from 2 cm) on the table, a slider pushed by a position servo, a mocap tray:
-# contacts, an actuator, mocap and sensors at a fraction of the Panda scene's MJX compile.
+# Two free balls on the table (one dropped from 2 cm), a slider driven by a position servo, a mocap tray:
+# contacts, an actuator, mocap and sensors at a fraction of the Panda scene's MJX compile (spheres on a
+# plane only: box contacts doubled the compile here).
 _SMALL_XML = """<mujoco><option timestep="0.005" integrator="implicitfast" iterations="5" ls_iterations="8"/>
 <worldbody><geom name="table" type="plane" size="1 1 .01"/>
-<body name="box0" pos="0.5 -0.1 0.045"><freejoint/><geom type="box" size=".025 .025 .025" mass=".1"/></body>
-<body name="box1" pos="0.5 0.1 0.025"><freejoint/><geom type="box" size=".025 .025 .025" mass=".1"/></body>
-<body name="pusher" pos="0.3 0 0.03"><joint name="slide" type="slide" axis="1 0 0" range="-0.2 0.3"/>
-<geom type="box" size=".02 .05 .02" mass=".5"/></body>
-<body name="tray" pos="0.4 0.3 0.02" mocap="true"><geom type="box" size=".06 .06 .02"/></body></worldbody>
+<body name="ball0" pos="0.5 -0.1 0.045"><freejoint/><geom type="sphere" size=".025" mass=".1"/></body>
+<body name="ball1" pos="0.5 0.1 0.025"><freejoint/><geom type="sphere" size=".025" mass=".1"/></body>
+<body name="slider" pos="0.3 0 0.03"><joint name="slide" type="slide" axis="1 0 0" range="-0.2 0.3"/>
+<geom type="sphere" size=".02" mass=".5" contype="0" conaffinity="0"/></body>
+<body name="tray" pos="0.4 0.3 0.02" mocap="true"><geom type="box" size=".06 .06 .02" contype="0" conaffinity="0"/>
+</body></worldbody>
 <actuator><position name="push" joint="slide" kp="200" kv="20"/></actuator>
-<sensor><framepos name="box0_pos" objtype="xbody" objname="box0"/><framepos name="box1_pos" objtype="xbody"
-objname="box1"/><framepos name="tray_pos" objtype="xbody" objname="tray"/><jointpos name="slide_pos" joint="slide"/>
+<sensor><framepos name="ball0_pos" objtype="xbody" objname="ball0"/><framepos name="ball1_pos" objtype="xbody"
+objname="ball1"/><framepos name="tray_pos" objtype="xbody" objname="tray"/><jointpos name="slide_pos" joint="slide"/>
 </sensor></mujoco>"""
 
 
@@ -439,18 +441,19 @@ def test_mjx_matches_cpu_on_a_small_scene():
     pos[1, 0, :2] = (0.45, 0.25)                                  # the worlds' trays differ
     init = SimInit(qpos=base.qpos, mocap_pos=pos, mocap_quat=base.mocap_quat, ctrl=np.zeros((W, m.nu)))
     s_mjx, s_cpu = mj.reset(init), cpu.reset(init)
+    q0, swing = np.asarray(cpu.qpos(s_cpu)), np.zeros(W)
     for k in range(40 // _NSUB):
         ctrl = np.array([[0.1], [0.15]]) * np.sin(np.pi * (k + 1) / 8)
         s_mjx, s_cpu = mj.step(s_mjx, ctrl, _NSUB), cpu.step(s_cpu, ctrl, _NSUB)
+        swing = np.maximum(swing, np.abs(np.asarray(cpu.qpos(s_cpu))[:, -1] - q0[:, -1]))
         _assert_close(mj.sensordata(s_mjx), cpu.sensordata(s_cpu), f"sensordata at step {k}")
         _assert_close(mj.qpos(s_mjx), cpu.qpos(s_cpu), f"qpos at step {k}")
         _assert_close(mj.time(s_mjx), cpu.time(s_cpu), f"time at step {k}", 1e-5)
     assert np.asarray(mj.is_finite(s_mjx)).all()
     _assert_close(np.asarray(mj.mocap(s_mjx)[0]), pos, "mocap_pos", 1e-6)
-    # the slider and the dropped box really moved, or the comparison proves little
-    q0 = np.asarray(cpu.qpos(cpu.reset(init)))
-    moved = np.abs(np.asarray(cpu.qpos(s_cpu)) - q0)
-    assert np.all(moved[:, -1] > 0.01) and np.all(moved[:, 2] > 0.01), moved
+    # the slider swung and the dropped ball fell, or the comparison proves little
+    fell = q0[:, 2] - np.asarray(cpu.qpos(s_cpu))[:, 2]
+    assert np.all(swing > 0.01) and fell[0] > 0.015, (swing, fell)
     mask = np.array([True, False])
     r_mjx, r_cpu = mj.reset_where(s_mjx, mask, init), cpu.reset_where(s_cpu, mask, init)
     _assert_close(mj.full_state(r_mjx)[1], mj.full_state(s_mjx)[1], "unmasked world", 0.0)

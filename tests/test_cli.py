@@ -77,11 +77,13 @@ def test_render_without_a_usable_gl_backend_fails_cleanly(tmp_path):
 
 
 def test_experts_prints_rates(capsys):
-    """`experts` ends with task, rollouts, forward and reverse success rates."""
+    """`experts` ends with task, rollouts, forward and reverse success rates: both 1.0 for push_block's
+    two seeded rollouts (the default suite's expert check; tests/envs/test_experts.py, marked slow, runs
+    all ten tasks)."""
     assert cli.main(["experts", "--task", "push_block", "--rollouts", "2", "--engine", "cpu"]) == 0
     s = _last_json(capsys.readouterr().out)
-    assert s["task"] == "push_block" and s["rollouts"] == 2
-    assert 0.0 <= s["forward_success"] <= 1.0 and 0.0 <= s["reverse_success"] <= 1.0
+    assert s["task"] == "push_block" and s["rollouts"] == 2 and s["seed"] == 0
+    assert s["forward_success"] == 1.0 and s["reverse_success"] == 1.0, s
 
 
 def test_generate_executor_gnn_without_weights_exits_2(capsys, tmp_path):

@@ -14,11 +14,12 @@ from radar_mjx.datasets.library import DEFAULT_ROOT, Library
 from radar_mjx.envs import predicates, scene, scene_file, shapes, spawn
 from radar_mjx.envs.tasks import Subtask
 from radar_mjx.library_record import goal_held_at_start
-from radar_mjx.planner.oracle import dest_kind
+from radar_mjx.envs.tasks import dest_kind
 
 SCENE = "examples/scenes/drawer_and_block.toml"
 
 
+@pytest.mark.slow
 def test_record_the_drawer_then_retrieve_and_generate_with_it(tmp_path, capsys):
     root = str(tmp_path / "lib")
     assert cli.main(["library", "record", "--scene", SCENE, "--root", root, "--task", "open_lid.cabinet",

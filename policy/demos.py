@@ -89,6 +89,50 @@ def step_sizes(poses: np.ndarray, trans_step_m: float = 0.01, rot_step_deg: floa
     return np.maximum(d, a)
 
 
+def toggles(grips: np.ndarray, tol: float = 0.05) -> np.ndarray:
+    """Indices c [n_toggles] where the grip changes (grips[c] differs from grips[c - 1] by > tol)."""
+    grips = np.asarray(grips, np.float64)
+    return np.nonzero(np.abs(np.diff(grips)) > tol)[0] + 1
+
+
+def wait_runs(poses: np.ndarray, grips: np.ndarray, slow_units: float = 0.25, trans_step_m: float = 0.01,
+              rot_step_deg: float = 3.0) -> list[tuple[int, int]]:
+    """The waits at grip toggles of one demo (poses [n, 4, 4], grips [n]): maximal runs (a, b) of
+    steps a..b-1 whose every step t -> t + 1 is slower than slow_units (1 unit = 1 cm / 3 deg)
+    and that contain the toggle's step c - 1 -> c or the step after it; merged where they touch."""
+    n = len(poses)
+    if n < 2:
+        return []
+    slow = step_sizes(np.asarray(poses, np.float64), trans_step_m, rot_step_deg) < slow_units   # [n - 1]
+    runs = []
+    for c in toggles(grips):
+        if not (slow[c - 1] or (c < n - 1 and slow[c])):
+            continue
+        a = c - 1 if slow[c - 1] else c
+        while a > 0 and slow[a - 1]:
+            a -= 1
+        b = c if slow[c - 1] else c + 1
+        while b < n - 1 and slow[b]:
+            b += 1
+        if runs and a <= runs[-1][1]:
+            runs[-1] = (runs[-1][0], max(b, runs[-1][1]))
+        else:
+            runs.append((a, b))
+    return runs
+
+
+def hold_mask(demo_set: dict, slow_units: float = 0.25) -> np.ndarray:
+    """[D, Tn] bool: step t of demo d is in a wait at a grip toggle (`wait_runs`), the real-demo
+    counterpart of the pseudo-demos' grip holds (`pseudo.sample_batch`'s `hold`)."""
+    D, Tn = np.shape(demo_set["grips"])
+    out = np.zeros((D, Tn), bool)
+    for d in range(D):
+        n = int(demo_set["length"][d])
+        for a, b in wait_runs(demo_set["poses"][d, :n], demo_set["grips"][d, :n], slow_units):
+            out[d, a:b] = True
+    return out
+
+
 def respace_times(poses: np.ndarray, grips: np.ndarray, time_s: np.ndarray | None = None, *,
                   trans_step_m: float = 0.01, rot_step_deg: float = 3.0, hold_s: float = 0.5,
                   hold_steps: int = 8) -> np.ndarray:

@@ -44,8 +44,11 @@ Output of `sample_batch` (B tasks, S samples per task), the layout `train.py` co
         g [B, N, L] (+1 open, -1 closed), mask [B, N] bool
   cur:  points [B, S, P, 3] (EE frame), valid [B, S, P], g [B, S] (input grip, maybe flipped)
   T_gt [B, S, T, 4, 4] (targets in the current EE frame), g_gt [B, S, T]
-  ok [B] bool (every demo fits the buffer; False tasks get zero loss weight), kind [B],
-  need [B, N + 1] steps each demo's plan needs (diagnostics)
+  ok [B] bool (every demo fits the buffer; False tasks get zero loss weight)
+  diagnostics (`train_steps.strip_batch` drops them): kind [B], need [B, N + 1] steps each demo's
+  plan needs, t [B, S] the live samples' steps, hold [B, S] bool (the live demo does not move
+  from step t to t + 1 before its end: a grip hold), first_rot [B, N + 1] rotation (rad) of each
+  demo's first move (start pose to its first waypoint)
 """
 
 from __future__ import annotations
@@ -298,6 +301,11 @@ def point_cap(key, P: int, pcfg: PseudoConfig) -> jax.Array:
     return jax.random.randint(key, (), lo, hi + 1)
 
 
+def still_step(T0: jax.Array, T1: jax.Array, eps_m: float = 1e-5, eps_rad: float = 1e-4) -> jax.Array:
+    """[] bool: the EE does not move from pose T0 to T1 [4, 4] (a grip hold, not a motion step)."""
+    return (jnp.linalg.norm(T1[:3, 3] - T0[:3, 3]) < eps_m) & (geo.rot_angle(T0[:3, :3].T @ T1[:3, :3]) < eps_rad)
+
+
 def dense_track(demo: dict, t_max: int):
     """Poses [t_max, 4, 4] and grips [t_max] of every buffer step (clipped past the end)."""
     T, g, _, _, _ = jax.vmap(lambda t: state_at(demo, t))(jnp.arange(t_max))
@@ -309,8 +317,10 @@ def dense_track(demo: dict, t_max: int):
 # ----------------------------------------------------------------------------------------------
 
 
-def sample_task(key, bank: dict, cfg: IPConfig, pcfg: PseudoConfig) -> dict:
-    """One pseudo-task -> one training record (unbatched layout of `sample_batch`)."""
+def sample_task(key, bank: dict, cfg: IPConfig, pcfg: PseudoConfig, steps: jax.Array | None = None) -> dict:
+    """One pseudo-task -> one training record (unbatched layout of `sample_batch`). steps [S]
+    int32: the live samples' steps (clipped to the live demo; default random), so two calls with
+    one key give the same task sampled at other steps (probes of consecutive chunks)."""
     N, L, P, H, S = cfg.n_demos, cfg.n_waypoints, cfg.n_points, cfg.horizon, pcfg.samples_per_task
     n_obj = pcfg.n_objects
     k_task, k_prog, k_demo, k_ctx, k_live = jax.random.split(key, 5)
@@ -352,10 +362,11 @@ def sample_task(key, bank: dict, cfg: IPConfig, pcfg: PseudoConfig) -> dict:
     d_pts, d_valid, d_T, d_g = jax.vmap(context_one)(ctx_demos, jax.random.split(k_ctx, N))
 
     # Live samples.
-    def live_one(key):
+    def live_one(key, t_given):
         k_r, k_c = jax.random.split(key)
         r = Rand(k_r, n_uniform=8, n_normal=6)
         t = r.randint(0, live["length"])
+        t = t if steps is None else jnp.clip(t_given, 0, live["length"] - 1)
         T_t, g_t, objs, att, rel = state_at(live, t)
         recover = r.uniform() < pcfg.p_recover
         delta = geo.make_pose(r.rotation(jnp.deg2rad(pcfg.recover_max_deg)),
@@ -374,18 +385,27 @@ def sample_task(key, bank: dict, cfg: IPConfig, pcfg: PseudoConfig) -> dict:
         k_c, k_cap = jax.random.split(k_c)
         pts, valid = render(k_c, bank, ids, present, objs, P, pcfg.cameras, point_cap(k_cap, P, pcfg))
         g_in = jnp.where(r.uniform() < pcfg.p_flip, -g_t, g_t)
-        return geo.to_frame(pts, T_cur), valid, g_in, geo.relative(T_cur, T_tgt), g_tgt
+        T_next = state_at(live, t + 1)[0]
+        hold = (t < live["length"] - 1) & still_step(T_t, T_next)
+        return geo.to_frame(pts, T_cur), valid, g_in, geo.relative(T_cur, T_tgt), g_tgt, t, hold
 
-    c_pts, c_valid, c_g, T_gt, g_gt = jax.vmap(live_one)(jax.random.split(k_live, S))
+    t_in = jnp.zeros((S,), jnp.int32) if steps is None else jnp.asarray(steps, jnp.int32)
+    c_pts, c_valid, c_g, T_gt, g_gt, t, hold = jax.vmap(live_one)(jax.random.split(k_live, S), t_in)
     return {"demo": {"points": d_pts, "valid": d_valid, "T": d_T, "g": d_g, "mask": d_mask},
             "cur": {"points": c_pts, "valid": c_valid, "g": c_g},
-            "T_gt": T_gt, "g_gt": g_gt, "ok": jnp.all(demos["fits"]), "kind": kind, "need": demos["need"]}
+            "T_gt": T_gt, "g_gt": g_gt, "ok": jnp.all(demos["fits"]), "kind": kind, "need": demos["need"],
+            "t": t, "hold": hold,
+            "first_rot": jax.vmap(lambda a, b: geo.rot_angle(a[:3, :3].T @ b[:3, :3]))(demos["T0"][:, 0], demos["T1"][:, 0])}
 
 
-def sample_batch(key, bank: dict, n_tasks: int, cfg: IPConfig, pcfg: PseudoConfig) -> dict:
+def sample_batch(key, bank: dict, n_tasks: int, cfg: IPConfig, pcfg: PseudoConfig,
+                 steps: jax.Array | None = None) -> dict:
     """`n_tasks` independent pseudo-tasks (see the module docstring for the layout). Jittable;
-    the same key gives the same batch."""
-    return jax.vmap(lambda k: sample_task(k, bank, cfg, pcfg))(jax.random.split(key, n_tasks))
+    the same key gives the same batch. steps [n_tasks, S]: the live steps (`sample_task`)."""
+    keys = jax.random.split(key, n_tasks)
+    if steps is None:
+        return jax.vmap(lambda k: sample_task(k, bank, cfg, pcfg))(keys)
+    return jax.vmap(lambda k, s: sample_task(k, bank, cfg, pcfg, s))(keys, steps)
 
 
 # ----------------------------------------------------------------------------------------------

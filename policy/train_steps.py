@@ -53,9 +53,12 @@ def policy_loss(pp: dict, enc: dict, batch: dict, key: jax.Array, cfg: ipconfig.
     return jnp.mean(comp), {"l1_t": jnp.mean(comp[:3]), "l1_r": jnp.mean(comp[3:6]), "l1_g": comp[6]}
 
 
+RECORD_KEYS = ("demo", "cur", "T_gt", "g_gt", "ok")
+
+
 def strip_batch(batch: dict) -> dict:
-    """The training record without the generator's diagnostics (kind, need)."""
-    return {k: v for k, v in batch.items() if k not in ("kind", "need")}
+    """The training record (RECORD_KEYS) without the generator's diagnostics (kind, need, t, hold)."""
+    return {k: v for k, v in batch.items() if k in RECORD_KEYS}
 
 
 def batch_stats(batch: dict) -> dict:
@@ -150,10 +153,21 @@ def _pretrain_chunk(cfg, pcfg, batch_size, n_queries, steps_per_call):
     return chunk
 
 
+# Sampler name -> (diffusion.sample mode, spacing). "x0" is the official code's jump to the
+# prediction at the leading timesteps (75, 50, 25, 0 for K = 4).
+SAMPLERS = {"ddim_leading": ("ddim", "leading"), "ddim_trailing": ("ddim", "trailing"), "x0": ("x0", "leading"),
+            "x0_trailing": ("x0", "trailing")}
+EVAL_SAMPLERS = ("ddim_leading", "ddim_trailing", "x0")
+
+
 @functools.lru_cache(maxsize=4)
-def make_eval(cfg: ipconfig.IPConfig, num_steps: int):
-    """Jitted held-out evaluation: params, batch, key -> per-sampler errors per horizon step."""
-    samplers = {"ddim_leading": ("ddim", "leading"), "ddim_trailing": ("ddim", "trailing"), "x0": ("x0", "leading")}
+def make_eval(cfg: ipconfig.IPConfig, num_steps: int, samplers: tuple[str, ...] = EVAL_SAMPLERS):
+    """Jitted held-out evaluation: params, batch, key -> per-sampler errors per horizon step
+    (samplers: names of SAMPLERS, plus the "baseline_stay" reference)."""
+    unknown = [n for n in samplers if n not in SAMPLERS]
+    if unknown:
+        raise ValueError(f"make_eval: unknown samplers {unknown}; known: {list(SAMPLERS)}")
+    samplers = {n: SAMPLERS[n] for n in samplers}
 
     @jax.jit
     def run(params, batch, key):

@@ -133,9 +133,55 @@ def hold_mask(demo_set: dict, slow_units: float = 0.25) -> np.ndarray:
     return out
 
 
+def wait_keep(poses: np.ndarray, grips: np.ndarray, slow_units: float = 0.25, trans_step_m: float = 0.01,
+              rot_step_deg: float = 3.0) -> np.ndarray:
+    """Indices [m] of one demo's steps (poses [n, 4, 4], grips [n]) to keep so that each wait at a
+    grip toggle (`wait_runs`) shrinks to the toggle itself: inside a wait only the steps c - 1
+    and c of each toggle are sure to stay; another wait step goes when the step that replaces
+    it (from the last kept step to the next one) stays <= 1 unit (1 cm / 3 deg)."""
+    n = len(poses)
+    drop = np.zeros(n, bool)
+    keep_c = set()
+    for c in toggles(grips):
+        keep_c.update((c - 1, c))
+    poses = np.asarray(poses, np.float64)
+    for a, b in wait_runs(poses, grips, slow_units, trans_step_m, rot_step_deg):
+        last = a - 1 if a > 0 else a
+        for i in range(a, b + 1):
+            if i in keep_c or i in (0, n - 1) or i == last:
+                last = i
+                continue
+            pair = poses[[last, min(i + 1, n - 1)]]
+            if step_sizes(pair, trans_step_m, rot_step_deg)[0] <= 1.0 - 1e-6:
+                drop[i] = True
+            else:
+                last = i
+    return np.nonzero(~drop)[0]
+
+
+def compress_waits(demo_set: dict, slow_units: float = 0.25, cfg: IPConfig | None = None) -> dict:
+    """A demo set whose waits at grip toggles keep 1-2 steps (`wait_keep`), as the pseudo-demos'
+    grip holds: the executor waits for the fingers at run time (executor.settle_and_done), and a
+    long wait in the data teaches motion the policy cannot time (nothing in its input says where
+    in the wait it is). Kept steps keep their clouds, poses and grips; arrays keep their shape,
+    past each demo's new length the last step repeats (points invalid)."""
+    ts = (cfg.trans_step_m, cfg.rot_step_deg) if cfg is not None else (0.01, 3.0)
+    out = {k: np.array(v) for k, v in demo_set.items()}
+    for d in range(len(out["length"])):
+        n = int(demo_set["length"][d])
+        idx = wait_keep(demo_set["poses"][d, :n], demo_set["grips"][d, :n], slow_units, *ts)
+        m = len(idx)
+        for k in ("points", "valid", "poses", "grips"):
+            out[k][d, :m] = demo_set[k][d, idx]
+            out[k][d, m:] = demo_set[k][d, idx[-1]]
+        out["valid"][d, m:] = False
+        out["length"][d] = m
+    return out
+
+
 def respace_times(poses: np.ndarray, grips: np.ndarray, time_s: np.ndarray | None = None, *,
                   trans_step_m: float = 0.01, rot_step_deg: float = 3.0, hold_s: float = 0.5,
-                  hold_steps: int = 8) -> np.ndarray:
+                  hold_steps: int = 1) -> np.ndarray:
     """Fractional recorded-step times [n] of a re-spaced demo whose every step is <= 1 unit
     (1 cm / 3 deg), adding interpolated steps where the recording is coarser and thinning where
     it is denser.
@@ -184,11 +230,12 @@ def respace_indices(poses: np.ndarray, grips: np.ndarray, trans_step_m: float = 
     return np.unique(np.round(t).astype(np.int32))
 
 
-def from_episodes(episodes, cfg: IPConfig, *, t_max: int = 256, seed: int = 0, hold_steps: int = 8) -> dict:
+def from_episodes(episodes, cfg: IPConfig, *, t_max: int = 256, seed: int = 0, hold_steps: int = 1) -> dict:
     """Recorded episodes (library demos, factory episodes) -> a demo set (the layout above).
 
     Each episode is re-spaced to <= 1 cm / 3 deg steps (`respace_times`: interpolated steps are
-    added where the recording is coarser); an episode that still needs more than t_max steps
+    added where the recording is coarser; a stationary wait becomes ~hold_steps steps, 1 like the
+    pseudo-demos' grip holds); an episode that still needs more than t_max steps
     is refused (ValueError) rather than cut mid-motion. Each step's cloud is the relevant
     objects' cloud at that step (`context.cloud_at`: the nearest stored cloud moved with its
     bodies), cfg.n_points slots, padding invalid. Grips are continuous (+1 open .. -1 closed).
@@ -244,15 +291,17 @@ def save(path, demo_set: dict) -> None:
     os.replace(tmp, path)
 
 
-def load_source(path, cfg: IPConfig, *, t_max: int = 256) -> dict:
+def load_source(path, cfg: IPConfig, *, t_max: int = 256, compress: bool = True) -> dict:
     """A demo set from an npz (`save`), an affordance-library folder (index.json) or a run folder
-    of factory episodes (*.mcap below it; stored episodes are validated ones)."""
+    of factory episodes (*.mcap below it; stored episodes are validated ones); compress: waits at
+    grip toggles shrunk to 1-2 steps (`compress_waits`), as the training data needs them."""
     import glob
     import os
 
     path = str(path)
     if os.path.isfile(path):
-        return fit_points(load(path), cfg.n_points)
+        out = fit_points(load(path), cfg.n_points)
+        return compress_waits(out, cfg=cfg) if compress else out
     if not os.path.isdir(path):
         raise ValueError(f"--real-demos {path}: no such file or folder")
     from radar_mjx.datasets.episode import read_episode
@@ -269,7 +318,7 @@ def load_source(path, cfg: IPConfig, *, t_max: int = 256) -> dict:
         raise ValueError(f"--real-demos {path}: no episodes found (expected a library folder or a run folder)")
     out = from_episodes(eps, cfg, t_max=t_max)
     out["points"] = out["points"].astype(np.float32)
-    return out
+    return compress_waits(out, cfg=cfg) if compress else out
 
 
 def fit_points(demo_set: dict, n: int) -> dict:

@@ -24,8 +24,8 @@ Program families (`p_template` of the tasks use the templates, equally often; th
                  -normal and straight down, random roll, random grips with >= 1 toggle
 Grips are continuous (+1 open, -1 closed): `p_partial_grip` of the template tasks close to the
 hook grip `partial_grip` (-0.6, the open_lid expert's 0.2). A toggle holds the pose for
-`grip_hold_steps` steps (the expert waits ~0.5 s for the fingers). Plans fit the T_max buffer:
-a long one starts closer to its first waypoint, then holds its toggles shorter (down to 5
+`grip_hold_steps` steps (1: the executor waits for the fingers at run time). Plans fit the T_max
+buffer: a long one starts closer to its first waypoint, then holds its toggles shorter (down to 5
 steps); one that still does not fit is marked `ok` False and left out of the loss (never cut
 mid-motion).
 Augmentations: `p_recover` of the live samples start from a perturbed pose (<= 4 cm, 15 deg) and
@@ -116,9 +116,11 @@ class PseudoConfig:
     (clipped to P), as library demo waypoints hold 60-260 and live observations ~256 of 512."""
     valid_points_hi: int = 320
     """Most valid points of a training cloud (see valid_points_lo)."""
-    grip_hold_steps: int = 25
-    """Steps a grip toggle holds the pose (the expert waits ~0.5 s = 25 control steps at 50 Hz
-    for the fingers); `demos.from_episodes` keeps real waits the same length."""
+    grip_hold_steps: int = 1
+    """Steps a grip toggle holds the pose. 1: the executor waits for the fingers at run time
+    (executor.settle_and_done, the expert's ~0.5 s), since a longer hold is not observable from
+    the policy's input (nothing says where in the hold it is); `demos.load_source` shrinks the
+    real demos' waits the same way (`demos.compress_waits`)."""
     p_partial_grip: float = 0.15
     """Fraction of template tasks whose closes are the partial hook grip (`partial_grip`)."""
     partial_grip: float = -0.6

@@ -76,8 +76,9 @@ class TrainConfig:
     """Live samples per task (the context is encoded once for them)."""
     t_max: int = 256
     """Pseudo-demo trajectory buffer (steps)."""
-    grip_hold_steps: int = 25
-    """Steps a pseudo-demo grip toggle holds still (the expert's ~0.5 s finger wait)."""
+    grip_hold_steps: int = 1
+    """Steps a pseudo-demo grip toggle holds still (1: the executor settles the fingers at run
+    time, pseudo.PseudoConfig.grip_hold_steps)."""
     valid_points_lo: int = 48
     """Fewest valid points per training cloud (a random budget per cloud, see pseudo.py)."""
     valid_points_hi: int = 320

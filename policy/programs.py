@@ -17,6 +17,7 @@ if TYPE_CHECKING:
     from radar_mjx.policy.pseudo import PseudoConfig
 
 N_TEMPLATES = 5
+PICK_PLACE, PUSH = 1, 2           # families whose goal is another object (slot 1; pick-place: slot 2 marks it)
 # Mesh-bank kinds (meshes.KINDS indices) the lid template uses: bases and lids.
 BASE_KINDS = (7, 10, 11, 12)      # lidbox, container, tray, hingebox
 LID_KIND = 13                     # lid
@@ -99,6 +100,51 @@ def up_offset(h):
     return jnp.stack([jnp.zeros_like(h), jnp.zeros_like(h), h])
 
 
+FLIP = geo.make_pose(rotz(jnp.asarray(jnp.pi)), jnp.zeros(3))   # 180 deg about the EE's own z (approach) axis
+
+
+def _support(T, e, d):
+    """Half-width [] of a bounding box (extents e [3], pose T [4, 4]) along the unit xy direction d [2]."""
+    local = T[:2, :2].T @ d
+    return jnp.abs(e[0] / 2 * local[0]) + jnp.abs(e[1] / 2 * local[1])
+
+
+def aimed_frame(rest, ext, ref, aim):
+    """The frame a goal-directed waypoint is written in (`_program`): at slot ref's rest position,
+    z up, x towards slot aim's position. rest [n, 4, 4] object poses, ext [n, 3] extents (m).
+    Returns (F [4, 4], ref's support along x [] m, free gap [] m between ref's and aim's bounding
+    boxes along x)."""
+    c, a = rest[ref][:2, 3], rest[aim][:2, 3]
+    v = a - c
+    dist = jnp.linalg.norm(v)
+    d = jnp.where(dist > 1e-6, v / jnp.maximum(dist, 1e-9), jnp.array([1.0, 0.0]))
+    F = geo.make_pose(rotz(jnp.arctan2(d[1], d[0])), jnp.stack([c[0], c[1], rest[ref][2, 3]]))
+    s_ref = _support(rest[ref], ext[ref], d)
+    return F, s_ref, dist - s_ref - _support(rest[aim], ext[aim], d)
+
+
+def waypoint_pose(prog, i, rest, ext, P, noise, flips, decided):
+    """World pose [4, 4] of program waypoint i in one demo: rest [n, 4, 4] object rest poses,
+    ext [n, 3], P [4, 4] the EE pose before it, noise [4, 4] the demo's waypoint noise; flips,
+    decided [K] bool the symmetry groups' choices so far. Returns (W, flips, decided, short []
+    bool: a goal-directed waypoint found less than 5 mm of free gap to reach across)."""
+    ref, aim = prog["ref"][i], prog["aim"][i]
+    F, s_ref, gap = aimed_frame(rest, ext, ref, jnp.maximum(aim, 0))
+    shift = jnp.stack([prog["sup"][i] * s_ref + prog["reach"][i] * gap, 0.0, 0.0])
+    base = jnp.where(aim >= 0, F @ geo.make_pose(jnp.eye(3), shift), rest[ref])
+    W = base @ prog["pose"][i] @ noise
+    grp = prog["flip"][i]
+    gi = jnp.maximum(grp, 0)
+    W_f = W @ FLIP
+    nearer = geo.rot_angle(P[:3, :3].T @ W_f[:3, :3]) < geo.rot_angle(P[:3, :3].T @ W[:3, :3])
+    sym = (grp >= 0) & (i < prog["n"])
+    f = jnp.where(decided[gi], flips[gi], nearer)
+    W = jnp.where(sym & f, W_f, W)
+    flips = flips.at[gi].set(jnp.where(sym, f, flips[gi]))
+    decided = decided.at[gi].set(decided[gi] | sym)
+    return W, flips, decided, (aim >= 0) & (prog["reach"][i] > 0) & (gap < 0.005)
+
+
 def n_steps(T0, T1, cfg: IPConfig):
     d = jnp.linalg.norm(T1[:3, 3] - T0[:3, 3])
     a = geo.rot_angle(T0[:3, :3].T @ T1[:3, :3])
@@ -107,20 +153,73 @@ def n_steps(T0, T1, cfg: IPConfig):
 
 
 # ----------------------------------------------------------------------------------------------
+# Scenes: placements and start poses
+# ----------------------------------------------------------------------------------------------
+
+
+def place_objects(r: Rand, ext, pcfg: PseudoConfig, tries: int = 8, ring=False):
+    """Object poses [n_obj, 4, 4] on the table, yaw random, avoiding overlaps (bounding circles).
+    ring [] bool: slot 1 (a push goal) goes around slot 0 with a free gap of pcfg.goal_gap_m
+    between their bounding circles, in a random direction."""
+    n = ext.shape[0]
+    lo, hi = jnp.array(pcfg.workspace_lo), jnp.array(pcfg.workspace_hi)
+    cand = r.uniform(lo, hi, (n, tries, 2))
+    yaw = r.uniform(-jnp.pi, jnp.pi, (n,))
+    rad = 0.5 * jnp.linalg.norm(ext[:, :2], axis=-1)
+    ang = r.uniform(-jnp.pi, jnp.pi, (tries,))
+    dist = rad[0] + rad[1 % n] + r.uniform(pcfg.goal_gap_m[0], pcfg.goal_gap_m[1], (tries,))
+    placed = []
+    for i in range(n):
+        c = cand[i]
+        if i == 1:
+            c = jnp.where(ring, placed[0] + dist[:, None] * jnp.stack([jnp.cos(ang), jnp.sin(ang)], -1), c)
+        ok = jnp.ones((tries,), bool)
+        for j, pj in enumerate(placed):
+            ok &= jnp.linalg.norm(c - pj, axis=-1) > rad[i] + rad[j] + 0.01
+        pick = jnp.where(jnp.any(ok), jnp.argmax(ok), tries - 1)
+        placed.append(c[pick])
+    xy = jnp.stack(placed)
+    return geo.make_pose(rotz(yaw), jnp.concatenate([xy, jnp.zeros((n, 1))], -1))
+
+
+def start_pose(r: Rand, pcfg: PseudoConfig):
+    """Start TCP pose: a box position, top-down within start_yaw_deg of the robot's home yaw (the
+    finger axis along world x, `top_down(0)`), tilted up to start_tilt_deg."""
+    p = r.uniform(jnp.array(pcfg.start_lo), jnp.array(pcfg.start_hi), (3,))
+    yaw = jnp.deg2rad(pcfg.start_yaw_deg) * r.uniform(-1.0, 1.0)
+    R = r.rotation(jnp.deg2rad(pcfg.start_tilt_deg)) @ geo.top_down(yaw)
+    return geo.make_pose(R, p)
+
+
+# ----------------------------------------------------------------------------------------------
 # Programs: K waypoints in object frames
 # ----------------------------------------------------------------------------------------------
 
 
-def _program(ref, poses, grips, push, n, g0, lid=False, lid0=0.0, hinge_p=None, hinge_a=None):
-    """A program dict: ref [K] slot per waypoint, pose [K, 4, 4] (in the slot's rest frame), grip
-    [K], push [K], n [] used waypoints, g0 [] start grip; lid [] (slot 1 is a lid hinged on slot
-    0's top: hinge point hinge_p [3] and axis hinge_a [3] in the lid's frame, opened lid0 [] rad
-    at the start)."""
+def _program(ref, poses, grips, push, n, g0, lid=False, lid0=0.0, hinge_p=None, hinge_a=None, aim=None, sup=None,
+             reach=None, flip=None):
+    """A program dict: ref [K] slot per waypoint, pose [K, 4, 4] (in the slot's rest frame, or in
+    the aimed frame where aim >= 0), grip [K], push [K], n [] used waypoints, g0 [] start grip;
+    lid [] (slot 1 is a lid hinged on slot 0's top: hinge point hinge_p [3] and axis hinge_a [3]
+    in the lid's frame, opened lid0 [] rad at the start).
+
+    Goal-directed waypoints (`pseudo.aimed_frame`): aim [K] slot (-1: none) makes the pose relative
+    to the frame at ref's rest position whose x points at aim's position (z up), shifted along x
+    by sup [K] x ref's support (its bounding box's half-width along x) plus reach [K] x the free gap
+    between ref and aim along x; so a push can end where the part touches the goal whatever the
+    layout of the demo. flip [K] symmetry group (-1: none): the parallel gripper is the same
+    turned 180 deg about its axis, so each demo takes, for the whole group, the variant whose
+    first waypoint is the nearer turn from the pose before it (the rotation a demo shows is then
+    the scene's, not a coin flip)."""
     z3 = jnp.zeros(3)
+    K = len(poses)
+    arr = lambda v, d, t: jnp.full((K,), d, t) if v is None else jnp.asarray(v, t)  # noqa: E731
     return {"ref": jnp.asarray(ref, jnp.int32), "pose": jnp.stack(poses), "grip": jnp.asarray(grips, jnp.float32),
             "push": jnp.asarray(push, bool), "n": jnp.asarray(n, jnp.int32), "g0": jnp.asarray(g0, jnp.float32),
             "lid": jnp.asarray(lid, bool), "lid0": jnp.asarray(lid0, jnp.float32),
-            "hinge_p": z3 if hinge_p is None else hinge_p, "hinge_a": z3 if hinge_a is None else hinge_a}
+            "hinge_p": z3 if hinge_p is None else hinge_p, "hinge_a": z3 if hinge_a is None else hinge_a,
+            "aim": arr(aim, -1, jnp.int32), "sup": arr(sup, 0.0, jnp.float32), "reach": arr(reach, 0.0, jnp.float32),
+            "flip": arr(flip, 0, jnp.int32)}
 
 
 def _pad(lst, K):
@@ -128,10 +227,10 @@ def _pad(lst, K):
 
 
 def _grasp(r: Rand, e):
-    """Top-down grasp pose in the object frame for extents e [3]; returns (pose, TCP height)."""
+    """Top-down grasp pose in the object frame for extents e [3] (fingers across the shorter side;
+    which of the two 180-deg variants a demo uses is the flip rule's); returns (pose, TCP height)."""
     ex, ey, ez = e[0], e[1], e[2]
     yaw = jnp.where(ex < ey, 0.0, jnp.pi / 2) + jnp.deg2rad(10.0) * r.normal()
-    yaw = yaw + jnp.pi * r.bernoulli()
     xy = r.uniform(-0.2, 0.2, (2,)) * jnp.minimum(ex, ey) / 2
     z = jnp.maximum(ez - r.uniform(0.01, 0.03), ez / 2)
     return geo.make_pose(geo.top_down(yaw), jnp.stack([xy[0], xy[1], z])), z
@@ -149,15 +248,19 @@ def _tpl_grasp(r: Rand, ext, K):
 
 
 def _tpl_pick_place(r: Rand, ext, K):
+    """Grasp slot 0, lift, place it on top of slot 1 (the goal) or next to it, then release and
+    retreat. The place pose is written in the frame the goal and slot 2 (a marker) define (x from
+    the goal towards the marker): both are in every cloud, so the place position and yaw are the
+    scene's; next to the goal means on the side at 0 / 90 / 180 / 270 deg from the marker."""
     g, zg = _grasp(r, ext[0])
     lift = offset_world(g, up_offset(r.uniform(0.06, 0.15)))
     e1 = ext[1]
-    yaw = r.uniform(-jnp.pi, jnp.pi)
+    yaw = r.uniform(-jnp.pi / 2, jnp.pi / 2)
     on_top = r.bernoulli()
-    phi = r.uniform(-jnp.pi, jnp.pi)
+    phi = (jnp.pi / 2) * r.randint(0, 4)
     r0 = 0.5 * jnp.linalg.norm(ext[0][:2])
     r1 = 0.5 * jnp.linalg.norm(e1[:2])
-    side = (r0 + r1 + 0.02) * jnp.stack([jnp.cos(phi), jnp.sin(phi)])
+    side = (r0 + r1 + r.uniform(0.01, 0.03)) * jnp.stack([jnp.cos(phi), jnp.sin(phi)])
     xy = jnp.where(on_top, r.uniform(-0.01, 0.01, (2,)), side)
     z = jnp.where(on_top, e1[2], 0.0) + zg + 0.005
     place = geo.make_pose(geo.top_down(yaw), jnp.stack([xy[0], xy[1], z]))
@@ -165,25 +268,29 @@ def _tpl_pick_place(r: Rand, ext, K):
     retreat = _approach(r, place)
     poses = [_approach(r, g), g, lift, pre, place, retreat]
     return _program(_pad([0, 0, 0, 1, 1, 1], K), _pad(poses, K), _pad([1.0, -1.0, -1.0, -1.0, 1.0, 1.0], K),
-                    [False] * K, 6, 1.0)
+                    [False] * K, 6, 1.0, aim=_pad([-1, -1, -1, 2, 2, 2], K), flip=_pad([0, 0, 0, 1, 1, 1], K))
 
 
 def _tpl_push(r: Rand, ext, K):
+    """Push slot 0 (the part) straight at slot 1 (the goal) until it touches it or stops up to
+    2 cm short: closed (or open) gripper above, pre-push, contact with the part's far side from
+    the goal, push, retreat up. The waypoints are in the aimed frame (x from the part towards the
+    goal), shifted by the part's support and the free gap of each demo's own layout."""
     e = ext[0]
-    phi = r.uniform(-jnp.pi, jnp.pi)
-    d = jnp.stack([jnp.cos(phi), jnp.sin(phi), 0.0])
-    rd = jnp.abs(e[0] / 2 * d[0]) + jnp.abs(e[1] / 2 * d[1])
     z = jnp.minimum(r.uniform(0.01, 0.03), 0.8 * e[2])
-    R = geo.top_down(phi - jnp.pi / 2)  # hand x along the push direction
-    contact = geo.make_pose(R, up_offset(z) - d * (rd + 0.005))
-    pre = offset_world(contact, -d * r.uniform(0.02, 0.05))
+    R = geo.top_down(jnp.asarray(-jnp.pi / 2))  # hand x along the push direction (+x of the aimed frame)
+    contact = geo.make_pose(R, jnp.stack([jnp.asarray(-0.005), 0.0, z]))
+    pre = offset_world(contact, jnp.stack([-r.uniform(0.02, 0.05), 0.0, 0.0]))
     high = offset_world(pre, up_offset(r.uniform(0.05, 0.12)))
-    end = offset_world(contact, d * r.uniform(0.05, 0.15))
+    end = offset_world(contact, jnp.stack([-r.uniform(0.0, 0.02), 0.0, 0.0]))
     retreat = offset_world(end, up_offset(r.uniform(0.05, 0.1)))
     g0 = jnp.where(r.bernoulli(), 1.0, -1.0)
     poses = [high, pre, contact, end, retreat]
+    # The end and the retreat reach across the gap: after the push the gap is what `end` left
+    # of it, so the retreat lands above the end.
     return _program(_pad([0] * 5, K), _pad(poses, K), _pad([-1.0] * 5, K),
-                    _pad([False, False, False, True, False], K), 5, g0)
+                    _pad([False, False, False, True, False], K), 5, g0, aim=_pad([1] * 5, K),
+                    sup=_pad([-1.0] * 5, K), reach=_pad([0.0, 0.0, 0.0, 1.0, 1.0], K))
 
 
 def _tpl_arc(r: Rand, ext, K):
@@ -255,7 +362,7 @@ def _tpl_random(r: Rand, bank, ids, n_present, K):
     k = r.randint(0, n)
     none = jnp.all(jnp.where(jnp.arange(K) < n, grips == g0, True))
     grips = jnp.where(none & (jnp.arange(K) >= k), -g0, grips)
-    return _program(obj, list(poses), grips, jnp.zeros((K,), bool), n, g0)
+    return _program(obj, list(poses), grips, jnp.zeros((K,), bool), n, g0, flip=jnp.arange(K))
 
 
 def sample_program(key, bank, ids, n_present, kind, pcfg: PseudoConfig):

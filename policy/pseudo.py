@@ -60,8 +60,9 @@ import jax.numpy as jnp
 
 from radar_mjx.policy import geometry as geo, waypoints
 from radar_mjx.policy.config import IPConfig
-from radar_mjx.policy.programs import (BASE_KINDS, LID_KIND, N_TEMPLATES, RANDOM, Rand, n_steps, rotate_about, rotz,
-                                       sample_program, up_offset)
+from radar_mjx.policy.programs import (BASE_KINDS, LID_KIND, N_TEMPLATES, PICK_PLACE, PUSH, RANDOM, Rand, n_steps,
+                                       place_objects, rotate_about, sample_program, start_pose, up_offset,
+                                       waypoint_pose)
 
 # Virtual depth cameras [C, 3] m, world frame: the values of `radar_mjx.envs.observation.
 # DEFAULT_CAMERAS` (copied, since `policy` does not import the env package beyond its math).
@@ -99,6 +100,12 @@ class PseudoConfig:
     """Start TCP position box, max (x, y, z) m."""
     start_tilt_deg: float = 20.0
     """Max tilt of the start orientation away from top-down."""
+    start_yaw_deg: float = 75.0
+    """Start yaw within +- this of the home yaw (finger axis along world x, as the robot's home
+    pose and every library demo start). With the flip rule (programs._program) a first move then
+    turns < 90 deg the way the scene says; a full-circle start made its direction a coin flip."""
+    goal_gap_m: tuple[float, float] = (0.04, 0.20)
+    """Push tasks: free gap (m) between the part's and the goal's bounding circles at placement."""
     capture_radius_m: float = 0.03
     """A close attaches the nearest object if a surface sample lies within this of the TCP."""
     wp_noise_m: float = 0.002
@@ -150,30 +157,6 @@ def bank_to_device(bank: dict) -> dict:
 # ----------------------------------------------------------------------------------------------
 
 
-def _place_objects(r: Rand, ext, pcfg: PseudoConfig, tries: int = 8):
-    """Object poses [n_obj, 4, 4] on the table, yaw random, avoiding overlaps (bounding circles)."""
-    n = ext.shape[0]
-    lo, hi = jnp.array(pcfg.workspace_lo), jnp.array(pcfg.workspace_hi)
-    cand = r.uniform(lo, hi, (n, tries, 2))
-    yaw = r.uniform(-jnp.pi, jnp.pi, (n,))
-    rad = 0.5 * jnp.linalg.norm(ext[:, :2], axis=-1)
-    placed = []
-    for i in range(n):
-        ok = jnp.ones((tries,), bool)
-        for j, pj in enumerate(placed):
-            ok &= jnp.linalg.norm(cand[i] - pj, axis=-1) > rad[i] + rad[j] + 0.01
-        pick = jnp.where(jnp.any(ok), jnp.argmax(ok), tries - 1)
-        placed.append(cand[i, pick])
-    xy = jnp.stack(placed)
-    return geo.make_pose(rotz(yaw), jnp.concatenate([xy, jnp.zeros((n, 1))], -1))
-
-
-def _start_pose(r: Rand, pcfg: PseudoConfig):
-    p = r.uniform(jnp.array(pcfg.start_lo), jnp.array(pcfg.start_hi), (3,))
-    R = r.rotation(jnp.deg2rad(pcfg.start_tilt_deg)) @ geo.top_down(r.uniform(-jnp.pi, jnp.pi))
-    return geo.make_pose(R, p)
-
-
 def _surface_world(bank, ids, objs):
     """Bank samples of each object slot moved by objs [n, 4, 4]: points, normals [n, S, 3]."""
     pts = geo.transform(objs, bank["points"][ids])
@@ -190,25 +173,27 @@ def make_demo(key, bank, ids, present, prog, cfg: IPConfig, pcfg: PseudoConfig) 
     """
     K = pcfg.max_waypoints
     ext = bank["extents"][ids]
-    r = Rand(key, n_uniform=ids.shape[0] * 17 + 8, n_normal=6 * K + 8)
-    objs = _place_objects(r, ext, pcfg)
+    r = Rand(key, n_uniform=ids.shape[0] * 17 + 24, n_normal=6 * K + 8)
+    objs = place_objects(r, ext, pcfg, ring=jnp.any(prog["reach"] > 0))   # a push goal goes near its part
     # A lid program: slot 1 sits on slot 0's top, turned open by lid0 about its hinge.
     lid_pose = objs[0] @ geo.make_pose(jnp.eye(3), up_offset(ext[0][2]))
     lid_pose = lid_pose @ rotate_about(jnp.eye(4), prog["hinge_p"], prog["hinge_a"], prog["lid0"])
     objs = jnp.where(prog["lid"] & (jnp.arange(ids.shape[0]) == 1)[:, None, None], lid_pose[None], objs)
     objs0 = objs
     rest = objs
-    start = _start_pose(r, pcfg)
+    start = start_pose(r, pcfg)
     tn = pcfg.wp_noise_m * r.normal((K, 3))
     rn = jnp.deg2rad(pcfg.wp_noise_deg) * r.normal((K, 3))
     slots = jnp.arange(ids.shape[0])
 
     def waypoint(carry, i):
-        objs, rest, att, rel, P, g = carry
+        objs, rest, att, rel, P, g, flips, decided, bad = carry
         valid = i < prog["n"]
         ref = prog["ref"][i]
-        W = rest[ref] @ prog["pose"][i] @ geo.make_pose(geo.so3_exp(rn[i]), tn[i])
         push = prog["push"][i] & valid
+        noise = geo.make_pose(geo.so3_exp(rn[i]), tn[i])
+        W, flips, decided, short = waypoint_pose(prog, i, rest, ext, P, noise, flips, decided)
+        bad = bad | (push & short)        # no room left to push: the task is left out of the loss
         flat = W[:3, 3].at[2].set(P[2, 3])
         W = jnp.where(push, geo.make_pose(P[:3, :3], flat), W)  # pushes slide on the table: no turn, no lift
         a_move = jnp.where(push, ref, att)
@@ -231,13 +216,20 @@ def make_demo(key, bank, ids, present, prog, cfg: IPConfig, pcfg: PseudoConfig) 
         rel = jnp.where(grab, geo.pose_inv(W) @ objs[cand], rel)
         seg_toggle = (W, W, jnp.where(toggled, pcfg.grip_hold_steps, 0), g_new, att, rel, objs)
         segs = jax.tree.map(lambda a, b: jnp.stack([a, b]), seg_move, seg_toggle)
-        return (objs, rest, att, rel, jnp.where(valid, W, P), g_new), segs
+        return (objs, rest, att, rel, jnp.where(valid, W, P), g_new, flips, decided, bad), segs
 
-    carry = (objs, rest, jnp.array(-1, jnp.int32), jnp.eye(4), start, prog["g0"])
-    _, segs = jax.lax.scan(waypoint, carry, jnp.arange(K))
+    no = jnp.zeros((K,), bool)
+    carry = (objs, rest, jnp.array(-1, jnp.int32), jnp.eye(4), start, prog["g0"], no, no, jnp.asarray(False))
+    carry, segs = jax.lax.scan(waypoint, carry, jnp.arange(K))
     names = ("T0", "T1", "n", "grip", "att", "rel", "objs")
     out = {k: v.reshape((2 * K,) + v.shape[2:]) for k, v in zip(names, segs)}
     out["n"] = out["n"].astype(jnp.int32)
+    return _fit_buffer(out, start, objs0, prog["g0"], ~carry[-1], cfg, pcfg)
+
+
+def _fit_buffer(out: dict, start, objs0, g0, good, cfg: IPConfig, pcfg: PseudoConfig) -> dict:
+    """A demo's segments (`make_demo`) fitted to the t_max buffer, with its start, length and
+    fits (good [] and within the buffer)."""
     # Fit the buffer: a plan longer than t_max starts closer to its first waypoint (the start moves
     # along the first segment's own path), so no demo is cut mid-motion; one that still does not
     # fit is marked (`fits` False) and its task is left out of the loss.
@@ -251,13 +243,13 @@ def make_demo(key, bank, ids, present, prog, cfg: IPConfig, pcfg: PseudoConfig) 
     out["n"] = out["n"].at[0].set(jnp.where(excess > 0, n_steps(start, out["T1"][0], cfg), n0))
     need = 1 + jnp.sum(out["n"])
     # Still too long: shorten the grip holds (odd segments; a hold does not move) down to 5 steps.
-    hold = (jnp.arange(2 * K) % 2 == 1) & (out["n"] > 0)
+    hold = (jnp.arange(out["n"].shape[0]) % 2 == 1) & (out["n"] > 0)
     n_hold = jnp.maximum(jnp.sum(hold), 1)
     cut = jnp.ceil(jnp.maximum(need - pcfg.t_max, 0) / n_hold).astype(jnp.int32)
     short = jnp.maximum(out["n"] - cut, jnp.minimum(out["n"], 5))
     out["n"] = jnp.where(hold, short, out["n"])
     need = 1 + jnp.sum(out["n"])
-    out.update(start=start, g0=prog["g0"], objs0=objs0, need=need.astype(jnp.int32), fits=need <= pcfg.t_max,
+    out.update(start=start, g0=g0, objs0=objs0, need=need.astype(jnp.int32), fits=(need <= pcfg.t_max) & good,
                length=jnp.minimum(need, pcfg.t_max).astype(jnp.int32))
     return out
 
@@ -331,7 +323,9 @@ def sample_task(key, bank: dict, cfg: IPConfig, pcfg: PseudoConfig, steps: jax.A
     kind = jnp.where(r.uniform() < pcfg.p_template, r.randint(0, N_TEMPLATES), RANDOM)
     cdf = jnp.cumsum(jnp.asarray(pcfg.object_count_probs))
     n_present = 1 + jnp.sum(r.uniform() > cdf[:-1])
-    n_present = jnp.where((kind == 1) | (kind == 4), jnp.maximum(n_present, 2), n_present)
+    # Goals: a push needs its goal (slot 1), a pick-place its goal and marker (slots 1, 2), a lid its base.
+    n_present = jnp.where((kind == PUSH) | (kind == 4), jnp.maximum(n_present, 2), n_present)
+    n_present = jnp.where(kind == PICK_PLACE, jnp.maximum(n_present, min(3, n_obj)), n_present)
     # A lid task: slot 0 a base (container, tray, box), slot 1 a lid, when the bank has them.
     if "kind" in bank:
         kb = bank["kind"]
@@ -432,7 +426,7 @@ def sample_occupancy(key, bank: dict, bank_q: dict, n_scenes: int, n_queries: in
         cdf = jnp.cumsum(jnp.asarray(pcfg.object_count_probs))
         n_present = 1 + jnp.sum(r.uniform() > cdf[:-1])
         present = jnp.arange(n_obj) < n_present
-        objs = _place_objects(r, bank["extents"][ids], pcfg)
+        objs = place_objects(r, bank["extents"][ids], pcfg)
         pts, valid = render(k_c, bank, ids, present, objs, cfg.n_points, pcfg.cameras)
         centre = jnp.sum(jnp.where(valid[:, None], pts, 0), 0) / jnp.maximum(jnp.sum(valid), 1)
         frame = geo.make_pose(r.rotation(jnp.pi), centre + r.uniform(-0.15, 0.15, (3,)))

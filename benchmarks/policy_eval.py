@@ -7,7 +7,8 @@ retargeting executor, and inference throughput.
 
 Parts:
   heldout      held-out pseudo-tasks (seeded, never trained on): translation cm and rotation deg
-               per horizon step and grip accuracy, for three samplers and the "stay still"
+               per horizon step and grip accuracy, for the samplers of train_steps.EVAL_SAMPLERS
+               (the default diffusion.DEFAULT_SAMPLER first) and the "stay still"
                baseline (train_steps.make_eval, the same numbers the trainer logs).
   closed_loop  each task's forward chain on --rollouts seeded worlds (cpu engine), then its LIFO
                reverse from where the forward left each world (--no-reverse skips it), the policy
@@ -57,6 +58,8 @@ def main(argv=None) -> int:
     ap.add_argument("--compare-retarget", action="store_true", help="also run the retargeting executor, same seeds")
     ap.add_argument("--heldout-tasks", type=int, default=32)
     ap.add_argument("--num-steps", type=int, default=4, help="denoising steps K")
+    ap.add_argument("--sampler", default=None,
+                    help="closed-loop sampler, a name of policy.diffusion.SAMPLERS (default: DEFAULT_SAMPLER)")
     ap.add_argument("--worlds", type=int, nargs="+", default=[1, 64, 1024, 4096], help="throughput world counts")
     ap.add_argument("--iters", type=int, default=10)
     ap.add_argument("--out", default="benchmarks/results/policy_eval.json")
@@ -70,8 +73,11 @@ def main(argv=None) -> int:
     if args.rollouts <= 0:
         ap.error("--rollouts must be positive")
 
-    from radar_mjx.policy import checkpoint, executor
+    from radar_mjx.policy import checkpoint, diffusion, executor
     from radar_mjx.policy.config import IPConfig
+
+    if args.sampler is not None and args.sampler not in diffusion.SAMPLERS:
+        ap.error(f"--sampler: unknown {args.sampler!r}; choose from {list(diffusion.SAMPLERS)}")
 
     path = Path(args.weights) if args.weights else executor.DEFAULT_WEIGHTS
     if not path.exists():
@@ -104,7 +110,9 @@ def main(argv=None) -> int:
         unknown = [t for t in ids if t not in tasks_lib.TASKS]
         if unknown:
             ap.error(f"--tasks: unknown {unknown}")
-        gnn = executor.GNNPolicy(params=params, cfg=cfg, num_steps=args.num_steps)
+        mode, spacing = diffusion.SAMPLERS[args.sampler or diffusion.DEFAULT_SAMPLER]
+        gnn = executor.GNNPolicy(params=params, cfg=cfg, num_steps=args.num_steps, mode=mode, spacing=spacing)
+        result["closed_loop_sampler"] = args.sampler or diffusion.DEFAULT_SAMPLER
         rows = result.setdefault("closed_loop", [])
         rev = not args.no_reverse
         fmt = lambda x: "" if x is None else f"{x:.2f}"  # noqa: E731

@@ -11,7 +11,7 @@ Parts:
            every demo (start pose -> first waypoint): mean rotation (deg) and the fraction over
            90 deg, over all tasks and over the template tasks.
   heldout  the trainer's held-out evaluation (its seed, 32 tasks x 4 samples, the trainer's
-           PseudoConfig) for the four samplers of train_steps.SAMPLERS: cm / deg at horizon
+           PseudoConfig) for the four samplers of diffusion.SAMPLERS: cm / deg at horizon
            steps 1 and 8 and grip accuracy.
   done     the executor's stillness rule (every target within 5 mm / 2 deg, grip unchanged) on
            held-out samples, and on the sample one chunk (H steps) later on the same live demo
@@ -81,11 +81,11 @@ def data_part(args, bank, cfg) -> dict:
 def heldout_part(args, bank, cfg, params) -> dict:
     import jax
 
-    from radar_mjx.policy import pseudo, train_steps
+    from radar_mjx.policy import diffusion, pseudo, train_steps
 
     pcfg = _pcfg(args)
     batch = train_steps.strip_batch(pseudo.sample_batch(jax.random.PRNGKey(10 ** 6), bank, 32, cfg, pcfg))
-    ev = train_steps.make_eval(cfg, 4, tuple(train_steps.SAMPLERS))
+    ev = train_steps.make_eval(cfg, 4, tuple(diffusion.SAMPLERS))
     out = jax.device_get(ev(params, batch, jax.random.PRNGKey(2 * 10 ** 6)))
     return {n: {"trans_cm_1_8": [round(float(d["trans_cm"][0]), 3), round(float(d["trans_cm"][-1]), 3)],
                 "rot_deg_1_8": [round(float(d["rot_deg"][0]), 3), round(float(d["rot_deg"][-1]), 3)],
@@ -98,7 +98,7 @@ def done_part(args, bank, cfg, params) -> dict:
     import jax.numpy as jnp
     import numpy as np
 
-    from radar_mjx.policy import geometry as geo, model, pseudo, train_steps
+    from radar_mjx.policy import diffusion, geometry as geo, model, pseudo, train_steps
 
     pcfg = _pcfg(args, p_recover=0.0, p_flip=0.0)
     H = cfg.horizon
@@ -106,7 +106,7 @@ def done_part(args, bank, cfg, params) -> dict:
     n_tasks = args.done_tasks
     b0 = pseudo.sample_batch(key, bank, n_tasks, cfg, pcfg)
     b1 = pseudo.sample_batch(key, bank, n_tasks, cfg, pcfg, steps=b0["t"] + H)
-    mode, spacing = train_steps.SAMPLERS[args.sampler]
+    mode, spacing = diffusion.SAMPLERS[args.sampler]
 
     @jax.jit
     def still(batch, key):
@@ -153,7 +153,7 @@ def main(argv=None) -> int:
     ap.add_argument("--real-frac", type=float, default=0.25, help="the trainer's --real-frac, for the mixed hold fraction")
     ap.add_argument("--data-batches", type=int, default=8, help="batches of 64 pseudo-tasks for the data part")
     ap.add_argument("--done-tasks", type=int, default=64, help="held-out tasks (x 4 samples) for the done part")
-    ap.add_argument("--sampler", default="ddim_leading", help="sampler of the done part (train_steps.SAMPLERS)")
+    ap.add_argument("--sampler", default="ddim_leading", help="sampler of the done part (diffusion.SAMPLERS)")
     ap.add_argument("--out", default="benchmarks/results/policy_probe.json")
     args = ap.parse_args(argv)
     parts = [p.strip() for p in args.parts.split(",") if p.strip()]
@@ -165,11 +165,11 @@ def main(argv=None) -> int:
 
     import jax
 
-    from radar_mjx.policy import checkpoint, meshes, pseudo, train_steps
+    from radar_mjx.policy import checkpoint, diffusion, meshes, pseudo
     from radar_mjx.policy.config import IPConfig
 
-    if args.sampler not in train_steps.SAMPLERS:
-        ap.error(f"--sampler: unknown {args.sampler!r}; choose from {list(train_steps.SAMPLERS)}")
+    if args.sampler not in diffusion.SAMPLERS:
+        ap.error(f"--sampler: unknown {args.sampler!r}; choose from {list(diffusion.SAMPLERS)}")
     bank = pseudo.bank_to_device(meshes.get(None))
     result = {"benchmark": "policy_probe", **environment(), "time": time.strftime("%Y-%m-%dT%H:%M:%S"),
               "argv": sys.argv[1:] if argv is None else list(argv)}

@@ -118,6 +118,15 @@ def ddim_timesteps(num_steps: int, n_train: int = 100, spacing: str = "leading")
     raise ValueError(f"spacing must be 'leading' or 'trailing', got {spacing!r}")
 
 
+SAMPLERS = {"ddim_leading": ("ddim", "leading"), "ddim_trailing": ("ddim", "trailing"), "x0": ("x0", "leading"),
+            "x0_trailing": ("x0", "trailing")}
+"""Sampler name -> (`sample` mode, spacing). "x0" is the official code's jump to the prediction,
+at the leading timesteps (75, 50, 25, 0 for K = 4); "x0_trailing" jumps at 99, 74, 49, 24."""
+DEFAULT_SAMPLER = "x0_trailing"
+"""The executor's and evaluation's sampler: on the held-out probe of the 2026-12-22 weights
+(benchmarks/RESULTS.md) it ties x0 on translation and is the best on rotation, and its first step
+sees the noise level of its pure-noise input (DDIM leading starts at k = 75 and is the worst)."""
+
 DenoiseFn = Callable[[jax.Array, jax.Array, jax.Array], jax.Array]
 """(T_noisy [T, 4, 4], g_noisy [T], k [] int32) -> predictions [T, 6, 7]."""
 

@@ -41,7 +41,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from radar_mjx.policy import checkpoint, context as gnn_context, geometry as geo, model
+from radar_mjx.policy import checkpoint, context as gnn_context, diffusion, geometry as geo, model
 from radar_mjx.policy.config import IPConfig
 from radar_mjx.policy.rows import set_rows, update_rows
 
@@ -68,7 +68,8 @@ def context_cache(params: dict, ctx: dict, cfg: IPConfig) -> dict:
 
 
 def act_world(params: dict, cache: dict, obs: dict, key: jax.Array, cfg: IPConfig, *, num_steps: int = 4,
-              mode: str = "ddim", spacing: str = "leading", horizon: int | None = None,
+              mode: str = diffusion.SAMPLERS[diffusion.DEFAULT_SAMPLER][0],
+              spacing: str = diffusion.SAMPLERS[diffusion.DEFAULT_SAMPLER][1], horizon: int | None = None,
               done_trans_m: float = 0.005, done_rot_deg: float = 2.0):
     """One world: (EE targets [H, 4, 4] world, grip [H], still []) from obs (points [P, 3] world,
     valid [P], ee_pose [4, 4], grip []); still: every target within done_trans_m / done_rot_deg
@@ -146,14 +147,15 @@ def settle_and_done(targets: jax.Array, grip: jax.Array, still: jax.Array, prev_
 @dataclasses.dataclass
 class GNNPolicy:
     """The IP-S policy for inference: weights (cast to cfg.compute_dtype), config, sampler settings
-    and the executor's settle / done rule
+    (default diffusion.DEFAULT_SAMPLER: x0 jumps at the trailing timesteps) and the executor's
+    settle / done rule
     (`settle_and_done`: settle_steps control steps after a grip toggle, done_chunks still chunks)."""
 
     params: dict
     cfg: IPConfig
     num_steps: int = 4
-    mode: str = "ddim"
-    spacing: str = "leading"
+    mode: str = diffusion.SAMPLERS[diffusion.DEFAULT_SAMPLER][0]
+    spacing: str = diffusion.SAMPLERS[diffusion.DEFAULT_SAMPLER][1]
     horizon: int | None = None
     done_trans_m: float = 0.005
     done_rot_deg: float = 2.0

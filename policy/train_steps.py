@@ -153,21 +153,17 @@ def _pretrain_chunk(cfg, pcfg, batch_size, n_queries, steps_per_call):
     return chunk
 
 
-# Sampler name -> (diffusion.sample mode, spacing). "x0" is the official code's jump to the
-# prediction at the leading timesteps (75, 50, 25, 0 for K = 4).
-SAMPLERS = {"ddim_leading": ("ddim", "leading"), "ddim_trailing": ("ddim", "trailing"), "x0": ("x0", "leading"),
-            "x0_trailing": ("x0", "trailing")}
-EVAL_SAMPLERS = ("ddim_leading", "ddim_trailing", "x0")
+EVAL_SAMPLERS = (diffusion.DEFAULT_SAMPLER, "x0", "ddim_trailing", "ddim_leading")
 
 
 @functools.lru_cache(maxsize=4)
 def make_eval(cfg: ipconfig.IPConfig, num_steps: int, samplers: tuple[str, ...] = EVAL_SAMPLERS):
     """Jitted held-out evaluation: params, batch, key -> per-sampler errors per horizon step
-    (samplers: names of SAMPLERS, plus the "baseline_stay" reference)."""
-    unknown = [n for n in samplers if n not in SAMPLERS]
+    (samplers: names of diffusion.SAMPLERS, plus the "baseline_stay" reference)."""
+    unknown = [n for n in samplers if n not in diffusion.SAMPLERS]
     if unknown:
-        raise ValueError(f"make_eval: unknown samplers {unknown}; known: {list(SAMPLERS)}")
-    samplers = {n: SAMPLERS[n] for n in samplers}
+        raise ValueError(f"make_eval: unknown samplers {unknown}; known: {list(diffusion.SAMPLERS)}")
+    samplers = {n: diffusion.SAMPLERS[n] for n in samplers}
 
     @jax.jit
     def run(params, batch, key):

@@ -421,7 +421,7 @@ def sample_occupancy(key, bank: dict, bank_q: dict, n_scenes: int, n_queries: in
     def one(key):
         k_r, k_c, k_q = jax.random.split(key, 3)
         n_obj = pcfg.n_objects
-        r = Rand(k_r, n_uniform=n_obj * 19 + 8, n_normal=4)
+        r = Rand(k_r, n_uniform=n_obj * 19 + 24, n_normal=4)   # place_objects draws 2 x 8 ring candidates too
         ids = r.randint(0, bank["points"].shape[0], (n_obj,))
         cdf = jnp.cumsum(jnp.asarray(pcfg.object_count_probs))
         n_present = 1 + jnp.sum(r.uniform() > cdf[:-1])

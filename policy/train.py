@@ -13,7 +13,7 @@ Everything runs on the device inside jitted `lax.scan` chunks of `--steps-per-ca
 pseudo-demo generator (`pseudo.py`), the frozen encoder, the graph forward/backward in bfloat16
 with float32 master weights, and the hand-written AdamW (`optim.py`). `log.jsonl` in the
 checkpoint folder gets one line per chunk (loss, lr, grad norm, samples/s) and per evaluation
-(held-out pseudo-tasks, K-step denoising with three samplers: translation error in cm and
+(held-out pseudo-tasks, K-step denoising with four samplers: translation error in cm and
 rotation error in degrees per horizon step, grip accuracy; `baseline_stay` is the same for
 "do not move, keep the grip", the score of an uninformed policy).
 
@@ -49,8 +49,8 @@ import numpy as np
 
 from radar_mjx.policy import checkpoint, config as ipconfig, demos, encoder
 from radar_mjx.policy import meshes, model, optim, pseudo
-from radar_mjx.policy.train_steps import (make_eval, make_policy_chunk, make_pretrain_chunk, policy_hparams,
-                                          pretrain_hparams, strip_batch)
+from radar_mjx.policy.train_steps import (make_eval, make_policy_chunk, make_pretrain_chunk, overfit_batch,
+                                          policy_hparams, pretrain_hparams, strip_batch)
 
 
 @dataclasses.dataclass
@@ -114,7 +114,8 @@ class TrainConfig:
     ckpt_every_s: float = 240.0
     """Also checkpoint at least this often (s)."""
     eval_every: int = 4000
-    """Held-out evaluation every this many policy steps, and when training is done."""
+    """Held-out evaluation every this many policy steps, and at the end of every call that trained
+    (done or stopped by the budget), so the shipped weights' meta holds their own evaluation."""
     eval_tasks: int = 32
     """Held-out pseudo-tasks per evaluation (times samples_per_task samples); 0 turns evaluation off."""
     denoise_steps: int = 4
@@ -141,7 +142,8 @@ class TrainConfig:
     """A phase (or the evaluation) is not started with less time left than this: its first chunk
     compiles (~1.5-3 min on an H100 without a cache hit)."""
     overfit_one_batch: bool = False
-    """Debugging: train on one fixed batch (same data, k and noise every step)."""
+    """Debugging: train on one fixed batch of data (fresh diffusion steps k and noise every step)
+    and evaluate on that same batch (train_steps.overfit_batch), not on the held-out tasks."""
 
     def validate(self) -> None:
         if self.time_budget_s <= 0:
@@ -253,9 +255,12 @@ def train(tc: TrainConfig) -> dict:
     real = demos.to_device(demos.load_source(tc.real_demos, cfg, t_max=tc.t_max)) if n_real else {}
 
     last = checkpoint.latest(ckdir)
+    saved_eval: dict = {}
     if last:
         with open(last / "manifest.json") as f:
-            saved = json.load(f)["meta"].get("model_config", {})
+            saved_meta = json.load(f)["meta"]
+        saved = saved_meta.get("model_config", {})
+        saved_eval = {k: saved_meta[k] for k in ("eval", "eval_step") if k in saved_meta}
         mine = checkpoint.config_to_dict(cfg)
         diff = sorted(k for k in mine if k != "compute_dtype" and k in saved
                       and (list(saved[k]) if isinstance(saved[k], (list, tuple)) else saved[k])
@@ -275,6 +280,7 @@ def train(tc: TrainConfig) -> dict:
     steps_per_s = None
     metrics: dict = {}
     eval_out: dict = {}
+    eval_step = None
     samples_per_step = tc.tasks_per_step * tc.samples_per_task
 
     def time_left():
@@ -324,14 +330,17 @@ def train(tc: TrainConfig) -> dict:
         chunk = make_policy_chunk(cfg, pcfg, tc, n_real)
         hp = policy_hparams(tc)
         evaluate = make_eval(cfg, tc.denoise_steps)
-        if tc.eval_tasks > 0:
+        eval_on = "overfit_batch" if tc.overfit_one_batch else "heldout"
+        if tc.eval_tasks > 0 and tc.overfit_one_batch:   # the data it trains on: can the model fit it?
+            eval_batch = overfit_batch(bank, real, cfg, pcfg, tc.tasks_per_step - n_real, n_real)
+        elif tc.eval_tasks > 0:
             eval_batch = strip_batch(pseudo.sample_batch(jax.random.PRNGKey(10 ** 6 + tc.seed), bank, tc.eval_tasks,
                                                     cfg, pcfg))
         eval_key = jax.random.PRNGKey(2 * 10 ** 6 + tc.seed)
         eval_s = tc.compile_reserve_s / 2 if tc.eval_tasks > 0 else 0.0  # until measured (incl. compile)
 
         def run_eval():
-            nonlocal eval_out, eval_s, last_eval
+            nonlocal eval_out, eval_s, last_eval, eval_step
             last_eval = state["step"]
             if tc.eval_tasks <= 0:
                 return
@@ -340,7 +349,8 @@ def train(tc: TrainConfig) -> dict:
             out = jax.device_get(evaluate(params, eval_batch, eval_key))
             eval_out = {n: {k: [round(float(x), 4) for x in v] for k, v in d.items()} for n, d in out.items()}
             eval_s = time.time() - t
-            log({"event": "eval", "step": state["step"], "eval_s": round(eval_s, 2), **eval_out})
+            eval_step = state["step"]
+            log({"event": "eval", "step": state["step"], "on": eval_on, "eval_s": round(eval_s, 2), **eval_out})
 
         chunk_s = None
         last_eval = state["step"]
@@ -379,18 +389,21 @@ def train(tc: TrainConfig) -> dict:
             if state["step"] >= tc.steps:
                 state["phase"] = 2
                 stop_reason = "done"
-            if stop_reason == "done" and last_eval != state["step"]:
+            if last_eval != state["step"]:   # done or stopped by the budget: the weights it ships get evaluated
                 run_eval()
-            checkpoint_now({"eval": eval_out})
+            checkpoint_now({"eval": eval_out, "eval_step": eval_step} if eval_step is not None else {})
     elif state["phase"] == 2:
         stop_reason = "done"
 
+    if eval_step is None and saved_eval.get("eval_step") == int(state["step"]):   # nothing trained since
+        eval_out, eval_step = saved_eval["eval"], saved_eval["eval_step"]
     weights, weight_bytes = None, {}
     if state["phase"] >= 1:
         params = {"encoder": state["params"]["encoder"], "policy": state["params"]["policy"]}
         meta = {"policy_steps": int(state["step"] if state["phase"] == 1 else tc.steps),
                 "samples_seen": int((state["step"] if state["phase"] == 1 else tc.steps) * samples_per_step),
-                "device": str(jax.devices()[0]), "eval": eval_out, "train_config": dataclasses.asdict(tc)}
+                "device": str(jax.devices()[0]), "eval": eval_out, "eval_step": eval_step,
+                "eval_on": "overfit_batch" if tc.overfit_one_batch else "heldout", "train_config": dataclasses.asdict(tc)}
         meta["init_weights"] = tc.init_weights or None
         wpath = checkpoint.save_weights(_weights_path(tc), params, cfg, meta, dtype=tc.weights_dtype)
         weights = str(wpath)
@@ -399,7 +412,7 @@ def train(tc: TrainConfig) -> dict:
     summary = {"done": state["phase"] == 2, "phase": state["phase"], "step": state["step"],
                "stop": stop_reason, "wall_s": round(time.time() - t0, 1), "steps_per_s": steps_per_s,
                "samples_per_s": round(steps_per_s * samples_per_step, 1) if steps_per_s else None, "metrics": metrics,
-               "eval": eval_out, "checkpoint": str(checkpoint.latest(ckdir)), "weights": weights,
+               "eval": eval_out, "eval_step": eval_step, "checkpoint": str(checkpoint.latest(ckdir)), "weights": weights,
                "weight_files_bytes": weight_bytes, "steps_this_call": steps_this_call,
                "samples": int((state["step"] if state["phase"] == 1 else tc.steps) * samples_per_step),
                "init_weights": tc.init_weights or None,

@@ -82,6 +82,29 @@ def policy_hparams(tc: TrainConfig) -> dict:
             "wd": f(tc.weight_decay), "clip": f(tc.clip_norm), "fixed": jnp.asarray(tc.overfit_one_batch)}
 
 
+OVERFIT_KEY = 0
+"""PRNG seed of the one batch --overfit-one-batch trains and evaluates on (`training_batch`)."""
+
+
+def training_batch(k_data: jax.Array, k_real: jax.Array, bank: dict, real: dict, cfg: ipconfig.IPConfig,
+                   pcfg: pseudo.PseudoConfig, n_pseudo: int, n_real: int) -> dict:
+    """One step's training record: n_pseudo generated tasks (key k_data) and n_real tasks of the
+    real demos (key k_real), concatenated along the task axis."""
+    batch = strip_batch(pseudo.sample_batch(k_data, bank, n_pseudo, cfg, pcfg))
+    if n_real:
+        rb = demos.sample_batch(k_real, real, n_real, cfg, samples_per_task=pcfg.samples_per_task,
+                                p_flip=pcfg.p_flip, p_recover=pcfg.p_recover)
+        batch = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), batch, rb)
+    return batch
+
+
+def overfit_batch(bank: dict, real: dict, cfg: ipconfig.IPConfig, pcfg: pseudo.PseudoConfig, n_pseudo: int,
+                  n_real: int) -> dict:
+    """The fixed batch of --overfit-one-batch (its training data and its evaluation set)."""
+    k = jax.random.PRNGKey(OVERFIT_KEY)
+    return jax.jit(lambda b, r: training_batch(k, k, b, r, cfg, pcfg, n_pseudo, n_real))(bank, real)
+
+
 def make_policy_chunk(cfg: ipconfig.IPConfig, pcfg: pseudo.PseudoConfig, tc: TrainConfig, n_real: int):
     """Jitted chunk: (pp, opt, key, enc, bank, real, hparams) -> (pp, opt, key, metrics [n, ...]).
     Depends only on shapes (cached), so repeated `train` calls in one process compile once."""
@@ -97,14 +120,11 @@ def _policy_chunk(cfg, pcfg, tasks_per_step, steps_per_call, n_real):
         sched = optim.warmup_cosine(hp["lr"], hp["warmup"], hp["total"], hp["lr_final"])
         _, update = optim.adamw(sched, weight_decay=hp["wd"], clip_norm=hp["clip"])
         key, k_data, k_real, k_loss = jax.random.split(key, 4)
-        # overfit_one_batch: the same data and noise every step (a debugging mode).
-        fixed = jax.random.PRNGKey(0)
-        k_data, k_real, k_loss = (jnp.where(hp["fixed"], fixed, k) for k in (k_data, k_real, k_loss))
-        batch = strip_batch(pseudo.sample_batch(k_data, bank, n_pseudo, cfg, pcfg))
-        if n_real:
-            rb = demos.sample_batch(k_real, real, n_real, cfg, samples_per_task=pcfg.samples_per_task,
-                                    p_flip=pcfg.p_flip, p_recover=pcfg.p_recover)
-            batch = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), batch, rb)
+        # overfit_one_batch (a debugging mode): the same data every step, fresh k and noise (k_loss),
+        # as a model that can fit data must denoise it from any noise.
+        fixed = jax.random.PRNGKey(OVERFIT_KEY)
+        k_data, k_real = (jnp.where(hp["fixed"], fixed, k) for k in (k_data, k_real))
+        batch = training_batch(k_data, k_real, bank, real, cfg, pcfg, n_pseudo, n_real)
         (loss, aux), grads = jax.value_and_grad(policy_loss, has_aux=True)(pp, enc, batch, k_loss, cfg)
         pp, opt, stats = update(grads, opt, pp)
         return (pp, opt, key), {"loss": loss, **aux, **stats, **batch_stats(batch)}

@@ -111,8 +111,8 @@ def run_executor(task: TaskSpec, *, worlds: int, seed: int = 0, mask: bool = Tru
                 per_obj = [episode_buffer.object_points(buf, np.full(worlds, chunk), np.full(worlds, k), PD)
                            for k in range(1, g.k + 1)]
                 anchors = (jnp.stack([p for p, _ in per_obj]), jnp.stack([o for _, o in per_obj]))
-            if record:
-                slot = jax.tree.map(lambda a: np.asarray(a[:, chunk % a.shape[1]]), buf)
+            if record:   # a copy: on the cpu engine the slot is a view into the ring buffer, rewritten 2 ticks on
+                slot = jax.tree.map(lambda a: np.array(a[:, chunk % a.shape[1]], copy=True), buf)
                 trace += [(si, slot.sd[:, j], slot.target[:, j], slot.grip[:, j]) for j in range(H)]
             chunk += 1
         ok[:, si] = np.asarray(c.hold) >= predicates.HOLD_STEPS

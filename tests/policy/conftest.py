@@ -11,6 +11,12 @@ import pytest
 from radar_mjx.policy import config, meshes, model, pseudo
 
 
+def pytest_configure(config):
+    # Tests that compile the generator, a training chunk or a closed loop take more than ~20 s on
+    # the 2-core VM; `-m "not slow"` skips them.
+    config.addinivalue_line("markers", "slow: compiles the generator, a training chunk or a closed loop (> ~20 s)")
+
+
 @pytest.fixture(scope="session")
 def tiny_cfg():
     """One layer per sub-network (compiles fastest)."""

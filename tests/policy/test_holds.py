@@ -36,6 +36,7 @@ def _demo_holds(bank, cfg, pcfg, n_tasks=36):
     return jax.jit(jax.vmap(one))(keys, jnp.arange(n_tasks) % 6)
 
 
+@pytest.mark.slow
 def test_pseudo_demos_rarely_sit_in_a_grip_hold(tiny_bank, tiny_cfg):
     """With the default config a live sample (a uniform step of a demo) sits in a hold (the EE
     still to the next step) ~1 step per toggle; the old 25-step holds made it 16-19 %."""
@@ -124,6 +125,7 @@ class _StillPolicy(executor.GNNPolicy):
         return jnp.broadcast_to(obs["ee_pose"], (H, 4, 4)), g, still
 
 
+@pytest.mark.slow
 def test_gnn_executor_never_reports_done_while_the_fingers_settle(tiny_params, tiny_cfg):
     """Through the executor (begin / act, jitted): a close, then still chunks; done stays False
     for every chunk of the 25-step settle and comes after done_chunks still chunks; a world not

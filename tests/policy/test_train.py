@@ -31,15 +31,19 @@ def _log(ckpt_dir):
     return [json.loads(line) for line in open(ckpt_dir / "log.jsonl")]
 
 
-def test_overfit_one_batch_loss_falls_tenfold(tmp_path, bank_path):
-    """Tiny config, one fixed batch (same data, k and noise): the L1 loss falls at least 10x in 200 steps."""
+def test_overfit_one_batch_loss_falls(tmp_path, bank_path):
+    """Tiny config, one fixed batch of data with fresh k and noise every step: the mean L1 loss of
+    the last 25-step chunk is under half the first's after 200 steps (0.30 -> 0.12 on the 2-core
+    VM; with the noise fixed too it fell 10x, but that only memorised one noise draw)."""
+    # A long budget: the trainer stops when 1.5 chunks no longer fit, and the first chunk includes
+    # the compile (minutes on a loaded VM).
     tc = _tc(tmp_path, bank_path, steps=200, lr=3e-3, lr_final=1e-3, warmup_steps=10, weight_decay=0.0,
-             overfit_one_batch=True)
+             overfit_one_batch=True, time_budget_s=3000.0)
     out = train.train(tc)
     assert out["done"] and out["step"] == 200
     rows = [r for r in _log(tmp_path) if r.get("event") == "train"]
-    first, last = rows[0]["loss_first"], rows[-1]["loss_last"]
-    assert last < first / 10, (first, last)
+    first, last = rows[0]["loss"], rows[-1]["loss"]
+    assert last < first / 2, (first, last)
 
 
 def test_resume_continues_the_step_count(tmp_path, bank_path):

@@ -171,6 +171,8 @@ def compress_waits(demo_set: dict, slow_units: float = 0.25, cfg: IPConfig | Non
         n = int(demo_set["length"][d])
         idx = wait_keep(demo_set["poses"][d, :n], demo_set["grips"][d, :n], slow_units, *ts)
         m = len(idx)
+        if m == n:     # no wait to shrink: the demo stays as it is, padding included
+            continue
         for k in ("points", "valid", "poses", "grips"):
             out[k][d, :m] = demo_set[k][d, idx]
             out[k][d, m:] = demo_set[k][d, idx[-1]]

@@ -246,8 +246,15 @@ def summarise(e: dict) -> dict:
     return out
 
 
+EVAL_CHUNK = 2
+"""Pairs per evaluation call (the held-out set is evaluated in chunks of this many pairs): on
+jax 0.10.2's CPU backend the evaluation program at 8 or more pairs per call segfaulted in an
+XLA worker thread while 2 ran clean (benchmarks/RESULTS.md, 2026-12-22)."""
+
+
 def prepare_eval(params, cfg, fc, bank, pool, pairs: int, seed: int) -> dict:
-    """The held-out pairs and the evaluation compiled ahead of training (its cost is then known)."""
+    """The held-out pairs (ceil(pairs / EVAL_CHUNK) chunks of EVAL_CHUNK) and the evaluation
+    compiled ahead of training (its cost is then known)."""
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -255,14 +262,17 @@ def prepare_eval(params, cfg, fc, bank, pool, pairs: int, seed: int) -> dict:
     from radar_mjx.policy import families
 
     t = time.time()
-    batch = families.sample_pairs(jax.random.PRNGKey(10 ** 6 + seed), bank, pool, pairs, cfg, fc)
-    gap = np.rad2deg(np.abs(np.asarray(batch["rel_yaw"][0::2] - batch["rel_yaw"][1::2])))
-    batch = families.strip(batch)
-    perm = jnp.asarray(families.partner(2 * pairs))
-    key = jax.random.PRNGKey(2 * 10 ** 6 + seed)
-    run = make_eval(cfg, tuple(samplers().items())).lower(params, batch, perm, key).compile()
-    return {"batch": batch, "perm": perm, "key": key, "run": run, "compile_s": round(time.time() - t, 1),
-            "pair_rel_yaw_gap_deg": round(float(gap.mean()), 2)}
+    n = -(-pairs // EVAL_CHUNK)
+    gen = jax.jit(lambda k: families.sample_pairs(k, bank, pool, EVAL_CHUNK, cfg, fc))
+    batches = [gen(jax.random.fold_in(jax.random.PRNGKey(10 ** 6 + seed), i)) for i in range(n)]
+    yaw = np.concatenate([np.asarray(b["rel_yaw"]) for b in batches])
+    batches = [families.strip(b) for b in batches]
+    perm = jnp.asarray(families.partner(2 * EVAL_CHUNK))
+    keys = [jax.random.fold_in(jax.random.PRNGKey(2 * 10 ** 6 + seed), i) for i in range(n)]
+    run = make_eval(cfg, tuple(samplers().items())).lower(params, batches[0], perm, keys[0]).compile()
+    return {"batches": batches, "perm": perm, "keys": keys, "run": run, "pairs": n * EVAL_CHUNK,
+            "compile_s": round(time.time() - t, 1),
+            "pair_rel_yaw_gap_deg": round(float(np.rad2deg(np.abs(yaw[0::2] - yaw[1::2])).mean()), 2)}
 
 
 def evaluate(params, prep: dict) -> dict:
@@ -271,17 +281,18 @@ def evaluate(params, prep: dict) -> dict:
     import numpy as np
 
     t = time.time()
-    batch = prep["batch"]
-    res = jax.device_get(prep["run"](params, batch, prep["perm"], prep["key"]))
-    T_gt, g_gt = np.asarray(batch["T_gt"]), np.asarray(batch["g_gt"])
-    stay = (np.broadcast_to(np.eye(4, dtype=np.float32), T_gt.shape),
-            np.broadcast_to(np.asarray(batch["cur"]["g"])[..., None], g_gt.shape))
+    res = [jax.device_get(prep["run"](params, b, prep["perm"], k)) for b, k in zip(prep["batches"], prep["keys"])]
+    res = jax.tree.map(lambda *x: np.concatenate(x), *res)
+    cat = lambda f: np.concatenate([np.asarray(f(b)) for b in prep["batches"]])  # noqa: E731
+    T_gt, g_gt, g_cur = cat(lambda b: b["T_gt"]), cat(lambda b: b["g_gt"]), cat(lambda b: b["cur"]["g"])
+    stay = (np.broadcast_to(np.eye(4, dtype=np.float32), T_gt.shape), np.broadcast_to(g_cur[..., None], g_gt.shape))
     rows = {"stay_still": summarise(errors(*stay, T_gt, g_gt))}
     for ctx in ("own", "shuffled"):
         for pred, (T_p, g_p) in res[ctx].items():
             rows[f"{pred}/{ctx}"] = summarise(errors(T_p, g_p, T_gt, g_gt))
-    return {"tasks": int(T_gt.shape[0]), "samples": int(np.prod(T_gt.shape[:2])), "compile_s": prep["compile_s"],
-            "run_s": round(time.time() - t, 1), "pair_rel_yaw_gap_deg": prep["pair_rel_yaw_gap_deg"], "rows": rows}
+    return {"pairs": prep["pairs"], "tasks": int(T_gt.shape[0]), "samples": int(np.prod(T_gt.shape[:2])),
+            "compile_s": prep["compile_s"], "run_s": round(time.time() - t, 1),
+            "pair_rel_yaw_gap_deg": prep["pair_rel_yaw_gap_deg"], "rows": rows}
 
 
 def verdict(rows: dict, ratio: float = 0.7) -> dict:
@@ -330,6 +341,8 @@ def parse(argv):
     ap.add_argument("--eval-pairs", type=int, default=64, help="held-out instance pairs (2x tasks)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--compile-cache-dir", default="", help="persistent JAX compilation cache (empty: off)")
+    ap.add_argument("--save-weights", default="", help="also write the trained weights here (npz)")
+    ap.add_argument("--weights", default="", help="evaluate these --save-weights weights; no training")
     ap.add_argument("--out", default="benchmarks/results/policy_learn.json")
     args = ap.parse_args(argv)
     if args.quick:
@@ -341,6 +354,8 @@ def parse(argv):
             ap.error(f"--{name.replace('_', '-')} must be >= 1")
     if args.budget_s <= 0 or args.total_s <= 60 or args.steps < 0 or args.pretrain_steps < 0 or args.lr <= 0:
         ap.error("--budget-s and --lr must be > 0, --total-s > 60, --steps and --pretrain-steps >= 0")
+    if args.weights and not Path(args.weights).is_file():
+        ap.error(f"--weights {args.weights}: no such file")
     if args.steps and args.steps % args.steps_per_call:
         ap.error(f"--steps must be a multiple of --steps-per-call ({args.steps_per_call})")
     return args
@@ -353,7 +368,7 @@ def main(argv=None) -> int:
     if args.compile_cache_dir:
         jax.config.update("jax_compilation_cache_dir", args.compile_cache_dir)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
-    from radar_mjx.policy import families, meshes, model, pseudo
+    from radar_mjx.policy import checkpoint, families, meshes, model, pseudo
 
     t0 = time.time()
     log = lambda s: print(f"[{time.time() - t0:7.1f} s] {s}", flush=True)  # noqa: E731
@@ -368,14 +383,25 @@ def main(argv=None) -> int:
               "policy_params": model.count_params(params["policy"]), "samplers": samplers(),
               "pools": {k: int(v.shape[0]) for k, v in pool.items()}}
     log(f"model {args.model}: {result['policy_params']} policy params; family pools {result['pools']}")
-    params, result["pretrain"] = pretrain_encoder(params, cfg, bank_np, args.pretrain_steps, args.seed, log)
-    prep = prepare_eval(params, cfg, fc, bank, pool, args.eval_pairs, args.seed)
-    log(f"evaluation compiled in {prep['compile_s']} s")
-    # Without --steps, training stops in time for the evaluation run (a few s) within --total-s.
-    deadline = t0 + args.total_s - 30.0
-    params, result["train"] = train_policy(params, cfg, fc, bank, pool, args, log, deadline)
-    tr = result["train"]
-    log(f"trained {tr['steps']} steps ({tr['samples_seen']} samples) in {tr['train_s']} s: {tr['steps_per_s']} steps/s")
+    if args.weights:   # evaluate saved weights (of --save-weights) instead of training
+        loaded, cfg_d, meta = checkpoint.load_weights(args.weights)
+        if checkpoint.config_from_dict(type(cfg), cfg_d) != cfg:
+            raise SystemExit(f"policy_learn: {args.weights} holds another model config than --model {args.model}")
+        params = jax.tree.map(jax.numpy.asarray, loaded)
+        result.update(pretrain=meta.get("pretrain"), train=meta.get("train"), weights=args.weights)
+        prep = prepare_eval(params, cfg, fc, bank, pool, args.eval_pairs, args.seed)
+    else:
+        params, result["pretrain"] = pretrain_encoder(params, cfg, bank_np, args.pretrain_steps, args.seed, log)
+        prep = prepare_eval(params, cfg, fc, bank, pool, args.eval_pairs, args.seed)
+        log(f"evaluation compiled in {prep['compile_s']} s")
+        # Without --steps, training stops in time for the evaluation run (a few s) within --total-s.
+        deadline = t0 + args.total_s - 30.0
+        params, result["train"] = train_policy(params, cfg, fc, bank, pool, args, log, deadline)
+        tr = result["train"]
+        log(f"trained {tr['steps']} steps ({tr['samples_seen']} samples) in {tr['train_s']} s: "
+            f"{tr['steps_per_s']} steps/s, {tr['cpu_s_per_step']} CPU s/step")
+        if args.save_weights:
+            checkpoint.save_weights(args.save_weights, params, cfg, {"pretrain": result["pretrain"], "train": tr})
     result["eval"] = evaluate(params, prep)
     result["verdict"] = verdict(result["eval"]["rows"])
     result["wall_s"] = round(time.time() - t0, 1)

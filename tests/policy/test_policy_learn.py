@@ -88,4 +88,4 @@ def test_quick_run_writes_the_table(tmp_path):
     assert 0.0 < stay["r1"] <= 3.0 + 1e-3 and stay["r8"] <= 24.0 + 1e-3
     assert res["train"]["steps"] >= 25 and res["train"]["samples_seen"] > 0 and res["pretrain"]["steps"] > 0
     assert set(res["verdict"]) == {"threshold", "k99", "default", "x0"}
-    assert res["eval"]["tasks"] == 2 * res["args"]["eval_pairs"]
+    assert res["eval"]["tasks"] == 2 * res["eval"]["pairs"] >= 2 * res["args"]["eval_pairs"]

@@ -24,6 +24,7 @@ benchmarks/results/policy_eval.json) after every row.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
@@ -60,6 +61,8 @@ def main(argv=None) -> int:
     ap.add_argument("--worlds", type=int, nargs="+", default=[1, 64, 1024, 4096], help="throughput world counts")
     ap.add_argument("--iters", type=int, default=10)
     ap.add_argument("--out", default="benchmarks/results/policy_eval.json")
+    ap.add_argument("--resume", action="store_true",
+                    help="keep the rows of an existing --out written for the same weights; skip the tasks it holds")
     ap.add_argument("--beside-weights", action="store_true",
                     help="also write the record to <weights>.eval.json, the evidence `--executor auto` reads")
     args = ap.parse_args(argv)
@@ -83,6 +86,10 @@ def main(argv=None) -> int:
     result = {"benchmark": "policy_eval", **environment(), "weights": str(path),
               "weights_meta": {k: meta.get(k) for k in ("policy_steps", "samples_seen", "device")},
               "time": time.strftime("%Y-%m-%dT%H:%M:%S"), "seed": args.seed}
+    if args.resume and Path(args.out).exists():
+        old = json.loads(Path(args.out).read_text())
+        if old.get("weights_meta") == result["weights_meta"] and old.get("seed") == args.seed:
+            result = old
     write_json(args.out, result)
 
     if "heldout" in parts:
@@ -109,10 +116,13 @@ def main(argv=None) -> int:
         rev = not args.no_reverse
         fmt = lambda x: "" if x is None else f"{x:.2f}"  # noqa: E731
         print(f"{'task':<18} {'gnn fwd':>8} {'gnn rev':>8} {'ret fwd':>8} {'ret rev':>8} {'wall s':>8}", flush=True)
+        done = {r["task"] for r in rows if r.get("rollouts", args.rollouts) == args.rollouts}
         for tid in ids:
+            if tid in done:
+                continue
             t = tasks_lib.get_task(tid)
             r = evaluate.run_executor(t, worlds=args.rollouts, seed=args.seed, library=lib, policy=gnn, reverse=rev)
-            row = {"task": tid, "gnn": r.summary()}
+            row = {"task": tid, "rollouts": args.rollouts, "gnn": r.summary()}
             if args.compare_retarget:
                 row["retarget"] = evaluate.run_executor(t, worlds=args.rollouts, seed=args.seed, library=lib,
                                                         reverse=rev).summary()

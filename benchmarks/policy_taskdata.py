@@ -41,38 +41,42 @@ def main(argv=None) -> int:
     ap.add_argument("--merge", nargs="+", default=None, metavar="NPZ",
                     help="instead of running experts: concatenate these demo sets into --out "
                          "(task ids offset per file; runs can be split into short ones this way)")
+    ap.add_argument("--from-runs", nargs="+", default=None, metavar="RUN",
+                    help="instead of running experts: the stored, ground-truth episodes of these factory run "
+                         "folders, one demo per subtask (policy/subtasks.py), merged with any --merge sets")
+    ap.add_argument("--with-library", default="", metavar="DIR",
+                    help="with --from-runs: also this affordance library's demos, in the same task ids (the "
+                         "factory's context demos beside its live episodes), e.g. datasets/library")
     args = ap.parse_args(argv)
-    if args.merge:
-        from radar_mjx.policy import demos
-
-        sets = [demos.load(f) for f in args.merge]
-        Tn = max(d["points"].shape[1] for d in sets)
-        P = max(d["points"].shape[2] for d in sets)
-        out, off = {k: [] for k in demos.KEYS}, 0
-        for d in sets:
-            d = demos.fit_points(d, P)
-            padT = Tn - d["points"].shape[1]
-            if padT:
-                d = dict(d, points=np.pad(d["points"], [(0, 0), (0, padT), (0, 0), (0, 0)]),
-                         valid=np.pad(d["valid"], [(0, 0), (0, padT), (0, 0)]),
-                         poses=np.concatenate([d["poses"], np.repeat(d["poses"][:, -1:], padT, 1)], 1),
-                         grips=np.concatenate([d["grips"], np.repeat(d["grips"][:, -1:], padT, 1)], 1))
-            for k in demos.KEYS:
-                out[k].append(d[k] + off if k == "task" else d[k])
-            off += int(d["task"].max()) + 1
-        merged = {k: np.concatenate(v) for k, v in out.items()}
-        merged["points"] = merged["points"].astype(np.float16)
-        demos.save(args.out, merged)
-        print(json.dumps({"out": args.out, "bytes": os.path.getsize(args.out), "demos": int(len(merged["length"])),
-                          "tasks": off, "steps_min": int(merged["length"].min()),
-                          "steps_max": int(merged["length"].max())}))
-        return 0
     if args.worlds < 1 or args.store_points < 8:
         print("policy_taskdata: --worlds must be >= 1 and --store-points >= 8", file=sys.stderr)
         return 2
+    from radar_mjx.policy import config, demos
+
+    # The stored cloud size; the model pads to its own P on load (demos.fit_points).
+    cfg = dataclasses.replace(config.IPConfig(), n_points=args.store_points, sa1_centroids=min(64, args.store_points),
+                              scene_nodes=min(16, args.store_points))
+    if args.merge or args.from_runs:
+        sets = [demos.load(f) for f in args.merge or []]
+        skipped = 0
+        if args.from_runs:   # one conversion: demos of one skill and object kinds share a task id across runs
+            eps = [d for r in args.from_runs for d in demos.source_episodes(r)]
+            if args.with_library:
+                eps = demos.source_episodes(args.with_library) + eps
+            ds = demos.from_episodes(eps, cfg, t_max=args.t_max, seed=args.seed, skip_long=True)
+            skipped = ds.pop("skipped_long")
+            sets.append(ds)
+        merged = demos.merge(sets)
+        merged["points"] = merged["points"].astype(np.float16)
+        demos.save(args.out, merged)
+        tasks = int(merged["task"].max()) + 1
+        print(json.dumps({"out": args.out, "bytes": os.path.getsize(args.out), "demos": int(len(merged["length"])),
+                          "tasks": tasks, "demos_per_task": np.bincount(merged["task"], minlength=tasks).tolist(),
+                          "steps_min": int(merged["length"].min()), "steps_max": int(merged["length"].max()),
+                          "steps_mean": round(float(merged["length"].mean()), 1), "skipped_long": skipped}))
+        return 0
 
     from radar_mjx import library_record as lr
-    from radar_mjx.policy import config, demos
 
     t0 = time.time()
     want = set(args.tasks.split(",")) if args.tasks else None
@@ -88,8 +92,6 @@ def main(argv=None) -> int:
     if not eps:
         print("policy_taskdata: no successful expert subtask", file=sys.stderr)
         return 1
-    cfg = dataclasses.replace(config.IPConfig(), n_points=args.store_points, sa1_centroids=min(64, args.store_points),
-                              scene_nodes=min(16, args.store_points))
     ds = demos.from_episodes(eps, cfg, t_max=args.t_max, seed=args.seed)
     os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
     demos.save(args.out, ds)

@@ -59,8 +59,10 @@ def _params(weights: str | None):
     return jax.device_get(model.init(jax.random.PRNGKey(0), cfg)), cfg, "random-init"
 
 
-def bench(params, cfg: IPConfig, W: int, dtype: str, iters: int, num_steps: int) -> dict:
-    cfg = dataclasses.replace(cfg, compute_dtype=dtype)
+def bench(params, cfg: IPConfig, W: int, dtype: str, iters: int, num_steps: int, n_points: int | None = None) -> dict:
+    """One row: `act` and `begin` times at W worlds. n_points: the cloud size the policy sees at inference
+    (the weights do not depend on it; the observation is cut to its first n_points valid points)."""
+    cfg = dataclasses.replace(cfg, compute_dtype=dtype, n_points=n_points or cfg.n_points)
     policy = executor.GNNPolicy(params=params, cfg=cfg, num_steps=num_steps)
     ex = executor.GNNExecutor(policy, rows=W)          # begin encodes all W contexts in one batch
     row, obs = _inputs(cfg, W)
@@ -86,7 +88,7 @@ def bench(params, cfg: IPConfig, W: int, dtype: str, iters: int, num_steps: int)
         times.append(time.perf_counter() - t)
     med = statistics.median(times)
     finite = bool(np.all(np.isfinite(np.asarray(out[1]))))
-    return {"worlds": W, "dtype": dtype, "num_steps": num_steps, "act_ms": round(1e3 * med, 3),
+    return {"worlds": W, "dtype": dtype, "num_steps": num_steps, "n_points": cfg.n_points, "act_ms": round(1e3 * med, 3),
             "world_calls_per_s": round(W / med, 1), "actions_per_s": round(W * cfg.horizon / med, 1),
             "act_compile_s": round(act_first - med, 2), "begin_ms": round(1e3 * begin_s, 3),
             "begin_compile_s": round(begin_first - begin_s, 2), "finite": finite,
@@ -98,7 +100,9 @@ def main(argv=None) -> int:
     ap.add_argument("--worlds", type=int, nargs="+", default=[1, 64, 1024, 4096])
     ap.add_argument("--dtypes", nargs="+", default=["float32", "bfloat16"], choices=["float32", "bfloat16"])
     ap.add_argument("--iters", type=int, default=10)
-    ap.add_argument("--num-steps", type=int, default=4, help="denoising steps K")
+    ap.add_argument("--num-steps", type=int, nargs="+", default=[4], help="denoising steps K (several: one row each)")
+    ap.add_argument("--n-points", type=int, nargs="+", default=[0],
+                    help="cloud points the policy sees (0: the weights' config; several: one row each)")
     ap.add_argument("--weights", default=None, help="weights npz (default: shipped, else random init)")
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "policy_throughput.json"))
     args = ap.parse_args(argv)
@@ -108,19 +112,22 @@ def main(argv=None) -> int:
     print(f"device {dev.device_kind} ({dev.platform}), jax {jax.__version__}, weights {source}, "
           f"params {model.count_params(params)}", flush=True)
     rows = []
-    print(f"{'W':>6} {'dtype':>9} {'act ms':>10} {'world-calls/s':>14} {'compile s':>10} {'begin ms':>10}")
+    print(f"{'W':>6} {'dtype':>9} {'K':>3} {'P':>5} {'act ms':>10} {'world-calls/s':>14} {'compile s':>10} {'begin ms':>10}")
     for dtype in args.dtypes:
         for W in args.worlds:
-            try:
-                r = bench(params, cfg, W, dtype, args.iters, args.num_steps)
-            except Exception as e:  # e.g. out of memory at a large W: report and go on
-                r = {"worlds": W, "dtype": dtype, "error": f"{type(e).__name__}: {str(e)[:300]}"}
-                print(f"{W:>6} {dtype:>9} error: {r['error']}", flush=True)
-                rows.append(r)
-                continue
-            rows.append(r)
-            print(f"{W:>6} {dtype:>9} {r['act_ms']:>10.2f} {r['world_calls_per_s']:>14.1f} "
-                  f"{r['act_compile_s']:>10.1f} {r['begin_ms']:>10.2f}", flush=True)
+            for K in args.num_steps:
+                for P in args.n_points:
+                    try:
+                        r = bench(params, cfg, W, dtype, args.iters, K, P or None)
+                    except Exception as e:  # e.g. out of memory at a large W: report and go on
+                        r = {"worlds": W, "dtype": dtype, "num_steps": K, "n_points": P or cfg.n_points,
+                             "error": f"{type(e).__name__}: {str(e)[:300]}"}
+                        print(f"{W:>6} {dtype:>9} {K:>3} {P:>5} error: {r['error']}", flush=True)
+                        rows.append(r)
+                        continue
+                    rows.append(r)
+                    print(f"{W:>6} {dtype:>9} {K:>3} {r['n_points']:>5} {r['act_ms']:>10.2f} "
+                          f"{r['world_calls_per_s']:>14.1f} {r['act_compile_s']:>10.1f} {r['begin_ms']:>10.2f}", flush=True)
     result = {"benchmark": "policy_throughput", "device": dev.device_kind, "platform": dev.platform,
               "jax": jax.__version__, "python": platform.python_version(), "weights": source,
               "config": {"hidden": cfg.hidden, "n_points": cfg.n_points, "horizon": cfg.horizon,
@@ -129,7 +136,8 @@ def main(argv=None) -> int:
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=1))
-    print(json.dumps({"out": str(out), "results": [{k: r.get(k) for k in ("worlds", "dtype", "world_calls_per_s")}
+    print(json.dumps({"out": str(out), "results": [{k: r.get(k) for k in ("worlds", "dtype", "num_steps", "n_points",
+                                                                     "world_calls_per_s")}
                                                    for r in rows]}))
     return 0
 

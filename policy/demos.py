@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from radar_mjx.policy import geometry as geo, waypoints
+from radar_mjx.policy import context, geometry as geo, waypoints
 from radar_mjx.policy.config import IPConfig
 
 KEYS = ("points", "valid", "poses", "grips", "length", "task")
@@ -140,19 +140,19 @@ def respace_indices(poses: np.ndarray, grips: np.ndarray, trans_step_m: float = 
     return np.unique(np.round(t).astype(np.int32))
 
 
-def from_episodes(episodes, cfg: IPConfig, *, t_max: int = 256, seed: int = 0, hold_steps: int = 8) -> dict:
+def from_episodes(episodes, cfg: IPConfig, *, t_max: int = 256, seed: int = 0, hold_steps: int = 8,
+                  skip_long: bool = False) -> dict:
     """Recorded episodes (library demos, factory episodes) -> a demo set (the layout above).
 
     Each episode is re-spaced to <= 1 cm / 3 deg steps (`respace_times`: interpolated steps are
     added where the recording is coarser); an episode that still needs more than t_max steps
-    is refused (ValueError) rather than cut mid-motion. Each step's cloud is the relevant
+    is refused (ValueError) rather than cut mid-motion, or with skip_long left out (the
+    returned set then lacks it; its count is `out["skipped_long"]`, not one of KEYS). Each step's cloud is the relevant
     objects' cloud at that step (`context.cloud_at`: the nearest stored cloud moved with its
     bodies), cfg.n_points slots, padding invalid. Grips are continuous (+1 open .. -1 closed).
     Episodes with the same skills and relevant object kinds share a `task` id, so their context
     is drawn from each other as in training.
     """
-    from radar_mjx.policy import context   # grip conventions, relevant ids, clouds
-
     episodes = list(episodes)
     if not episodes:
         raise ValueError("from_episodes needs at least one episode")
@@ -162,6 +162,7 @@ def from_episodes(episodes, cfg: IPConfig, *, t_max: int = 256, seed: int = 0, h
            "poses": np.tile(np.eye(4, dtype=np.float32), (D, t_max, 1, 1)), "grips": np.ones((D, t_max), np.float32),
            "length": np.zeros(D, np.int32), "task": np.zeros(D, np.int32)}
     kinds: dict = {}
+    too_long: list[int] = []
     for d, ep in enumerate(episodes):
         objs = {o.get("id"): o.get("kind") for o in ep.meta.get("objects", [])}
         ids = context.relevant_ids(ep)
@@ -171,24 +172,36 @@ def from_episodes(episodes, cfg: IPConfig, *, t_max: int = 256, seed: int = 0, h
         grips = context.grip_pm(ep.grip_cmd)
         ts = respace_times(poses, grips, ep.time_s, trans_step_m=cfg.trans_step_m, rot_step_deg=cfg.rot_step_deg,
                            hold_steps=hold_steps)
+        if len(ts) > t_max and skip_long:
+            too_long.append(d)
+            continue
         if len(ts) > t_max:
             raise ValueError(f"episode {ep.meta.get('demo_id', d)} needs {len(ts)} steps at 1 cm / 3 deg, "
                              f"more than t_max={t_max}: raise t_max rather than cut it mid-motion")
-        anchor = context.anchor_cloud(ep, ids, min(128, P // 2))   # back-to-initial: the goal is visible
-        clouds = [context.cloud_at(ep, t, ids, P, rng) for t in ts]
-        if anchor is not None:    # one batched call for all steps
-            cp, cv = context.add_anchor(np.stack([c[0] for c in clouds]), np.stack([c[1] for c in clouds]),
-                                        np.repeat(anchor[0][None], len(ts), 0), np.repeat(anchor[1][None], len(ts), 0),
-                                        np.ones(len(ts), bool))
-            clouds = list(zip(np.asarray(cp), np.asarray(cv)))
-        for i, (cp_i, cv_i) in enumerate(clouds):
-            out["points"][d, i], out["valid"][d, i] = cp_i, cv_i
         n = len(ts)
+        cp = np.zeros((t_max, P, 3), np.float32)
+        cv = np.zeros((t_max, P), bool)
+        for i, t in enumerate(ts):
+            cp[i], cv[i] = context.cloud_at(ep, t, ids, P, rng)
+        anchor = context.anchor_cloud(ep, ids, min(128, P // 2))   # back-to-initial: the goal is visible
+        if anchor is not None:    # one batched call for all steps, padded to t_max: one compile for every demo
+            A = len(anchor[1])
+            cp, cv = (np.asarray(a) for a in _add_anchor(cp, cv, np.broadcast_to(anchor[0], (t_max, A, 3)),
+                                                         np.broadcast_to(anchor[1], (t_max, A)),
+                                                         np.arange(t_max) < n))
+        out["points"][d, :n], out["valid"][d, :n] = cp[:n], cv[:n]
         out["poses"][d, :n] = interp_poses(poses, ts)
         out["grips"][d, :n] = grips[np.floor(ts + 1e-9).astype(int)]
         out["length"][d] = n
         out["poses"][d, n:], out["grips"][d, n:] = out["poses"][d, n - 1], out["grips"][d, n - 1]
+    if too_long:
+        keep = np.setdiff1d(np.arange(D), too_long)
+        out = {k: v[keep] for k, v in out.items()}
+    out["skipped_long"] = len(too_long)
     return out
+
+
+_add_anchor = jax.jit(context.add_anchor)
 
 
 def save(path, demo_set: dict) -> None:
@@ -200,10 +213,31 @@ def save(path, demo_set: dict) -> None:
     os.replace(tmp, path)
 
 
-def load_source(path, cfg: IPConfig, *, t_max: int = 256) -> dict:
-    """A demo set from an npz (`save`), an affordance-library folder (index.json) or a run folder
-    of factory episodes (*.mcap below it; stored episodes are validated ones)."""
+def source_episodes(path) -> list:
+    """The demo episodes of an affordance-library folder (index.json: every demo) or of a run folder
+    of factory episodes (*.mcap below it: each usable episode's subtasks, `subtasks.split`)."""
     import glob
+    import os
+
+    from radar_mjx.datasets.episode import read_episode
+
+    path = str(path)
+    if not os.path.isdir(path):
+        raise ValueError(f"{path}: no such folder")
+    if os.path.exists(os.path.join(path, "index.json")):
+        from radar_mjx.datasets.library import Library
+
+        lib = Library.load(path)
+        return [lib.episode(d.id) for d in lib.list()]
+    from radar_mjx.policy import subtasks
+
+    files = sorted(glob.glob(os.path.join(path, "**", "*.mcap"), recursive=True))
+    return [d for f in files for d in subtasks.split(read_episode(f))]
+
+
+def load_source(path, cfg: IPConfig, *, t_max: int = 256) -> dict:
+    """A demo set from an npz (`save`), an affordance-library folder or a run folder of factory
+    episodes (`source_episodes`; a subtask longer than t_max steps at 1 cm / 3 deg is left out)."""
     import os
 
     path = str(path)
@@ -211,21 +245,43 @@ def load_source(path, cfg: IPConfig, *, t_max: int = 256) -> dict:
         return fit_points(load(path), cfg.n_points)
     if not os.path.isdir(path):
         raise ValueError(f"--real-demos {path}: no such file or folder")
-    from radar_mjx.datasets.episode import read_episode
-
-    if os.path.exists(os.path.join(path, "index.json")):
-        from radar_mjx.datasets.library import Library
-
-        lib = Library.load(path)
-        eps = [lib.episode(d.id) for d in lib.list()]
-    else:
-        files = sorted(glob.glob(os.path.join(path, "**", "*.mcap"), recursive=True))
-        eps = [read_episode(f) for f in files]
+    eps = source_episodes(path)
     if not eps:
-        raise ValueError(f"--real-demos {path}: no episodes found (expected a library folder or a run folder)")
-    out = from_episodes(eps, cfg, t_max=t_max)
+        raise ValueError(f"--real-demos {path}: no usable episodes found (expected a library folder, or a run "
+                         "folder with stored episodes whose ground truth holds)")
+    out = from_episodes(eps, cfg, t_max=t_max, skip_long=True)
+    out.pop("skipped_long", None)
     out["points"] = out["points"].astype(np.float32)
     return out
+
+
+def load_sources(paths: str, cfg: IPConfig, *, t_max: int = 256) -> dict:
+    """Several demo sets (comma-separated `load_source` paths) as one (`merge`: task ids kept apart)."""
+    items = [p.strip() for p in str(paths).split(",") if p.strip()]
+    if not items:
+        raise ValueError("no demo source given")
+    return merge([load_source(p, cfg, t_max=t_max) for p in items])
+
+
+def merge(sets: list[dict]) -> dict:
+    """Concatenate demo sets along the demo axis: clouds padded to the largest P (invalid slots),
+    steps to the largest Tn (the last pose and grip repeated), task ids offset per set so that
+    contexts are never drawn across sets."""
+    Tn = max(d["points"].shape[1] for d in sets)
+    P = max(d["points"].shape[2] for d in sets)
+    out, off = {k: [] for k in KEYS}, 0
+    for d in sets:
+        d = fit_points(d, P)
+        pad = Tn - d["points"].shape[1]
+        if pad:
+            d = dict(d, points=np.pad(d["points"], [(0, 0), (0, pad), (0, 0), (0, 0)]),
+                     valid=np.pad(d["valid"], [(0, 0), (0, pad), (0, 0)]),
+                     poses=np.concatenate([d["poses"], np.repeat(d["poses"][:, -1:], pad, 1)], 1),
+                     grips=np.concatenate([d["grips"], np.repeat(d["grips"][:, -1:], pad, 1)], 1))
+        for k in KEYS:
+            out[k].append(np.asarray(d[k]) + off if k == "task" else np.asarray(d[k]))
+        off += int(np.max(d["task"])) + 1
+    return {k: np.concatenate(v) for k, v in out.items()}
 
 
 def fit_points(demo_set: dict, n: int) -> dict:

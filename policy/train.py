@@ -84,9 +84,15 @@ class TrainConfig:
     """Most valid points per training cloud."""
     real_demos: str = ""
     """Optional real demos mixed into every batch: a demo-set npz (policy/demos.py), an
-    affordance-library folder, or a run folder of factory episodes."""
+    affordance-library folder, or a run folder of factory episodes (one demo per subtask); several
+    comma-separated (task ids kept apart: build one npz with benchmarks/policy_taskdata.py
+    --from-runs to share them)."""
     real_frac: float = 0.0
     """Fraction of each batch's tasks drawn from --real-demos."""
+    heldout_demos: str = ""
+    """Optional held-out real demos (same kinds of source as --real-demos, e.g. factory episodes of
+    other seeds): every evaluation also scores --eval-tasks of them (`eval_real` in the log), the
+    context drawn from other held-out demos of the same skill and object kinds."""
     # --- encoder pretraining ---
     pretrain_steps: int = 4000
     """Occupancy pretraining steps (0 skips pretraining: the encoder stays random and frozen)."""
@@ -249,7 +255,8 @@ def train(tc: TrainConfig) -> dict:
     bank = pseudo.bank_to_device(bank_np)
     bank_q = {"queries": jnp.asarray(bank_np["queries"], jnp.float32), "occ": jnp.asarray(bank_np["occ"])}
     n_real = int(round(tc.real_frac * tc.tasks_per_step)) if tc.real_demos else 0
-    real = demos.to_device(demos.load_source(tc.real_demos, cfg, t_max=tc.t_max)) if n_real else {}
+    real = demos.to_device(demos.load_sources(tc.real_demos, cfg, t_max=tc.t_max)) if n_real else {}
+    heldout = demos.to_device(demos.load_sources(tc.heldout_demos, cfg, t_max=tc.t_max)) if tc.heldout_demos else {}
 
     last = checkpoint.latest(ckdir)
     if last:
@@ -326,6 +333,9 @@ def train(tc: TrainConfig) -> dict:
         if tc.eval_tasks > 0:
             eval_batch = strip_batch(pseudo.sample_batch(jax.random.PRNGKey(10 ** 6 + tc.seed), bank, tc.eval_tasks,
                                                     cfg, pcfg))
+        if tc.eval_tasks > 0 and heldout:
+            real_batch = strip_batch(demos.sample_batch(jax.random.PRNGKey(3 * 10 ** 6 + tc.seed), heldout,
+                                                        tc.eval_tasks, cfg, samples_per_task=tc.samples_per_task))
         eval_key = jax.random.PRNGKey(2 * 10 ** 6 + tc.seed)
         eval_s = tc.compile_reserve_s / 2 if tc.eval_tasks > 0 else 0.0  # until measured (incl. compile)
 
@@ -338,6 +348,10 @@ def train(tc: TrainConfig) -> dict:
             params = {"encoder": state["params"]["encoder"], "policy": state["params"]["policy"]}
             out = jax.device_get(evaluate(params, eval_batch, eval_key))
             eval_out = {n: {k: [round(float(x), 4) for x in v] for k, v in d.items()} for n, d in out.items()}
+            if heldout:
+                out = jax.device_get(evaluate(params, real_batch, eval_key))
+                eval_out["real_heldout"] = {n: {k: [round(float(x), 4) for x in v] for k, v in d.items()}
+                                            for n, d in out.items()}
             eval_s = time.time() - t
             log({"event": "eval", "step": state["step"], "eval_s": round(eval_s, 2), **eval_out})
 

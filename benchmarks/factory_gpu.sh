@@ -14,8 +14,10 @@
 #        their quality)
 # OUT_DIR gets factory_<set>.json (written after every row, so a call stopped at its limit keeps
 # what it measured), factory_<set>.log and nvidia_smi.txt.
-# Environment: DURATION_S [45] factory seconds per row; WORLDS to override the set's world counts;
-# SETUP [1]. A check on the CPU: SETUP=0 ENGINE=cpu WORLDS=8 DURATION_S=20 bash benchmarks/factory_gpu.sh /tmp/fg rows
+# Environment: DURATION_S [160] factory seconds per row, setup and first-tick compile included
+# (~100 s of it on an H100 at 1,024-16,384 worlds, so the loop runs ~60 s; a row takes ~220 s of the
+# call with raw physics beside it); WORLDS to override the set's world counts; EXECUTORS [retarget,gnn]
+# for the gnn set's first call; SETUP [1]. A check on the CPU: SETUP=0 ENGINE=cpu WORLDS=8 DURATION_S=20 bash benchmarks/factory_gpu.sh /tmp/fg rows
 set -uo pipefail
 out=${1:?usage: factory_gpu.sh OUT_DIR rows|gnn}
 set_name=${2:?usage: factory_gpu.sh OUT_DIR rows|gnn}
@@ -27,7 +29,7 @@ fi
 nvidia-smi > "$out/nvidia_smi.txt" 2>&1
 cd /tmp || exit 1   # not the repo root: its bare radar_mjx/ would shadow the laid-out package (device_setup.sh)
 engine=${ENGINE:-mjx}
-dur=${DURATION_S:-45}
+dur=${DURATION_S:-160}
 common=(--engine "$engine" --task container_block --overlap on --duration "$dur")
 case "$set_name" in
   rows)
@@ -37,7 +39,7 @@ case "$set_name" in
     w=""
     for f in "$repo/.window/ip_s.npz" "$repo/policy/assets/ip_s.npz"; do [ -f "$f" ] && { w=$f; break; }; done
     [ -n "$w" ] || { echo "factory_gpu: no policy weights (.window/ip_s.npz or policy/assets/ip_s.npz)" >&2; exit 2; }
-    python3 "$repo/benchmarks/factory.py" "${common[@]}" --worlds "${WORLDS:-4096}" --executor retarget,gnn --gnn-weights "$w" \
+    python3 "$repo/benchmarks/factory.py" "${common[@]}" --worlds "${WORLDS:-4096}" --executor "${EXECUTORS:-retarget,gnn}" --gnn-weights "$w" \
       --out "$out/factory_gnn.json" 2>&1 | tee "$out/factory_gnn.log"
     [ -z "${WORLDS:-}" ] && python3 "$repo/benchmarks/factory.py" "${common[@]}" --worlds 1024 --executor gnn --gnn-weights "$w" \
       --out "$out/factory_gnn_1024.json" 2>&1 | tee "$out/factory_gnn_1024.log" ;;

@@ -16,11 +16,11 @@ from radar_mjx.errors import UsageError
 FILE_FIELDS = ("episode_index", "file", "num_steps", "message_counts", "bytes", "sha256")
 
 
-def _write_all(run_a, out, processes):
-    src = manifest(run_a)[:4]
+def _write_all(run_four, out, processes):
+    src = manifest(run_four)[:4]
     w = RunWriter.open(str(out), processes=processes)
     for i, r in enumerate(src):
-        ep = read_episode(os.path.join(run_a, r["file"]))
+        ep = read_episode(os.path.join(run_four, r["file"]))
         row = {k: v for k, v in r.items() if k not in FILE_FIELDS} | {"source_row": i}
         w.add(lambda idx, ep=ep, row=row: (ep, row))
     w.finalize()
@@ -29,9 +29,9 @@ def _write_all(run_a, out, processes):
     return rows, digests
 
 
-def test_encoder_processes_write_identical_files_in_index_order(run_a, tmp_path):
-    rows0, dig0 = _write_all(run_a, tmp_path / "threads", 0)
-    rows2, dig2 = _write_all(run_a, tmp_path / "procs", 2)
+def test_encoder_processes_write_identical_files_in_index_order(run_four, tmp_path):
+    rows0, dig0 = _write_all(run_four, tmp_path / "threads", 0)
+    rows2, dig2 = _write_all(run_four, tmp_path / "procs", 2)
     assert len(rows0) == 4
     assert [r["episode_index"] for r in rows2] == [0, 1, 2, 3]
     assert [r["source_row"] for r in rows2] == [0, 1, 2, 3]
@@ -45,13 +45,13 @@ def test_writer_processes_flag_is_checked():
     assert FactoryConfig(writer_processes=3).writer_process_count == 3
 
 
-def test_add_blocks_only_while_the_queued_bytes_exceed_the_budget(run_a, tmp_path):
+def test_add_blocks_only_while_the_queued_bytes_exceed_the_budget(run_four, tmp_path):
     """Two episodes of 10 bytes fit a 20-byte budget; the third add waits until one is committed,
     then every episode is written in index order."""
     import threading
 
-    src = manifest(run_a)[:3]
-    eps = [read_episode(os.path.join(run_a, r["file"])) for r in src]
+    src = manifest(run_four)[:3]
+    eps = [read_episode(os.path.join(run_four, r["file"])) for r in src]
     rows = [{k: v for k, v in r.items() if k not in FILE_FIELDS} | {"source_row": i} for i, r in enumerate(src)]
     gate = threading.Event()
 

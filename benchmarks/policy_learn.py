@@ -14,6 +14,7 @@ translation (cm) and rotation (deg) error at horizon steps 1 and 8 and grip accu
   k99       the denoiser's one-step x0 prediction from pure noise at k = 99 (the context decides)
   default   the full sampler with the executor's default settings (`executor.GNNPolicy`)
   x0        the full sampler, x0 mode (the official behaviour), leading spacing as the trainer's eval
+  ddim_leading  the full sampler as the executor's default was before issue 22 (DDIM, leading)
 each with the task's own context ("own") and with its pair's context ("shuffled", another
 instance), against staying still. A policy that reads its context beats both clearly; a
 context-blind or memorising one beats only stay-still (its "own" and "shuffled" agree).
@@ -178,11 +179,13 @@ def train_policy(params, cfg, fc, bank, pool, args, log, deadline: float) -> tup
 
 
 def samplers() -> dict:
-    """name -> (num_steps, mode, spacing): the executor's default and the x0 sampler."""
+    """name -> (num_steps, mode, spacing): the executor's default, the x0 sampler, and DDIM leading
+    (the executor's default before issue 22, so one run scores the sampler before and after)."""
     from radar_mjx.policy import executor
 
     d = {f.name: f.default for f in dataclasses.fields(executor.GNNPolicy)}
-    return {"default": (d["num_steps"], d["mode"], d["spacing"]), "x0": (d["num_steps"], "x0", "leading")}
+    return {"default": (d["num_steps"], d["mode"], d["spacing"]), "x0": (d["num_steps"], "x0", "leading"),
+            "ddim_leading": (d["num_steps"], "ddim", "leading")}
 
 
 @functools.lru_cache(maxsize=4)

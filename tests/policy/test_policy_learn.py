@@ -78,7 +78,8 @@ def test_quick_run_writes_the_table(tmp_path):
     assert _load_script().main(["--quick", "--out", str(out)]) == 0
     res = json.loads(out.read_text())
     rows = res["eval"]["rows"]
-    want = {"stay_still"} | {f"{p}/{c}" for p in ("k99", "default", "x0") for c in ("own", "shuffled")}
+    want = {"stay_still"} | {f"{p}/{c}" for p in ("k99", "default", "x0", "ddim_leading")
+            for c in ("own", "shuffled")}
     assert set(rows) == want
     for r in rows.values():
         assert all(math.isfinite(r[k]) for k in ("t1", "t8", "r1", "r8", "grip", "t8_sem", "r8_sem"))
@@ -87,5 +88,5 @@ def test_quick_run_writes_the_table(tmp_path):
     assert 0.1 < stay["t1"] <= 1.0 + 1e-3 and stay["t1"] < stay["t8"] <= 8.0 + 1e-3
     assert 0.0 < stay["r1"] <= 3.0 + 1e-3 and stay["r8"] <= 24.0 + 1e-3
     assert res["train"]["steps"] >= 25 and res["train"]["samples_seen"] > 0 and res["pretrain"]["steps"] > 0
-    assert set(res["verdict"]) == {"threshold", "k99", "default", "x0"}
+    assert set(res["verdict"]) == {"threshold", "k99", "default", "x0", "ddim_leading"}
     assert res["eval"]["tasks"] == 2 * res["eval"]["pairs"] >= 2 * res["args"]["eval_pairs"]

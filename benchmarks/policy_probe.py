@@ -7,7 +7,7 @@ Parts:
   data     the generator as the trainer uses it (PseudoConfig defaults, --grip-hold-steps):
            the fraction of live samples at a grip hold (the EE does not move to the next step),
            the same for the real task data (--real-demos, waits at grip toggles after
-           `demos.load_source`) and for the trainer's mix (--real-frac), and the first move of
+           `demo_sources.load_source`) and for the trainer's mix (--real-frac), and the first move of
            every demo (start pose -> first waypoint): mean rotation (deg) and the fraction over
            90 deg, over all tasks and over the template tasks.
   heldout  the trainer's held-out evaluation (its seed, 32 tasks x 4 samples, the trainer's
@@ -47,7 +47,7 @@ def data_part(args, bank, cfg) -> dict:
     import jax
     import numpy as np
 
-    from radar_mjx.policy import demos, pseudo
+    from radar_mjx.policy import demo_sources, demos, pseudo
 
     pcfg = _pcfg(args)
     gen = jax.jit(lambda k: pseudo.sample_batch(k, bank, 64, cfg, pcfg))
@@ -67,7 +67,7 @@ def data_part(args, bank, cfg) -> dict:
         out[f"first_move_{name}"] = {"mean_deg": round(float(first[m].mean()), 2),
                                      "frac_over_90": round(float((first[m] > 90).mean()), 4), "n": int(m.sum())}
     if args.real_demos:
-        real = demos.load_source(args.real_demos, cfg)
+        real = demo_sources.load_source(args.real_demos, cfg)
         m = demos.hold_mask(real)
         L = real["length"]
         # demos.sample_batch draws a demo, then a step, uniformly: the mean of per-demo fractions

@@ -51,7 +51,7 @@ def main(argv=None) -> int:
     if args.worlds < 1 or args.store_points < 8:
         print("policy_taskdata: --worlds must be >= 1 and --store-points >= 8", file=sys.stderr)
         return 2
-    from radar_mjx.policy import config, demos
+    from radar_mjx.policy import config, demo_sources, demos
 
     # The stored cloud size; the model pads to its own P on load (demos.fit_points).
     cfg = dataclasses.replace(config.IPConfig(), n_points=args.store_points, sa1_centroids=min(64, args.store_points),
@@ -60,13 +60,13 @@ def main(argv=None) -> int:
         sets = [demos.load(f) for f in args.merge or []]
         skipped = 0
         if args.from_runs:   # one conversion: demos of one skill and object kinds share a task id across runs
-            eps = [d for r in args.from_runs for d in demos.source_episodes(r)]
+            eps = [d for r in args.from_runs for d in demo_sources.source_episodes(r)]
             if args.with_library:
-                eps = demos.source_episodes(args.with_library) + eps
+                eps = demo_sources.source_episodes(args.with_library) + eps
             ds = demos.from_episodes(eps, cfg, t_max=args.t_max, seed=args.seed, skip_long=True)
             skipped = ds.pop("skipped_long")
             sets.append(ds)
-        merged = demos.merge(sets)
+        merged = demo_sources.merge(sets)
         merged["points"] = merged["points"].astype(np.float16)
         demos.save(args.out, merged)
         tasks = int(merged["task"].max()) + 1

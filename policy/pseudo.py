@@ -126,7 +126,7 @@ class PseudoConfig:
     grip_hold_steps: int = 1
     """Steps a grip toggle holds the pose. 1: the executor waits for the fingers at run time
     (executor.settle_and_done, the expert's ~0.5 s), since a longer hold is not observable from
-    the policy's input (nothing says where in the hold it is); `demos.load_source` shrinks the
+    the policy's input (nothing says where in the hold it is); `demo_sources.load_source` shrinks the
     real demos' waits the same way (`demos.compress_waits`)."""
     p_partial_grip: float = 0.15
     """Fraction of template tasks whose closes are the partial hook grip (`partial_grip`)."""

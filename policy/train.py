@@ -47,7 +47,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from radar_mjx.policy import checkpoint, config as ipconfig, demos, encoder
+from radar_mjx.policy import checkpoint, config as ipconfig, demo_sources, demos, encoder
 from radar_mjx.policy import meshes, model, optim, pseudo
 from radar_mjx.policy.train_steps import (make_eval, make_policy_chunk, make_pretrain_chunk, overfit_batch,
                                           policy_hparams, pretrain_hparams, strip_batch)
@@ -258,8 +258,8 @@ def train(tc: TrainConfig) -> dict:
     bank = pseudo.bank_to_device(bank_np)
     bank_q = {"queries": jnp.asarray(bank_np["queries"], jnp.float32), "occ": jnp.asarray(bank_np["occ"])}
     n_real = int(round(tc.real_frac * tc.tasks_per_step)) if tc.real_demos else 0
-    real = demos.to_device(demos.load_sources(tc.real_demos, cfg, t_max=tc.t_max)) if n_real else {}
-    heldout = demos.to_device(demos.load_sources(tc.heldout_demos, cfg, t_max=tc.t_max)) if tc.heldout_demos else {}
+    real = demos.to_device(demo_sources.load_sources(tc.real_demos, cfg, t_max=tc.t_max)) if n_real else {}
+    heldout = demos.to_device(demo_sources.load_sources(tc.heldout_demos, cfg, t_max=tc.t_max)) if tc.heldout_demos else {}
 
     last = checkpoint.latest(ckdir)
     saved_eval: dict = {}

@@ -59,3 +59,12 @@ def tiny_batch(tiny_bank, tiny_cfg, tiny_pcfg):
     """Two pseudo-tasks x two samples (one compile of the generator for the whole session)."""
     gen = jax.jit(lambda k: pseudo.sample_batch(k, tiny_bank, 2, tiny_cfg, tiny_pcfg))
     return gen, gen(jax.random.PRNGKey(0))
+
+
+@pytest.fixture(scope="module")
+def bank_path(tmp_path_factory, tiny_bank_np):
+    """The tiny mesh bank as a file, for the trainer's `mesh_bank`."""
+    path = tmp_path_factory.mktemp("bank") / "bank.npz"
+    meshes.save(path, tiny_bank_np)
+    return str(path)
+

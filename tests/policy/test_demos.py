@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from radar_mjx.policy import demos
+from radar_mjx.policy import demo_sources, demos
 
 
 def _line_demo_set(tiny_cfg, D=3, Tn=40):
@@ -82,7 +82,7 @@ def test_library_episodes_become_a_demo_set_training_can_sample(tiny_cfg, tmp_pa
     back = demos.load(tmp_path / "set.npz")
     np.testing.assert_array_equal(back["valid"], ds["valid"])
     np.testing.assert_allclose(back["points"], ds["points"].astype(np.float32))
-    real = demos.to_device(demos.load_source(tmp_path / "set.npz", tiny_cfg))
+    real = demos.to_device(demo_sources.load_source(tmp_path / "set.npz", tiny_cfg))
     b = jax.jit(lambda k: demos.sample_batch(k, real, 2, tiny_cfg, samples_per_task=2, p_recover=0.0,
                                              p_flip=0.0))(jax.random.PRNGKey(0))
     assert np.isfinite(np.asarray(b["T_gt"])).all() and b["cur"]["points"].shape == (2, 2, P, 3)
@@ -98,7 +98,7 @@ def test_compact_task_data_pads_to_the_model_and_mixes_with_pseudo_batches(tiny_
     ds = _line_demo_set(tiny_cfg)
     small = dict(ds, points=ds["points"][:, :, :24], valid=ds["valid"][:, :, :24])
     demos.save(tmp_path / "td.npz", small)
-    real_np = demos.load_source(tmp_path / "td.npz", tiny_cfg)
+    real_np = demo_sources.load_source(tmp_path / "td.npz", tiny_cfg)
     P = tiny_cfg.n_points
     assert real_np["points"].shape[2] == P and real_np["valid"][:, :, 24:].sum() == 0
     assert real_np["valid"][:, :, :24].all()

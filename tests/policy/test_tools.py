@@ -8,28 +8,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from policy_common import tiny_train_config
 
 from radar_mjx import evaluate
 from radar_mjx.datasets.library import Library
 from radar_mjx.envs import tasks
-from radar_mjx.policy import checkpoint, meshes, model, optim, train, train_steps
-
-
-@pytest.fixture(scope="module")
-def bank_path(tmp_path_factory, tiny_bank_np):
-    path = tmp_path_factory.mktemp("bank") / "bank.npz"
-    meshes.save(path, tiny_bank_np)
-    return str(path)
+from radar_mjx.policy import checkpoint, model, optim, train, train_steps
 
 
 def _tc(ckpt_dir, bank_path, **kw):
-    """The shapes of test_train.py's runs, so the jitted chunk compiles once per session."""
-    base = dict(ckpt_dir=str(ckpt_dir), model="tiny", compute_dtype="float32", mesh_bank=bank_path,
-                tasks_per_step=1, samples_per_task=2, t_max=256, pretrain_steps=0, pretrain_batch=2,
-                pretrain_queries=32, steps_per_call=25, eval_tasks=0, moments_dtype="float32",
-                time_budget_s=600.0, ckpt_every_s=1e9, grip_hold_steps=4)
-    base.update(kw)
-    return train.TrainConfig(**base)
+    """test_train.py's shapes (one compile of the jitted chunk per session), a 600 s budget."""
+    return tiny_train_config(ckpt_dir, bank_path, **({"time_budget_s": 600.0} | kw))
 
 
 def _chunk_metrics(tc, tiny_bank):

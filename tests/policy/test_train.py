@@ -9,24 +9,9 @@ import json
 
 import numpy as np
 import pytest
+from policy_common import tiny_train_config
 
-from radar_mjx.policy import checkpoint, meshes, train
-
-
-@pytest.fixture(scope="module")
-def bank_path(tmp_path_factory, tiny_bank_np):
-    path = tmp_path_factory.mktemp("bank") / "bank.npz"
-    meshes.save(path, tiny_bank_np)
-    return str(path)
-
-
-def _tc(ckpt_dir, bank_path, **kw):
-    base = dict(ckpt_dir=str(ckpt_dir), model="tiny", compute_dtype="float32", mesh_bank=bank_path,
-                tasks_per_step=1, samples_per_task=2, t_max=256, pretrain_steps=0, pretrain_batch=2,
-                pretrain_queries=32, steps_per_call=25, eval_tasks=0, moments_dtype="float32",
-                time_budget_s=3600.0, ckpt_every_s=1e9, grip_hold_steps=4)
-    base.update(kw)
-    return train.TrainConfig(**base)
+from radar_mjx.policy import checkpoint, train
 
 
 def _log(ckpt_dir):
@@ -40,7 +25,7 @@ def test_overfit_one_batch_loss_falls(tmp_path, bank_path):
     VM; with the noise fixed too it fell 10x, but that only memorised one noise draw)."""
     # A long budget: the trainer stops when 1.5 chunks no longer fit, and the first chunk includes
     # the compile (minutes on a loaded VM).
-    tc = _tc(tmp_path, bank_path, steps=200, lr=3e-3, lr_final=1e-3, warmup_steps=10, weight_decay=0.0,
+    tc = tiny_train_config(tmp_path, bank_path, steps=200, lr=3e-3, lr_final=1e-3, warmup_steps=10, weight_decay=0.0,
              overfit_one_batch=True, time_budget_s=3000.0)
     out = train.train(tc)
     assert out["done"] and out["step"] == 200
@@ -53,14 +38,14 @@ def test_overfit_one_batch_loss_falls(tmp_path, bank_path):
 def test_resume_continues_the_step_count(tmp_path, bank_path):
     """A second call resumes phase, step, optimizer and key from the checkpoint and runs on to --steps;
     pretraining runs first and hands over to the policy phase."""
-    tc = _tc(tmp_path, bank_path, steps=50, pretrain_steps=25)
+    tc = tiny_train_config(tmp_path, bank_path, steps=50, pretrain_steps=25)
     out1 = train.train(tc)
     assert out1["done"] and out1["step"] == 50 and out1["phase"] == 2
     ck = checkpoint.latest(tmp_path)
     tree, step, meta = checkpoint.load(ck)
     assert int(tree["step"]) == 50 and int(tree["opt"]["count"]) == 50 and meta["phase"] == 2
     # More steps requested: the finished run is reopened at step 50 and continues to 100.
-    tc2 = _tc(tmp_path, bank_path, steps=100, pretrain_steps=25)
+    tc2 = tiny_train_config(tmp_path, bank_path, steps=100, pretrain_steps=25)
     out2 = train.train(tc2)
     assert out2["step"] == 100 and out2["done"]
     starts = [r for r in _log(tmp_path) if r.get("event") == "start"]
